@@ -1,0 +1,1 @@
+"""Demo collection, keypose annotations and datasets."""

@@ -1,0 +1,1 @@
+"""Policy interface, registry and checkpoint I/O."""

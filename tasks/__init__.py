@@ -1,0 +1,9 @@
+"""The custom ManiSkill tasks (importable as `maniskill_dda.tasks`).
+
+Importing this package registers every task with ManiSkill and gymnasium.
+"""
+
+from maniskill_dda.tasks import rlbench  # noqa: F401  (registers the tasks)
+from maniskill_dda.tasks.common.registry import GYM_MODULE_PREFIX, TASKS, get_task
+
+__all__ = ["TASKS", "get_task", "GYM_MODULE_PREFIX"]

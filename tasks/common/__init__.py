@@ -1,0 +1,1 @@
+"""Shared task framework: the base class, builders, palette and registry."""

@@ -1,0 +1,230 @@
+"""The base class of every RLBench-mirror task: a Panda on a table, four cameras, variations.
+
+A task subclass provides the scene (`_load_objects`), the per-episode randomisation
+(`_initialize_task`), the success test (`_success`), its variations (`num_variations`,
+`instructions`) and a scripted expert (`expert_keyposes`). Everything else lives here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+
+import numpy as np
+import sapien
+import torch
+from mani_skill.agents.robots import Panda
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils import sapien_utils
+from maniskill_dda.tasks.common.builders import add_box
+
+from maniskill_dda.actions import Keypose
+from maniskill_dda.geometry import grasp_quat
+from maniskill_dda.observation import PosedObservation, build_observation
+
+RLBENCH_CAMERAS: tuple[str, ...] = ("front", "left_shoulder", "right_shoulder", "wrist")
+ROBOT_BASE = (-0.615, 0.0, 0.0)
+REST_QPOS = np.array([0.0, np.pi / 8, 0.0, -5 * np.pi / 8, 0.0, 3 * np.pi / 4, np.pi / 4, 0.04, 0.04])
+# A TCP pointing straight down with the fingers closing along world y.
+TOP_DOWN = grasp_quat(np.array([0.0, 0.0, -1.0]), np.array([0.0, 1.0, 0.0]))
+
+_CAMERA_POSES = {
+    # eye, look-at target (world frame); the robot stands at x = -0.615 facing +x.
+    "front": ([0.75, 0.0, 0.55], [0.0, 0.0, 0.1]),
+    "left_shoulder": ([-0.35, 0.55, 0.6], [0.1, 0.0, 0.05]),
+    "right_shoulder": ([-0.35, -0.55, 0.6], [0.1, 0.0, 0.05]),
+}
+
+
+class RLBenchMirrorEnv(BaseEnv):
+    """Base of the RLBench-mirror tasks (not registered itself).
+
+    Keyword arguments beyond ManiSkill's own:
+        cameras: which of `front`, `left_shoulder`, `right_shoulder`, `wrist` to render.
+        image_size: square resolution of every camera (default 128).
+        render_every_step: if False, `step` returns only the proprio state and cameras
+            render only when `posed_observation()` is called (collection and evaluation
+            set it False; a camera render costs ~50 ms on a CPU).
+
+    Reset options: `variation` (int) and `template` (int) pin the variation and the
+    instruction paraphrase; otherwise both are drawn from the episode seed.
+    """
+
+    SUPPORTED_ROBOTS = ["panda"]
+    agent: Panda
+    num_variations: int = 1
+    max_keyposes: int = 25
+
+    def __init__(
+        self,
+        *args,
+        robot_uids: str = "panda",
+        cameras: Sequence[str] = RLBENCH_CAMERAS,
+        image_size: int = 128,
+        render_every_step: bool = True,
+        **kwargs,
+    ) -> None:
+        cameras = tuple(cameras)
+        unknown = [c for c in cameras if c not in RLBENCH_CAMERAS]
+        if unknown or not cameras:
+            raise ValueError(f"unknown camera(s) {unknown or cameras}; choose from {list(RLBENCH_CAMERAS)}")
+        if int(image_size) < 16:
+            raise ValueError(f"image_size must be at least 16 pixels, got {image_size}")
+        if kwargs.get("num_envs", 1) != 1:
+            raise ValueError("RLBench-mirror tasks run one environment per process (num_envs=1)")
+        self.cameras = cameras
+        self.image_size = int(image_size)
+        self.render_every_step = render_every_step
+        self.variation = 0
+        self.template = 0
+        self.instruction = ""
+        kwargs.setdefault("control_mode", "pd_joint_pos")
+        kwargs.setdefault("sim_backend", "physx_cpu")
+        super().__init__(*args, robot_uids=robot_uids, **kwargs)
+
+    # ------------------------------------------------------------- variations
+    @classmethod
+    def instructions(cls, variation: int) -> list[str]:
+        """The paraphrase templates of a variation (filled in)."""
+        raise NotImplementedError
+
+    @classmethod
+    def variation_name(cls, variation: int) -> str:
+        """A short human-readable name of a variation."""
+        return str(variation)
+
+    @classmethod
+    def check_variation(cls, variation: int) -> int:
+        """Validate a variation index, raising a ValueError that names the valid range."""
+        if not isinstance(variation, (int, np.integer)) or not 0 <= int(variation) < cls.num_variations:
+            raise ValueError(
+                f"variation {variation!r} is out of range for {cls.__name__}: "
+                f"choose an integer in [0, {cls.num_variations - 1}]"
+            )
+        return int(variation)
+
+    # ------------------------------------------------------------- scene
+    @property
+    def _default_sensor_configs(self):
+        s = self.image_size
+        configs = []
+        for name in self.cameras:
+            if name == "wrist":
+                pose = sapien.Pose(p=[0.04, 0.0, 0.02], q=[0.7071068, 0.0, -0.7071068, 0.0])
+                configs.append(CameraConfig("wrist", pose, s, s, fov=1.2, near=0.01, far=3.0,
+                                            mount=self.agent.robot.links_map["panda_hand"]))
+            else:
+                eye, target = _CAMERA_POSES[name]
+                configs.append(CameraConfig(name, sapien_utils.look_at(eye, target), s, s, fov=1.0,
+                                            near=0.01, far=3.0))
+        return configs
+
+    @property
+    def _default_human_render_camera_configs(self):
+        pose = sapien_utils.look_at([0.9, 0.7, 0.75], [0.0, 0.0, 0.15])
+        return CameraConfig("render_camera", pose, 384, 384, fov=1.0, near=0.01, far=10.0)
+
+    def _load_agent(self, options: dict):
+        super()._load_agent(options, sapien.Pose(p=list(ROBOT_BASE)))
+
+    def _load_scene(self, options: dict):
+        table = self.scene.create_actor_builder()
+        add_box(table, [0.7, 0.8, 0.025], [0.72, 0.62, 0.48], pose=sapien.Pose(p=[-0.1, 0, -0.025]))
+        table.initial_pose = sapien.Pose()
+        self.table = table.build_static(name="table")
+        ground = self.scene.create_actor_builder()
+        add_box(ground, [3.0, 3.0, 0.01], [0.35, 0.35, 0.38], pose=sapien.Pose(p=[0, 0, -0.77]))
+        ground.initial_pose = sapien.Pose()
+        self.ground = ground.build_static(name="ground")
+        self._load_objects(options)
+
+    def _load_objects(self, options: dict) -> None:
+        """Build the task's actors and articulations (once per reconfiguration)."""
+
+    # ------------------------------------------------------------- episodes
+    @property
+    def rng(self) -> np.random.RandomState:
+        """The episode's numpy RNG (seeded by the reset seed)."""
+        return self._episode_rng
+
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        rng = self._episode_rng
+        # Draw both numbers whether or not options pin them, so the rest of the episode's
+        # randomness is identical either way.
+        drawn_variation = int(rng.randint(self.num_variations))
+        drawn_template = int(rng.randint(1 << 30))
+        variation = options.get("variation", drawn_variation)
+        self.variation = self.check_variation(variation)
+        templates = self.instructions(self.variation)
+        template = options.get("template", drawn_template % len(templates))
+        if not 0 <= int(template) < len(templates):
+            raise ValueError(f"template {template} out of range: variation {self.variation} has {len(templates)}")
+        self.template = int(template)
+        self.instruction = templates[self.template]
+        self.agent.robot.set_pose(sapien.Pose(p=list(ROBOT_BASE)))
+        self.agent.reset(torch.tensor(REST_QPOS, dtype=torch.float32)[None])
+        self._initialize_task(rng, options)
+
+    def _initialize_task(self, rng: np.random.RandomState, options: dict) -> None:
+        """Randomise object poses and colours for the current `self.variation`."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------- success
+    def _success(self) -> bool:
+        """Whether the current state solves the current variation."""
+        raise NotImplementedError
+
+    def evaluate(self) -> dict:
+        return dict(success=torch.tensor([bool(self._success())], device=self.device))
+
+    def compute_dense_reward(self, obs, action, info):
+        return info["success"].float()
+
+    def compute_normalized_dense_reward(self, obs, action, info):
+        return info["success"].float()
+
+    # ------------------------------------------------------------- observations
+    def get_obs(self, info: dict | None = None, unflattened: bool = False):
+        if not self.render_every_step and self._obs_mode not in ("none", "state", "state_dict"):
+            # Skip the cameras between decision points; see `posed_observation`.
+            if info is None:
+                info = self.get_info()
+            return self._get_obs_state_dict(info)
+        return super().get_obs(info, unflattened)
+
+    def render_sensors(self) -> tuple[dict, dict]:
+        """Render every camera now: (sensor_data, sensor_param) in ManiSkill's layout."""
+        if self._obs_mode in ("none", "state", "state_dict"):
+            raise RuntimeError(
+                f"obs_mode '{self._obs_mode}' has no cameras; create the env with obs_mode='rgb+depth+segmentation'"
+            )
+        return self._get_obs_sensor_data(), self.get_sensor_params()
+
+    def proprio_state(self) -> np.ndarray:
+        """[x, y, z, qw, qx, qy, qz, gripper openness] of the TCP now."""
+        pose = self.agent.tcp.pose.raw_pose[0].cpu().numpy()
+        q = self.agent.robot.get_qpos()[0].cpu().numpy()
+        openness = float(np.clip((q[7] + q[8]) / 0.08, 0.0, 1.0))
+        return np.concatenate([pose, [openness]]).astype(np.float32)
+
+    def posed_observation(self, proprio_history: np.ndarray | None = None) -> PosedObservation:
+        """Render the cameras and build the posed RGB-D observation contract."""
+        data, params = self.render_sensors()
+        proprio = proprio_history if proprio_history is not None else self.proprio_state()[None]
+        return build_observation(data, params, proprio, self.instruction, self.cameras)
+
+    # ------------------------------------------------------------- expert
+    def expert_keyposes(self) -> Iterator[Keypose]:
+        """The scripted expert: yields keyposes one by one, each computed from the current state."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------- helpers
+    def tcp_position(self) -> np.ndarray:
+        """Current TCP position (3,)."""
+        return self.agent.tcp.pose.p[0].cpu().numpy().astype(np.float64)
+
+    @staticmethod
+    def pose_of(entity) -> tuple[np.ndarray, np.ndarray]:
+        """(position, wxyz quaternion) of an actor or link, as float64 numpy."""
+        raw = entity.pose.raw_pose[0].cpu().numpy().astype(np.float64)
+        return raw[:3], raw[3:]

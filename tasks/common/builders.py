@@ -1,0 +1,98 @@
+"""Procedural asset builders shared by the tasks: boxes, cylinders, colour changes, articulations.
+
+Everything is built from primitives in code; nothing is loaded from disk or downloaded.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import sapien
+
+from maniskill_dda.geometry import axis_angle_to_quat
+
+# Rotates the local x axis onto world z: SAPIEN cylinders and joint axes lie along x.
+X_TO_Z = axis_angle_to_quat(np.array([0.0, 1.0, 0.0]), -np.pi / 2)
+
+
+def material(color: Sequence[float]) -> sapien.render.RenderMaterial:
+    """A fresh render material (never shared, so colours can change per object)."""
+    c = list(color) + [1.0] * (4 - len(color))
+    return sapien.render.RenderMaterial(base_color=c, roughness=0.6)
+
+
+def add_box(builder, half_size, color, pose: sapien.Pose | None = None, collision: bool = True, density=None):
+    """Add a box visual (and collision) shape to an actor or link builder."""
+    pose = pose or sapien.Pose()
+    if collision:
+        kw = {} if density is None else {"density": density}
+        builder.add_box_collision(pose=pose, half_size=half_size, **kw)
+    builder.add_box_visual(pose=pose, half_size=half_size, material=material(color))
+
+
+def add_vertical_cylinder(builder, radius, half_length, color, pose: sapien.Pose | None = None,
+                          collision: bool = True, density=None):
+    """Add an upright (z-axis) cylinder visual and collision shape."""
+    pose = pose or sapien.Pose()
+    pose = pose * sapien.Pose(q=X_TO_Z)
+    if collision:
+        kw = {} if density is None else {"density": density}
+        builder.add_cylinder_collision(pose=pose, radius=radius, half_length=half_length, **kw)
+    builder.add_cylinder_visual(pose=pose, radius=radius, half_length=half_length, material=material(color))
+
+
+def build_box_actor(scene, name: str, half_size, color, kind: str = "dynamic", density: float = 500.0,
+                    initial_pose: sapien.Pose | None = None):
+    """A box actor: `kind` is 'dynamic', 'kinematic' or 'static'."""
+    b = scene.create_actor_builder()
+    add_box(b, half_size, color, collision=kind != "visual", density=density if kind == "dynamic" else None)
+    b.initial_pose = initial_pose or sapien.Pose(p=[0, 0, half_size[2]])
+    return _build(b, name, kind)
+
+
+def build_zone(scene, name: str, half_size_xy: float, color, thickness: float = 0.002):
+    """A flat, visual-only coloured square lying on the table (a target region)."""
+    b = scene.create_actor_builder()
+    b.add_box_visual(half_size=[half_size_xy, half_size_xy, thickness], material=material(color))
+    b.initial_pose = sapien.Pose(p=[0, 0, thickness])
+    return b.build_kinematic(name=name)
+
+
+def _build(builder, name: str, kind: str):
+    if kind == "dynamic":
+        return builder.build(name=name)
+    if kind == "kinematic":
+        return builder.build_kinematic(name=name)
+    return builder.build_static(name=name)
+
+
+def set_color(entity, color: Sequence[float]) -> None:
+    """Recolour every visual shape of an actor or link (each sub-scene object)."""
+    c = list(color) + [1.0] * (4 - len(color))
+    for obj in entity._objs:
+        body = obj.entity.find_component_by_type(sapien.render.RenderBodyComponent) if hasattr(
+            obj, "entity") else obj.find_component_by_type(sapien.render.RenderBodyComponent)
+        if body is None:
+            continue
+        for shape in body.render_shapes:
+            parts = shape.parts if hasattr(shape, "parts") else [shape]
+            for part in parts:
+                part.material.base_color = c
+
+
+def yaw_quat(yaw: float) -> np.ndarray:
+    """wxyz quaternion of a rotation by `yaw` radians about world z."""
+    return axis_angle_to_quat(np.array([0.0, 0.0, 1.0]), yaw)
+
+
+def sample_separated_xy(rng: np.random.RandomState, n: int, low, high, min_dist: float,
+                        max_tries: int = 1000) -> np.ndarray:
+    """`n` xy positions uniform in the box [low, high], pairwise at least `min_dist` apart."""
+    low, high = np.asarray(low, float), np.asarray(high, float)
+    for _ in range(max_tries):
+        pts = rng.uniform(low, high, size=(n, 2))
+        d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(n) * 1e9
+        if d.min() >= min_dist:
+            return pts
+    raise RuntimeError(f"could not place {n} objects {min_dist} m apart in {low}..{high}")

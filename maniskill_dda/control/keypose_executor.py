@@ -174,11 +174,17 @@ class KeyposeExecutor:
     def move_to(self, target_pose7: np.ndarray) -> ExecutionOutcome:
         """Plan to and follow a path to the TCP pose [x, y, z, qw, qx, qy, qz] (world)."""
         target = np.asarray(target_pose7, dtype=np.float64)
-        distance = float(np.linalg.norm(target[:3] - self.tcp_pose()[:3]))
+        tcp = self.tcp_pose()
+        distance = float(np.linalg.norm(target[:3] - tcp[:3]))
+        if distance < 1e-3 and quat_angle(target[3:], tcp[3:]) < 1e-2:
+            return self._outcome(target)  # already there (e.g. a gripper-only keypose)
         order = [True, False] if distance <= self.screw_max_distance else [False, True]
         result, used, statuses = None, None, []
         for use_screw in order:
-            res = self._plan(target, use_screw)
+            try:
+                res = self._plan(target, use_screw)
+            except RuntimeError as e:  # mplib raises when TOPPRA cannot time-parameterise the path
+                res = {"status": f"planning failed: {e}"}
             statuses.append(res["status"])
             if res["status"] == "Success":
                 result, used = res, ("screw" if use_screw else "rrt_connect")

@@ -1,5 +1,13 @@
-"""RLBench-mirror tasks, one module per task."""
+"""RLBench-mirror tasks, one module per task.
 
-from maniskill_dda.tasks.rlbench import (  # noqa: F401
-    open_drawer,
-)
+Every public module in this folder is imported here, so adding a task is one file whose
+class carries `@register_task(...)`. Modules whose name starts with `_` are skipped
+(work in progress).
+"""
+
+import importlib
+import pkgutil
+
+for _module in pkgutil.iter_modules(__path__):
+    if not _module.name.startswith("_"):
+        importlib.import_module(f"{__name__}.{_module.name}")

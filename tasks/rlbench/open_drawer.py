@@ -75,3 +75,11 @@ class OpenDrawerEnv(RLBenchMirrorEnv):
         yield Keypose(handle - 0.21 * inward, q, False)  # pull along the rail
         yield Keypose(handle - 0.21 * inward, q, True)  # release
         yield Keypose(handle - 0.30 * inward, q, True)  # retreat
+
+
+def wrong_outcome(env) -> None:
+    """Open a drawer other than the target one (for tests of the success condition)."""
+    base = env.unwrapped
+    qpos = np.zeros(3, dtype=np.float32)
+    qpos[(base.variation + 1) % 3] = 0.2
+    base.cabinet.set_qpos(qpos[None])

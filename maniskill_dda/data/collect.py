@@ -1,0 +1,168 @@
+"""`mdda collect`: scripted-expert demos in ManiSkill's trajectory format, plus annotations.
+
+For a task T the output folder `OUT/T/` holds:
+- `trajectory.h5` + `trajectory.json`: ManiSkill's format (env_info, per-episode seed and
+  reset kwargs, `pd_joint_pos` actions, env states), replayable with
+  `python -m mani_skill.trajectory.replay_trajectory`;
+- `annotations.json`: per episode the keypose step indices, keyposes, instruction, variation;
+- `observations.h5`: posed RGB-D at the first frame and at every keypose;
+- `summary.json`: attempted, succeeded, seconds per demo, seeds, failures.
+Everything is written to a temporary folder and renamed into place at the end, so an
+interrupted run leaves no half-written output.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import h5py
+import numpy as np
+from mani_skill.utils.wrappers.record import RecordEpisode
+from tqdm import tqdm
+
+from maniskill_dda.control import KeyposeExecutor
+from maniskill_dda.data.expert import run_expert
+from maniskill_dda.data.observation_store import write_observations
+from maniskill_dda.io import check_writable_dir, replace_dir, write_json_atomic
+from maniskill_dda.provenance import provenance
+from maniskill_dda.seeds import check_demo_seeds
+from maniskill_dda.tasks import GYM_MODULE_PREFIX, get_task
+from maniskill_dda.tasks.common.base import RLBENCH_CAMERAS
+
+SUMMARY = "summary.json"
+
+
+@dataclass
+class CollectRequest:
+    """What to collect for one task."""
+
+    task: str
+    episodes: int
+    seed: int = 0
+    cameras: tuple[str, ...] = RLBENCH_CAMERAS
+    image_size: int = 128
+    max_attempts: int | None = None  # default: 2 * episodes + 10
+
+    def validate(self) -> None:
+        """Raise ValueError for an unknown task, camera, or a bad count/seed."""
+        get_task(self.task)
+        unknown = [c for c in self.cameras if c not in RLBENCH_CAMERAS]
+        if unknown or not self.cameras:
+            raise ValueError(f"unknown camera(s) {unknown or list(self.cameras)}; choose from {list(RLBENCH_CAMERAS)}")
+        if self.episodes < 1:
+            raise ValueError(f"--episodes must be at least 1, got {self.episodes}")
+        if self.image_size < 16:
+            raise ValueError(f"--image-size must be at least 16, got {self.image_size}")
+        check_demo_seeds(self.seed, self.attempt_limit)
+
+    @property
+    def attempt_limit(self) -> int:
+        return self.max_attempts if self.max_attempts is not None else 2 * self.episodes + 10
+
+
+def make_env(task: str, cameras: tuple[str, ...], image_size: int) -> gym.Env:
+    """A task env set up for keypose-level work: cameras render only on request."""
+    return gym.make(task, obs_mode="rgb+depth+segmentation", render_every_step=False,
+                    cameras=tuple(cameras), image_size=image_size)
+
+
+def collect_task(req: CollectRequest, out: str | os.PathLike, progress: bool = True) -> dict:
+    """Collect `req.episodes` successful expert demos of one task into `out/<task>/`; returns the summary."""
+    req.validate()
+    out = check_writable_dir(out)
+    final_dir = out / req.task
+    tmp_dir = out / f".{req.task}.tmp-{os.getpid()}"
+    tmp_dir.mkdir(parents=True, exist_ok=False)
+    try:
+        summary = _collect_into(req, tmp_dir, progress)
+        replace_dir(tmp_dir, final_dir)
+    except BaseException:
+        shutil.rmtree(tmp_dir, ignore_errors=True)
+        raise
+    return summary
+
+
+def _collect_into(req: CollectRequest, folder: Path, progress: bool) -> dict:
+    env = make_env(req.task, req.cameras, req.image_size)
+    rec = RecordEpisode(env, str(folder), save_trajectory=True, trajectory_name="trajectory", save_video=False,
+                        save_on_reset=False, record_reward=False, source_type="motionplanning",
+                        source_desc="maniskill-dda scripted expert: keyposes executed with mplib")
+    # A module-qualified id makes gym.make (and so ManiSkill's replay tool) import this package first.
+    rec._json_data["env_info"]["env_id"] = GYM_MODULE_PREFIX + req.task
+    base = env.unwrapped
+    executor = KeyposeExecutor(rec)
+    annotations, failures, demo_seconds = [], [], []
+    attempted = 0
+    start = time.perf_counter()
+    bar = tqdm(total=req.episodes, desc=req.task, unit="demo", disable=not progress, leave=False)
+    obs_file = h5py.File(folder / "observations.h5", "w")
+    try:
+        seed = req.seed
+        while len(annotations) < req.episodes and attempted < req.attempt_limit:
+            t0 = time.perf_counter()
+            rec.reset(seed=seed)
+            attempted += 1
+            observations = [base.posed_observation()]
+            # Only the current proprio is stored per frame; histories are rebuilt from the frame sequence.
+            run = run_expert(rec, executor, on_keypose=lambda _k: observations.append(base.posed_observation()))
+            if run.success:
+                rec.flush_trajectory(save=True)
+                episode_id = len(annotations)
+                frames = [0, *run.keypose_steps]
+                write_observations(obs_file.create_group(f"traj_{episode_id}"), frames, observations)
+                annotations.append({
+                    "episode_id": episode_id,
+                    "episode_seed": seed,
+                    "variation": base.variation,
+                    "variation_name": base.variation_name(base.variation),
+                    "template": base.template,
+                    "instruction": base.instruction,
+                    "keypose_steps": run.keypose_steps,
+                    "keyposes": [k.to_array().tolist() for k in run.keyposes],
+                    "observation_frames": frames,
+                    "num_steps": int(run.keypose_steps[-1]),
+                })
+                demo_seconds.append(time.perf_counter() - t0)
+                bar.update(1)
+            else:
+                rec.flush_trajectory(save=False)
+                failures.append({"episode_seed": seed, "reason": run.failure})
+            bar.set_postfix(attempts=attempted)
+            seed += 1
+    finally:
+        bar.close()
+        obs_file.close()
+        rec.close()
+    total = time.perf_counter() - start
+    task_cls = get_task(req.task)
+    write_json_atomic(folder / "annotations.json", {
+        "task": req.task,
+        "num_variations": task_cls.num_variations,
+        "max_keyposes": task_cls.max_keyposes,
+        "cameras": list(req.cameras),
+        "image_size": req.image_size,
+        "episodes": annotations,
+    })
+    summary = {
+        "task": req.task,
+        "attempted": attempted,
+        "succeeded": len(annotations),
+        "requested": req.episodes,
+        "success_rate": len(annotations) / max(attempted, 1),
+        "seconds_per_demo": float(np.mean(demo_seconds)) if demo_seconds else None,
+        "seconds_total": total,
+        "seed_first": req.seed,
+        "seed_last": seed - 1,
+        "failures": failures,
+        "cameras": list(req.cameras),
+        "image_size": req.image_size,
+        "complete": len(annotations) == req.episodes,
+        "provenance": provenance(),
+    }
+    write_json_atomic(folder / SUMMARY, summary)
+    return summary

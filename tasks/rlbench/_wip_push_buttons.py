@@ -1,0 +1,205 @@
+"""RLB-PushButtons-v1: push coloured buttons in the named order."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import sapien
+from maniskill_dda.tasks.common.base import TOP_DOWN, RLBenchMirrorEnv
+from maniskill_dda.tasks.common.builders import (
+    X_TO_Z,
+    add_box,
+    add_vertical_cylinder,
+    sample_separated_xy,
+    set_color,
+    yaw_quat,
+)
+from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
+from maniskill_dda.tasks.common.registry import register_task
+
+from maniskill_dda.actions import Keypose
+from maniskill_dda.geometry import quat_multiply
+
+NUM_BUTTONS = 3
+NUM_COLORS = len(PALETTE)
+MAX_SEQUENCE = 3
+
+HOUSING_HALF = (0.035, 0.035, 0.0125)
+HOUSING_COLOR = [0.25, 0.25, 0.27, 1.0]
+CAP_RADIUS = 0.02
+CAP_HALF_LENGTH = 0.012
+# The cap's centre at rest: it sinks 4 mm into the housing so it never looks detached.
+CAP_REST_Z = 2 * HOUSING_HALF[2] + CAP_HALF_LENGTH - 0.004
+TRAVEL = 0.015
+PRESS_THRESHOLD = 0.7 * TRAVEL
+PRESS_DEPTH = 0.009  # how deep the expert pushes the cap (past the threshold, short of the stop)
+SPRING_STIFFNESS = 500.0
+SPRING_DAMPING = 5.0
+HOVER = 0.05  # TCP height above the cap top before and after a press
+# Top-down with the hand's rest yaw (TOP_DOWN turned by 180 degrees), so closing needs no wrist turn.
+PRESS_QUAT = quat_multiply(yaw_quat(np.pi), TOP_DOWN)
+
+
+def _count(length: int) -> int:
+    """Number of ordered sequences of `length` distinct palette colours."""
+    n = 1
+    for k in range(length):
+        n *= NUM_COLORS - k
+    return n
+
+
+def sequence_of(variation: int) -> tuple[int, ...]:
+    """The ordered palette indices of a variation.
+
+    Variations enumerate every sequence of 1, 2, then 3 distinct colours, each length in
+    `itertools.permutations(range(20), length)` order (lexicographic), decoded in mixed radix.
+    """
+    rank = int(variation)
+    for length in range(1, MAX_SEQUENCE + 1):
+        n = _count(length)
+        if rank < n:
+            remaining = list(range(NUM_COLORS))
+            seq = []
+            for k in range(length):
+                # Sequences sharing their first k+1 colours form a block of this many entries.
+                block = 1
+                for j in range(k + 1, length):
+                    block *= NUM_COLORS - j
+                seq.append(remaining.pop(rank // block))
+                rank %= block
+            return tuple(seq)
+        rank -= n
+    raise ValueError(f"variation {variation} out of range [0, {sum(_count(k) for k in range(1, 4)) - 1}]")
+
+
+def build_button(scene, name: str):
+    """A push button: a fixed box housing and a cylindrical cap on a sprung vertical prismatic joint."""
+    ab = scene.create_articulation_builder()
+    ab.initial_pose = sapien.Pose(p=[0.3, 0, 0])
+    housing = ab.create_link_builder()
+    housing.set_name(f"{name}_housing")
+    add_box(housing, list(HOUSING_HALF), HOUSING_COLOR, sapien.Pose(p=[0, 0, HOUSING_HALF[2]]))
+    cap = ab.create_link_builder(housing)
+    cap.set_name(f"{name}_cap")
+    add_vertical_cylinder(cap, CAP_RADIUS, CAP_HALF_LENGTH, rgba(0), density=200.0)
+    cap.set_joint_name(f"{name}_joint")
+    cap.set_joint_properties(
+        "prismatic",
+        limits=[[-TRAVEL, 0.0]],
+        # Both frames carry X_TO_Z: the cap frame stays parallel to the housing and the
+        # joint axis (local x) points up, so pressing makes q negative.
+        pose_in_parent=sapien.Pose(p=[0, 0, CAP_REST_Z], q=X_TO_Z),
+        pose_in_child=sapien.Pose(q=X_TO_Z),
+        friction=0.0,
+        damping=0.0,
+    )
+    return ab.build(name=name, fix_root_link=True)
+
+
+@register_task("RLB-PushButtons-v1")
+class PushButtonsEnv(RLBenchMirrorEnv):
+    """
+    **Task Description:**
+    Three push buttons with coloured caps stand on the table. The robot must press the buttons
+    of the named colours one after the other, in the named order (one, two or three of them),
+    and no other button.
+
+    **Randomizations:**
+    - the variation (an ordered sequence of 1-3 distinct colours of the 20-colour palette; 7240 in all)
+      and the instruction paraphrase, from the episode seed
+    - the colours of the buttons not in the sequence (distinct, from the rest of the palette)
+    - which button carries which colour
+    - the button positions, x in [-0.12, 0.12] m and y in [-0.25, 0.25] m, at least 0.12 m apart
+
+    **Success Conditions:**
+    - the order in which buttons were first pressed (cap pushed down past 70% of its 1.5 cm travel)
+      equals the colour sequence exactly: every sequence button pressed, in order, and no other button
+    """
+
+    num_variations = sum(_count(k) for k in range(1, MAX_SEQUENCE + 1))
+    max_keyposes = 12
+
+    @classmethod
+    def instructions(cls, variation: int) -> list[str]:
+        names = [COLOR_NAMES[c] for c in sequence_of(variation)]
+        first, rest = names[0], names[1:]
+        return [
+            f"push the {first} button" + "".join(f", then the {c} button" for c in rest),
+            f"press the {first} button" + "".join(f", then press the {c} button" for c in rest),
+            f"push down the {first} button" + "".join(f", then push down the {c} one" for c in rest),
+        ]
+
+    @classmethod
+    def variation_name(cls, variation: int) -> str:
+        return "-".join(COLOR_NAMES[c] for c in sequence_of(variation))
+
+    def _load_objects(self, options: dict) -> None:
+        self.buttons = [build_button(self.scene, f"button{i}") for i in range(NUM_BUTTONS)]
+        self.caps = [b.links_map[f"button{i}_cap"] for i, b in enumerate(self.buttons)]
+        self.press_history: list[int] = []
+        self.target_buttons: list[int] = []
+
+    def _initialize_task(self, rng: np.random.RandomState, options: dict) -> None:
+        xy = sample_separated_xy(rng, NUM_BUTTONS, [-0.12, -0.25], [0.12, 0.25], 0.12)
+        seq = list(sequence_of(self.variation))
+        others = [c for c in range(NUM_COLORS) if c not in seq]
+        colors = seq + [int(c) for c in rng.choice(others, NUM_BUTTONS - len(seq), replace=False)]
+        order = rng.permutation(NUM_BUTTONS)  # colour k goes on button order[k]
+        self.button_colors = [0] * NUM_BUTTONS
+        for k, b in enumerate(order):
+            self.button_colors[int(b)] = colors[k]
+        self.target_buttons = [int(order[k]) for k in range(len(seq))]
+        self.press_history = []
+        for i, button in enumerate(self.buttons):
+            button.set_pose(sapien.Pose(p=[xy[i, 0], xy[i, 1], 0.0]))
+            button.set_qpos(np.zeros(1, dtype=np.float32)[None])
+            button.set_qvel(np.zeros(1, dtype=np.float32)[None])
+            joint = button.active_joints[0]
+            joint.set_drive_properties(SPRING_STIFFNESS, SPRING_DAMPING)
+            joint.set_drive_target(np.zeros(1, dtype=np.float32)[None])
+            set_color(self.caps[i], rgba(self.button_colors[i]))
+
+    def button_depth(self, i: int) -> float:
+        """How far the cap of button `i` is pushed down (metres, 0 at rest)."""
+        return -float(self.buttons[i].get_qpos()[0, 0].item())
+
+    def _update_presses(self) -> None:
+        for i in range(NUM_BUTTONS):
+            if i not in self.press_history and self.button_depth(i) > PRESS_THRESHOLD:
+                self.press_history.append(i)
+
+    def _success(self) -> bool:
+        # ManiSkill evaluates after every env.step, so the press order is tracked here.
+        self._update_presses()
+        return self.press_history == self.target_buttons
+
+    def cap_top(self, i: int) -> np.ndarray:
+        """World position of the centre of the top face of button `i`'s cap."""
+        pos, _ = self.pose_of(self.caps[i])
+        return pos + np.array([0.0, 0.0, CAP_HALF_LENGTH])
+
+    def expert_keyposes(self) -> Iterator[Keypose]:
+        for b in self.target_buttons:
+            top = self.cap_top(b)
+            up = top + np.array([0.0, 0.0, HOVER])
+            yield Keypose(up, PRESS_QUAT, False)  # the first one also closes the gripper
+            yield Keypose(top - np.array([0.0, 0.0, PRESS_DEPTH]), PRESS_QUAT, False)
+            yield Keypose(up, PRESS_QUAT, False)
+
+
+def wrong_outcome(env) -> None:
+    """Press the sequence buttons in the wrong order (or a distractor for a one-colour sequence)."""
+    base = env.unwrapped
+    targets = list(base.target_buttons)
+    if len(targets) == 1:
+        wrong = [next(i for i in range(NUM_BUTTONS) if i not in targets)]
+    else:
+        wrong = targets[::-1]
+    for i in wrong:
+        base.buttons[i].set_qpos(np.full((1, 1), -TRAVEL, dtype=np.float32))
+        base.buttons[i].set_qvel(np.zeros((1, 1), dtype=np.float32))
+        base._success()
+        hold = np.append(base.agent.robot.get_qpos()[0, :7].cpu().numpy(), 1.0).astype(np.float32)
+        for _ in range(3):
+            env.step(hold)

@@ -1,0 +1,144 @@
+"""Demo collection: ManiSkill trajectory format, replay with ManiSkill's own tool, annotations, bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+from conftest import TASK_IDS
+from maniskill_dda.data.collect import CollectRequest, collect_task
+from maniskill_dda.data.observation_store import read_observation
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demos")
+    summaries = {}
+    for task in TASK_IDS:
+        req = CollectRequest(task=task, episodes=1, seed=200, cameras=("front", "wrist"), image_size=64)
+        summaries[task] = collect_task(req, out, progress=False)
+    return out, summaries
+
+
+@pytest.mark.parametrize("task", TASK_IDS)
+def test_demo_files_and_annotations(task, demos):
+    out, summaries = demos
+    folder = out / task
+    assert sorted(p.name for p in folder.iterdir()) == [
+        "annotations.json", "observations.h5", "summary.json", "trajectory.h5", "trajectory.json"]
+    summary = summaries[task]
+    assert summary["succeeded"] == 1 and summary["attempted"] >= 1 and summary["seconds_per_demo"] > 0
+    meta = json.loads((folder / "trajectory.json").read_text())
+    assert meta["env_info"]["env_id"] == f"maniskill_dda:{task}"
+    ep = meta["episodes"][0]
+    assert ep["episode_seed"] == ep["reset_kwargs"]["seed"] and ep["control_mode"] == "pd_joint_pos"
+    ann = json.loads((folder / "annotations.json").read_text())["episodes"][0]
+    assert ann["episode_seed"] == ep["episode_seed"]
+    assert ann["instruction"] and len(ann["keyposes"]) == len(ann["keypose_steps"]) >= 1
+    with h5py.File(folder / "trajectory.h5") as f:
+        actions = f["traj_0"]["actions"][:]
+        assert actions.shape == (ep["elapsed_steps"], 8)
+        assert ann["keypose_steps"][-1] == len(actions)
+    with h5py.File(folder / "observations.h5") as f:
+        g = f["traj_0"]
+        assert list(g["frame"][:]) == [0, *ann["keypose_steps"]]
+        assert g["front"]["rgb"].shape == (len(ann["keypose_steps"]) + 1, 64, 64, 3)
+        obs = read_observation(g, 1)
+        assert set(obs.cameras) == {"front", "wrist"} and obs.instruction == ann["instruction"]
+        # the stored proprio at keypose 0 is (close to) the keypose the expert commanded
+        assert np.linalg.norm(obs.ee_position - np.asarray(ann["keyposes"][0][:3])) < 0.03
+
+
+@pytest.mark.parametrize("task", TASK_IDS)
+def test_demo_replays_to_success_with_maniskill_replay_tool(task, demos, tmp_path):
+    out, _ = demos
+    traj = out / task / "trajectory.h5"
+    # run from an unrelated folder: the module-qualified env id must import this package by itself
+    proc = subprocess.run(
+        [sys.executable, "-m", "mani_skill.trajectory.replay_trajectory", "--traj-path", str(traj),
+         "--no-save-traj"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    m = re.search(r"Replayed (\d+) episodes, (\d+)/(\d+)", proc.stdout + proc.stderr)
+    assert m, (proc.stdout + proc.stderr)[-2000:]
+    assert m.group(2) == m.group(3) == "1"
+
+
+def _mdda(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "maniskill_dda.cli", *args], capture_output=True, text=True,
+                          timeout=300, cwd=cwd)
+
+
+def test_unknown_task_is_a_clear_error(tmp_path):
+    proc = _mdda("collect", "--task", "RLB-NoSuchTask-v1", "--episodes", "1", "--out", str(tmp_path / "o"))
+    assert proc.returncode != 0
+    assert "unknown task 'RLB-NoSuchTask-v1'" in proc.stderr and "mdda tasks" in proc.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_unknown_camera_is_a_clear_error(tmp_path):
+    proc = _mdda("collect", "--task", TASK_IDS[0], "--episodes", "1", "--out", str(tmp_path / "o"),
+                 "--cameras", "front", "ceiling")
+    assert proc.returncode != 0 and "unknown camera" in proc.stderr and "left_shoulder" in proc.stderr
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root can write anywhere; covered by the file-as-directory case")
+def test_unwritable_output_directory(tmp_path):
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o500)
+    proc = _mdda("collect", "--task", TASK_IDS[0], "--episodes", "1", "--out", str(locked / "o"))
+    assert proc.returncode != 0 and "cannot be written" in proc.stderr
+
+
+def test_output_path_that_is_a_file(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    proc = _mdda("collect", "--task", TASK_IDS[0], "--episodes", "1", "--out", str(blocker / "o"))
+    assert proc.returncode != 0 and "cannot be written" in proc.stderr and "--out" in proc.stderr
+    assert blocker.read_text() == "not a directory"
+
+
+def test_existing_output_is_not_overwritten(tmp_path):
+    (tmp_path / TASK_IDS[0]).mkdir()
+    (tmp_path / TASK_IDS[0] / "keep.txt").write_text("precious")
+    proc = _mdda("collect", "--task", TASK_IDS[0], "--episodes", "1", "--out", str(tmp_path))
+    assert proc.returncode != 0 and "--overwrite" in proc.stderr
+    assert (tmp_path / TASK_IDS[0] / "keep.txt").read_text() == "precious"
+
+
+def test_interrupted_collection_leaves_nothing(tmp_path, monkeypatch):
+    from maniskill_dda.data import collect as collect_mod
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(collect_mod, "run_expert", boom)
+    with pytest.raises(KeyboardInterrupt):
+        collect_task(CollectRequest(task=TASK_IDS[0], episodes=1, cameras=("front",), image_size=32), tmp_path,
+                     progress=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_demo_seeds_stay_out_of_the_evaluation_range(tmp_path):
+    proc = _mdda("collect", "--task", TASK_IDS[0], "--episodes", "1", "--out", str(tmp_path / "o"),
+                 "--seed", "999999")
+    assert proc.returncode != 0 and "held out for evaluation" in proc.stderr
+
+
+def test_tasks_command_lists_every_task_as_json():
+    proc = _mdda("tasks", "--json")
+    assert proc.returncode == 0, proc.stderr
+    rows = json.loads(proc.stdout)
+    assert sorted(r["task"] for r in rows) == TASK_IDS
+    assert all(r["variations"] >= 1 and r["max_keyposes"] >= 1 for r in rows)
+    table = _mdda("tasks")
+    assert all(t in table.stdout for t in TASK_IDS)

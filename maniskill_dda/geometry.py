@@ -27,6 +27,7 @@ __all__ = [
     "matrix_to_pose",
     "grasp_quat",
     "unproject_depth",
+    "quat_slerp",
 ]
 
 
@@ -197,3 +198,16 @@ def unproject_depth(depth: np.ndarray, intrinsic: np.ndarray, cam2world: np.ndar
     cam = np.stack([(u - cx) / fx * depth, (v - cy) / fy * depth, depth], -1)
     world = cam @ cam2world[:3, :3].T + cam2world[:3, 3]
     return world.astype(np.float32)
+
+
+def quat_slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Spherical interpolation between wxyz quaternions a and b at fractions t (..., N) -> (N, 4)."""
+    a, b = quat_normalize(a), quat_normalize(b)
+    t = np.asarray(t, dtype=np.float64)[:, None]
+    dot = float(np.dot(a, b))
+    if dot < 0:
+        b, dot = -b, -dot
+    if dot > 0.9995:
+        return quat_normalize(a + t * (b - a))
+    theta = np.arccos(dot)
+    return (np.sin((1 - t) * theta) * a + np.sin(t * theta) * b) / np.sin(theta)

@@ -13,10 +13,11 @@ from dataclasses import dataclass
 import gymnasium as gym
 import mplib
 import numpy as np
-from scipy.optimize import least_squares
 
 from maniskill_dda.actions import Keypose
-from maniskill_dda.geometry import quat_angle, quat_to_matrix
+from maniskill_dda.control.ik import PandaIK
+from maniskill_dda.control.timing import time_parameterize
+from maniskill_dda.geometry import quat_angle, quat_slerp
 
 GRIPPER_OPEN = 1.0
 GRIPPER_CLOSED = -1.0
@@ -77,6 +78,9 @@ class KeyposeExecutor:
         )
         self.planner.joint_vel_limits = np.asarray(self.planner.joint_vel_limits) * velocity_fraction
         self.planner.joint_acc_limits = np.asarray(self.planner.joint_acc_limits) * acceleration_fraction
+        self.velocity_fraction = velocity_fraction
+        self.acceleration_fraction = acceleration_fraction
+        self.ik = PandaIK(self.planner)
         self.sync_base_pose()
         self.gripper_command = GRIPPER_OPEN
         self.last_info: dict = {}
@@ -111,61 +115,37 @@ class KeyposeExecutor:
         _, _, _, _, self.last_info = self.env.step(action)
 
     def solve_ik(self, target_pose7: np.ndarray) -> np.ndarray | None:
-        """Joint solution (9,) for a world-frame TCP pose, nearest to the current joints.
+        """Joint solution (9,) for a world-frame TCP pose, nearest to the current joints (deterministic)."""
+        return self.ik.solve(target_pose7, self.qpos())
 
-        Bounded least squares (scipy) on mplib's pinocchio forward kinematics, so every
-        solution respects the joint limits; mplib's own CLIK ignores them and restarts
-        from an unseeded RNG. Seeds: the current joints first, then a fixed bank drawn
-        once with a fixed RNG, so the result is deterministic. Solutions in
-        self-collision are rejected.
-        """
-        p = self.planner
-        goal = p.transform_goal_to_wrt_base(np.asarray(target_pose7, dtype=np.float64))
-        goal_rot = quat_to_matrix(goal[3:])
-        link = p.link_name_2_idx[p.move_group]
-        current = self.qpos()
-        limits = np.asarray(p.joint_limits, dtype=np.float64)[:7]
-        model = p.pinocchio_model
+    def _plan_cartesian(self, target: np.ndarray) -> dict:
+        """A straight TCP line: IK at 1 cm steps, each warm-started from the last, then TOPPRA."""
+        tcp = self.tcp_pose()
+        n = max(2, int(np.ceil(np.linalg.norm(target[:3] - tcp[:3]) / 0.01)) + 1)
+        ts = np.linspace(0.0, 1.0, n)
+        positions = tcp[:3] + ts[:, None] * (target[:3] - tcp[:3])
+        quats = quat_slerp(tcp[3:], target[3:], ts)
+        q = self.qpos()
+        path = [q[:7]]
+        for pos, quat in zip(positions[1:], quats[1:], strict=True):
+            nxt = self.ik.solve(np.concatenate([pos, quat]), q, restarts=False)
+            if nxt is None or np.abs(nxt[:7] - q[:7]).max() > 0.3:  # a jump means a branch switch
+                return {"status": "cartesian path: IK failed along the line"}
+            q = nxt
+            path.append(q[:7])
+        samples = time_parameterize(np.asarray(path), self.base.control_timestep,
+                                    self.velocity_fraction, self.acceleration_fraction)
+        if samples is None:
+            return {"status": "cartesian path: TOPPRA found no parameterisation"}
+        return {"status": "Success", "position": samples}
 
-        def fk(q7: np.ndarray) -> np.ndarray:
-            model.compute_forward_kinematics(np.concatenate([q7, current[7:]]))
-            return model.get_link_pose(link)
-
-        def residual(q7: np.ndarray) -> np.ndarray:
-            pose = fk(q7)
-            return np.concatenate([pose[:3] - goal[:3], 0.2 * (quat_to_matrix(pose[3:]) - goal_rot).ravel()])
-
-        best, best_dist = None, np.inf
-        for k, seed in enumerate([current[:7], *self._ik_seeds()]):
-            seed = np.clip(seed, limits[:, 0] + 1e-4, limits[:, 1] - 1e-4)
-            sol = least_squares(residual, seed, bounds=(limits[:, 0], limits[:, 1]), xtol=1e-10,
-                                ftol=1e-12, max_nfev=200)
-            pose = fk(sol.x)
-            if np.linalg.norm(pose[:3] - goal[:3]) > 1e-3 or quat_angle(pose[3:], goal[3:]) > 1e-2:
-                continue
-            q = np.concatenate([sol.x, current[7:]])
-            p.planning_world.set_qpos_all(q[p.move_group_joint_indices])
-            if len(p.planning_world.collide_full()) != 0:
-                continue
-            dist = float(np.linalg.norm(sol.x - current[:7]))
-            if dist < best_dist:
-                best, best_dist = q, dist
-            if k == 0:
-                break  # the solution continuous with the current joints is preferred
-        return best
-
-    def _ik_seeds(self, n: int = 12) -> list[np.ndarray]:
-        if not hasattr(self, "_seed_bank"):
-            limits = np.asarray(self.planner.joint_limits, dtype=np.float64)[:7]
-            rng = np.random.RandomState(0)
-            self._seed_bank = rng.uniform(limits[:, 0], limits[:, 1], size=(n, 7))
-        return list(self._seed_bank)
-
-    def _plan(self, target: np.ndarray, use_screw: bool) -> dict:
+    def _plan(self, target: np.ndarray, method: str) -> dict:
         qpos = self.qpos()
         dt = self.base.control_timestep
-        if use_screw:
+        if method == "screw":
             return self.planner.plan_screw(target, qpos, time_step=dt)
+        if method == "cartesian":
+            return self._plan_cartesian(target)
         goal_q = self.solve_ik(target)
         if goal_q is None:
             return {"status": "IK Failed: no collision-free solution within the joint limits"}
@@ -178,16 +158,19 @@ class KeyposeExecutor:
         distance = float(np.linalg.norm(target[:3] - tcp[:3]))
         if distance < 1e-3 and quat_angle(target[3:], tcp[3:]) < 1e-2:
             return self._outcome(target)  # already there (e.g. a gripper-only keypose)
-        order = [True, False] if distance <= self.screw_max_distance else [False, True]
+        short = distance <= self.screw_max_distance
+        # Straight lines first for short moves (screw, then IK along the line when the screw
+        # hits a joint limit); RRTConnect for long ones.
+        order = ["screw", "cartesian", "rrt_connect"] if short else ["rrt_connect", "screw"]
         result, used, statuses = None, None, []
-        for use_screw in order:
+        for method in order:
             try:
-                res = self._plan(target, use_screw)
+                res = self._plan(target, method)
             except RuntimeError as e:  # mplib raises when TOPPRA cannot time-parameterise the path
                 res = {"status": f"planning failed: {e}"}
             statuses.append(res["status"])
             if res["status"] == "Success":
-                result, used = res, ("screw" if use_screw else "rrt_connect")
+                result, used = res, method
                 break
         if result is None:
             return self._outcome(target, failure=_failure_kind(statuses[-1]), detail="; ".join(statuses))

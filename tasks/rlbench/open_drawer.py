@@ -71,7 +71,7 @@ class OpenDrawerEnv(RLBenchMirrorEnv):
         handle, inward = handle_grasp_frame(self.cabinet, self.variation)
         q = handle_grasp_quat(handle, inward)
         yield Keypose(handle - 0.10 * inward, q, True)  # pre-grasp, in front of the handle
-        yield Keypose(handle + 0.005 * inward, q, False)  # grasp
+        yield Keypose(handle, q, False)  # grasp
         yield Keypose(handle - 0.21 * inward, q, False)  # pull along the rail
         yield Keypose(handle - 0.21 * inward, q, True)  # release
         yield Keypose(handle - 0.30 * inward, q, True)  # retreat

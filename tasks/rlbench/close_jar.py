@@ -19,7 +19,7 @@ from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
 from maniskill_dda.tasks.common.registry import register_task
 
 from maniskill_dda.actions import Keypose
-from maniskill_dda.geometry import quat_to_matrix
+from maniskill_dda.geometry import quat_multiply, quat_to_matrix
 
 JAR_RADIUS = 0.035
 JAR_HEIGHT = 0.09
@@ -45,8 +45,11 @@ SEAT_TILT_TOL = np.deg2rad(15.0)
 
 GRASP_BELOW_KNOB_TOP = 0.012  # TCP depth below the knob top at the grasp
 CARRY_Z = 0.21  # TCP height while carrying the lid between the objects
-RELEASE_GAP = 0.004
-MAX_HOP = 0.24  # the executor plans straight lines (screw motions) for moves up to 0.25 m  # lid disc bottom above the jar top when the gripper opens
+RELEASE_GAP = 0.004  # lid disc bottom above the jar top when the gripper opens
+# TOP_DOWN turned half a turn about z: the rest pose's TCP orientation, so the wrist (joint 7) stays mid-range.
+# TOP_DOWN itself sits pi away in joint 7 and the IK then often lands on contorted solutions.
+DOWN = quat_multiply(yaw_quat(np.pi), TOP_DOWN)
+MAX_HOP = 0.24  # the executor plans straight lines (screw motions) for moves up to 0.25 m
 
 
 def sample_reachable_xy(rng: np.random.RandomState, n: int, max_tries: int = 1000) -> np.ndarray:
@@ -67,7 +70,7 @@ def straight_line_hops(start: np.ndarray, goal: np.ndarray, gripper_open: bool) 
     start, goal = np.asarray(start, float), np.asarray(goal, float)
     n = max(1, int(np.ceil(np.linalg.norm(goal - start) / MAX_HOP)))
     for k in range(1, n + 1):
-        yield Keypose(start + (goal - start) * k / n, TOP_DOWN, gripper_open)
+        yield Keypose(start + (goal - start) * k / n, DOWN, gripper_open)
 
 
 def build_jar(scene, name: str):
@@ -168,7 +171,7 @@ class CloseJarEnv(RLBenchMirrorEnv):
         set_color(self.target_jar, rgba(self.variation))
         set_color(self.other_jar, rgba(self.distractor_color))
         xy = sample_reachable_xy(rng, 3)
-        for jar, p in zip(self.jars, xy[:2]):
+        for jar, p in zip(self.jars, xy[:2], strict=True):
             jar.set_pose(sapien.Pose(p=[p[0], p[1], 0.0]))
         yaw = rng.uniform(-np.pi, np.pi)
         self.lid.set_pose(sapien.Pose(p=[xy[2, 0], xy[2, 1], LID_ORIGIN_HEIGHT], q=yaw_quat(yaw)))
@@ -187,9 +190,9 @@ class CloseJarEnv(RLBenchMirrorEnv):
         knob_top = lid_pos[2] + LID_HALF_THICKNESS + 2 * KNOB_HALF_HEIGHT
         grasp = np.array([lid_pos[0], lid_pos[1], knob_top - GRASP_BELOW_KNOB_TOP])
         yield from straight_line_hops(self.tcp_position(), grasp + [0, 0, 0.08], True)  # pre-grasp above the knob
-        yield Keypose(grasp, TOP_DOWN, True)
-        yield Keypose(grasp, TOP_DOWN, False)  # close on the knob
-        yield Keypose([grasp[0], grasp[1], CARRY_Z], TOP_DOWN, False)  # lift
+        yield Keypose(grasp, DOWN, True)
+        yield Keypose(grasp, DOWN, False)  # close on the knob
+        yield Keypose([grasp[0], grasp[1], CARRY_Z], DOWN, False)  # lift
         # Place by where the lid actually sits in the hand, not where it was grasped.
         offset = self.pose_of(self.lid)[0] - self.tcp_position()
         jar_pos, _ = self.pose_of(self.target_jar)
@@ -197,9 +200,9 @@ class CloseJarEnv(RLBenchMirrorEnv):
         release = seat - offset
         above = np.array([release[0], release[1], CARRY_Z])
         yield from straight_line_hops(self.tcp_position(), above, False)  # above the target jar
-        yield Keypose(release, TOP_DOWN, False)  # lower onto the jar
-        yield Keypose(release, TOP_DOWN, True)  # let go
-        yield Keypose(release + [0, 0, 0.08], TOP_DOWN, True)  # retreat
+        yield Keypose(release, DOWN, False)  # lower onto the jar
+        yield Keypose(release, DOWN, True)  # let go
+        yield Keypose(release + [0, 0, 0.08], DOWN, True)  # retreat
 
 
 def wrong_outcome(env) -> None:

@@ -28,12 +28,12 @@ class TapGeometry:
     """Dimensions of the tap (metres). Tap frame: origin on the table at the plinth centre, +x away
     from the robot, +y to the robot's left."""
 
-    plinth_half: tuple[float, float, float] = (0.045, 0.10, 0.03)
-    pivot_y: float = 0.065  # |y| of the two handle axes
-    lever_z: float = 0.12  # height of the lever bars
-    lever_length: float = 0.10  # from the axis to the tip
+    plinth_half: tuple[float, float, float] = (0.04, 0.09, 0.025)
+    pivot_y: float = 0.06  # |y| of the two handle axes
+    lever_z: float = 0.10  # height of the lever bars
+    lever_length: float = 0.09  # from the axis to the tip
     lever_half_thickness: float = 0.009
-    grasp_radius: float = 0.08  # where the expert pinches the lever, from the axis
+    grasp_radius: float = 0.07  # where the expert pinches the lever, from the axis
     travel: float = np.pi / 2 + 0.15  # joint upper limit
 
     @property
@@ -72,10 +72,10 @@ def build_tap(scene, name: str = "tap", g: TapGeometry = GEOM):
                               sapien.Pose(p=[0, s * g.pivot_y, g.plinth_top + post_half]))
     # The spout stands behind the handle axes and reaches forward above them only a little,
     # so that a hand pinching a lever never meets it.
-    spout_x, spout_top = 0.025, 0.21
+    spout_x, spout_top = 0.035, 0.18
     spout_half = (spout_top - g.plinth_top) / 2
     add_vertical_cylinder(body, 0.014, spout_half, PIPE_COLOR, sapien.Pose(p=[spout_x, 0, g.plinth_top + spout_half]))
-    outlet_half = 0.03
+    outlet_half = 0.018
     body.add_cylinder_collision(pose=sapien.Pose(p=[spout_x - outlet_half, 0, spout_top - 0.012]),
                                 radius=0.012, half_length=outlet_half)
     body.add_cylinder_visual(pose=sapien.Pose(p=[spout_x - outlet_half, 0, spout_top - 0.012]),
@@ -133,7 +133,7 @@ class TurnTapEnv(RLBenchMirrorEnv):
 
     **Randomizations:**
     - the variation (left or right handle) and the instruction paraphrase, from the episode seed
-    - the tap's position, x in [0.10, 0.20] m and y in [-0.12, 0.12] m, and its yaw in [-0.35, 0.35] rad
+    - the tap's position, x in [0.04, 0.12] m and y in [-0.12, 0.12] m, and its yaw in [-0.3, 0.3] rad
 
     **Success Conditions:**
     - the target handle's joint angle is at least pi/2 - 0.1 rad (the other handle is ignored)
@@ -158,13 +158,11 @@ class TurnTapEnv(RLBenchMirrorEnv):
 
     def _load_objects(self, options: dict) -> None:
         self.tap = build_tap(self.scene)
-        for joint in self.tap.active_joints:
-            joint.set_drive_properties(0.0, 0.3)
 
     def _initialize_task(self, rng: np.random.RandomState, options: dict) -> None:
-        x = rng.uniform(0.10, 0.20)
+        x = rng.uniform(0.04, 0.12)
         y = rng.uniform(-0.12, 0.12)
-        yaw = rng.uniform(-0.35, 0.35)
+        yaw = rng.uniform(-0.3, 0.3)
         place_tap(self.tap, x, y, yaw)
 
     def _success(self) -> bool:

@@ -33,7 +33,8 @@ CAP_HALF_LENGTH = 0.012
 CAP_REST_Z = 2 * HOUSING_HALF[2] + CAP_HALF_LENGTH - 0.004
 TRAVEL = 0.015
 PRESS_THRESHOLD = 0.7 * TRAVEL
-PRESS_DEPTH = 0.009  # how deep the expert pushes the cap (past the threshold, short of the stop)
+PRESS_DEPTH = 0.015  # cap depth the expert aims for: the stop, since the arm lags 1-3 mm under the spring
+FINGERTIP_BELOW_TCP = 0.0085  # the closed Panda fingertips reach this far below the TCP
 SPRING_STIFFNESS = 500.0
 SPRING_DAMPING = 5.0
 HOVER = 0.05  # TCP height above the cap top before and after a press
@@ -70,7 +71,8 @@ def sequence_of(variation: int) -> tuple[int, ...]:
                 rank %= block
             return tuple(seq)
         rank -= n
-    raise ValueError(f"variation {variation} out of range [0, {sum(_count(k) for k in range(1, 4)) - 1}]")
+    total = sum(_count(k) for k in range(1, MAX_SEQUENCE + 1))
+    raise ValueError(f"variation {variation} out of range [0, {total - 1}]")
 
 
 def build_button(scene, name: str):
@@ -184,7 +186,7 @@ class PushButtonsEnv(RLBenchMirrorEnv):
             top = self.cap_top(b)
             up = top + np.array([0.0, 0.0, HOVER])
             yield Keypose(up, PRESS_QUAT, False)  # the first one also closes the gripper
-            yield Keypose(top - np.array([0.0, 0.0, PRESS_DEPTH]), PRESS_QUAT, False)
+            yield Keypose(top - np.array([0.0, 0.0, PRESS_DEPTH - FINGERTIP_BELOW_TCP]), PRESS_QUAT, False)
             yield Keypose(up, PRESS_QUAT, False)
 
 

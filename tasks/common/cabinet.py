@@ -133,9 +133,10 @@ def handle_grasp_quat(handle: np.ndarray, inward: np.ndarray) -> np.ndarray:
     """TCP orientation for grasping a horizontal handle bar, fingers closing vertically.
 
     Above 0.2 m the Panda cannot hold its hand level that far forward within its joint
-    limits, so the approach is pitched down by 0.4 rad there (the bar is symmetric).
+    limits, so the approach pitches down, linearly up to 0.4 rad at 0.4 m (the round bar
+    does not care); pitching more than needed runs joint 6 into its limit while pulling.
     """
-    pitch = 0.4 if handle[2] > 0.2 else 0.0
+    pitch = float(np.clip((handle[2] - 0.2) / 0.2 * 0.4, 0.0, 0.4))
     down = np.array([0.0, 0.0, -1.0])
     approach = np.cos(pitch) * inward + np.sin(pitch) * down
     return grasp_quat(approach, np.array([0.0, 0.0, -1.0]))

@@ -36,6 +36,7 @@ def run_expert(
     """
     base = env.unwrapped
     executor.reset()
+    base.kinematics, base.joint_state = executor.ik, executor.qpos
     start = time.perf_counter()
     run = ExpertRun(success=False)
     steps = 0

@@ -78,6 +78,10 @@ class RLBenchMirrorEnv(BaseEnv):
         self.variation = 0
         self.template = 0
         self.instruction = ""
+        # Set by the expert runner: robot kinematics (PandaIK) and a joint-state getter, so an
+        # expert can choose among equivalent grasps the one the arm can actually execute.
+        self.kinematics = None
+        self.joint_state = None
         kwargs.setdefault("control_mode", "pd_joint_pos")
         kwargs.setdefault("sim_backend", "physx_cpu")
         super().__init__(*args, robot_uids=robot_uids, **kwargs)

@@ -129,14 +129,39 @@ def handle_grasp_frame(cabinet, drawer: int, g: CabinetGeometry = GEOM) -> tuple
     return centre, inward
 
 
-def handle_grasp_quat(handle: np.ndarray, inward: np.ndarray) -> np.ndarray:
+def handle_grasp_quat(handle: np.ndarray, inward: np.ndarray, pitch: float) -> np.ndarray:
     """TCP orientation for grasping a horizontal handle bar, fingers closing vertically.
 
-    Above 0.2 m the Panda cannot hold its hand level that far forward within its joint
-    limits, so the approach pitches down, linearly up to 0.4 rad at 0.4 m (the round bar
-    does not care); pitching more than needed runs joint 6 into its limit while pulling.
+    The approach points `inward`, pitched down by `pitch` radians (the round bar does not
+    care): above ~0.2 m the Panda cannot keep its hand level that far forward within its
+    joint limits.
     """
-    pitch = float(np.clip((handle[2] - 0.2) / 0.2 * 0.4, 0.0, 0.4))
-    down = np.array([0.0, 0.0, -1.0])
-    approach = np.cos(pitch) * inward + np.sin(pitch) * down
+    approach = np.cos(pitch) * inward + np.sin(pitch) * np.array([0.0, 0.0, -1.0])
     return grasp_quat(approach, np.array([0.0, 0.0, -1.0]))
+
+
+def choose_handle_pitch(handle: np.ndarray, inward: np.ndarray, standoff: float, pull: float,
+                        kinematics=None, joint_state=None) -> float:
+    """Pick the approach pitch for: pre-grasp `standoff` m in front, a straight approach, a straight pull.
+
+    Without kinematics: a height rule. With them (PandaIK and the current joints) the moves
+    are replayed by IK, as the executor will run them: the pre-grasp solved from the current
+    joints, then both straight lines in 2 cm steps, each warm-started from the last. The
+    first candidate pitch with no IK failure and no branch jump wins.
+    """
+    default = float(np.clip((handle[2] - 0.2) / 0.2 * 0.4, 0.0, 0.4))
+    if kinematics is None:
+        return default
+    # Offsets towards the robot along the rail: pre-grasp, down to the handle, out to the pull.
+    line = np.concatenate([np.arange(standoff, 0.0, -0.02), np.arange(0.0, pull, 0.02), [pull]])
+    for pitch in (default, 0.2, 0.0, 0.1, 0.3, 0.4):
+        q = handle_grasp_quat(handle, inward, pitch)
+        cur = kinematics.solve(np.concatenate([handle - line[0] * inward, q]), joint_state())
+        for d in line[1:]:
+            if cur is None:
+                break
+            nxt = kinematics.solve(np.concatenate([handle - d * inward, q]), cur, restarts=False)
+            cur = None if nxt is None or np.abs(nxt[:7] - cur[:7]).max() > 0.3 else nxt
+        if cur is not None:
+            return pitch
+    return default

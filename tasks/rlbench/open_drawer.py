@@ -9,6 +9,7 @@ from maniskill_dda.tasks.common.base import RLBenchMirrorEnv
 from maniskill_dda.tasks.common.cabinet import (
     DRAWER_NAMES,
     build_cabinet,
+    choose_handle_pitch,
     drawer_qpos,
     handle_grasp_frame,
     handle_grasp_quat,
@@ -30,7 +31,7 @@ class OpenDrawerEnv(RLBenchMirrorEnv):
 
     **Randomizations:**
     - the variation (target drawer) and the instruction paraphrase, from the episode seed
-    - the cabinet's position, x in [0.22, 0.28] m (front face) and y in [-0.15, 0.15] m, and its yaw in
+    - the cabinet's position, x in [0.22, 0.28] m (front face) and y in [-0.12, 0.12] m, and its yaw in
       [-0.3, 0.3] rad
 
     **Success Conditions:**
@@ -58,7 +59,7 @@ class OpenDrawerEnv(RLBenchMirrorEnv):
 
     def _initialize_task(self, rng: np.random.RandomState, options: dict) -> None:
         x = rng.uniform(0.22, 0.28)
-        y = rng.uniform(-0.15, 0.15)
+        y = rng.uniform(-0.12, 0.12)
         yaw = rng.uniform(-0.3, 0.3)
         # x is the cabinet front; the articulation origin is the footprint centre.
         centre = np.array([x, y]) + 0.15 * np.array([np.cos(yaw), np.sin(yaw)])
@@ -69,12 +70,13 @@ class OpenDrawerEnv(RLBenchMirrorEnv):
 
     def expert_keyposes(self) -> Iterator[Keypose]:
         handle, inward = handle_grasp_frame(self.cabinet, self.variation)
-        q = handle_grasp_quat(handle, inward)
+        pitch = choose_handle_pitch(handle, inward, 0.10, 0.21, self.kinematics, self.joint_state)
+        q = handle_grasp_quat(handle, inward, pitch)
         yield Keypose(handle - 0.10 * inward, q, True)  # pre-grasp, in front of the handle
         yield Keypose(handle, q, False)  # grasp
         yield Keypose(handle - 0.21 * inward, q, False)  # pull along the rail
         yield Keypose(handle - 0.21 * inward, q, True)  # release
-        yield Keypose(handle - 0.30 * inward, q, True)  # retreat
+        yield Keypose(handle - 0.27 * inward + np.array([0.0, 0.0, 0.03]), q, True)  # retreat
 
 
 def wrong_outcome(env) -> None:

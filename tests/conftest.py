@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import gymnasium as gym
 import pytest
+from maniskill_dda.tasks import TASKS
 
 import maniskill_dda  # noqa: F401  (registers the tasks)
 from maniskill_dda.control import KeyposeExecutor
-from maniskill_dda.tasks import TASKS
 
 TASK_IDS = sorted(TASKS)
 

@@ -11,8 +11,8 @@ import sys
 import h5py
 import numpy as np
 import pytest
-
 from conftest import TASK_IDS
+
 from maniskill_dda.data.collect import CollectRequest, collect_task
 from maniskill_dda.data.observation_store import read_observation
 

@@ -3,9 +3,9 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from maniskill_dda.tasks.common.base import RLBENCH_CAMERAS
 
 from maniskill_dda.observation import ProprioHistory
-from maniskill_dda.tasks.common.base import RLBENCH_CAMERAS
 
 TASK = "RLB-OpenDrawer-v1"
 

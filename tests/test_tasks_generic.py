@@ -7,10 +7,10 @@ import importlib
 import gymnasium as gym
 import numpy as np
 import pytest
-
 from conftest import TASK_IDS
-from maniskill_dda.data.expert import run_expert
 from maniskill_dda.tasks import get_task
+
+from maniskill_dda.data.expert import run_expert
 
 EXPERT_SEEDS = range(100, 110)
 

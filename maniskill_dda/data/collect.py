@@ -109,7 +109,8 @@ def _collect_into(req: CollectRequest, folder: Path, progress: bool) -> dict:
             attempted += 1
             observations = [base.posed_observation()]
             # Only the current proprio is stored per frame; histories are rebuilt from the frame sequence.
-            run = run_expert(rec, executor, on_keypose=lambda _k: observations.append(base.posed_observation()))
+            run = run_expert(rec, executor, on_keypose=lambda _k, frames=observations: frames.append(
+                base.posed_observation()))
             if run.success:
                 rec.flush_trajectory(save=True)
                 episode_id = len(annotations)

@@ -27,6 +27,9 @@ ROBOT_BASE = (-0.615, 0.0, 0.0)
 REST_QPOS = np.array([0.0, np.pi / 8, 0.0, -5 * np.pi / 8, 0.0, 3 * np.pi / 4, np.pi / 4, 0.04, 0.04])
 # A TCP pointing straight down with the fingers closing along world y.
 TOP_DOWN = grasp_quat(np.array([0.0, 0.0, -1.0]), np.array([0.0, 1.0, 0.0]))
+# The same grasp turned half a turn about z: the rest pose's own TCP orientation, which
+# keeps joint 7 mid-range (TOP_DOWN sits pi away from it in joint 7).
+REST_DOWN = grasp_quat(np.array([0.0, 0.0, -1.0]), np.array([0.0, -1.0, 0.0]))
 
 _CAMERA_POSES = {
     # eye, look-at target (world frame); the robot stands at x = -0.615 facing +x.

@@ -7,7 +7,7 @@ from collections.abc import Iterator
 import numpy as np
 import sapien
 import torch
-from maniskill_dda.tasks.common.base import ROBOT_BASE, TOP_DOWN, RLBenchMirrorEnv
+from maniskill_dda.tasks.common.base import REST_DOWN, ROBOT_BASE, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import (
     add_box,
     add_vertical_cylinder,
@@ -19,7 +19,7 @@ from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
 from maniskill_dda.tasks.common.registry import register_task
 
 from maniskill_dda.actions import Keypose
-from maniskill_dda.geometry import quat_multiply, quat_to_matrix
+from maniskill_dda.geometry import quat_to_matrix
 
 JAR_RADIUS = 0.035
 JAR_HEIGHT = 0.09
@@ -46,9 +46,7 @@ SEAT_TILT_TOL = np.deg2rad(15.0)
 GRASP_BELOW_KNOB_TOP = 0.012  # TCP depth below the knob top at the grasp
 CARRY_Z = 0.21  # TCP height while carrying the lid between the objects
 RELEASE_GAP = 0.004  # lid disc bottom above the jar top when the gripper opens
-# TOP_DOWN turned half a turn about z: the rest pose's TCP orientation, so the wrist (joint 7) stays mid-range.
-# TOP_DOWN itself sits pi away in joint 7 and the IK then often lands on contorted solutions.
-DOWN = quat_multiply(yaw_quat(np.pi), TOP_DOWN)
+DOWN = REST_DOWN
 MAX_HOP = 0.24  # the executor plans straight lines (screw motions) for moves up to 0.25 m
 
 

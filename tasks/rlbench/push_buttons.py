@@ -6,20 +6,18 @@ from collections.abc import Iterator
 
 import numpy as np
 import sapien
-from maniskill_dda.tasks.common.base import TOP_DOWN, RLBenchMirrorEnv
+from maniskill_dda.tasks.common.base import REST_DOWN, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import (
     X_TO_Z,
     add_box,
     add_vertical_cylinder,
     sample_separated_xy,
     set_color,
-    yaw_quat,
 )
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
 from maniskill_dda.tasks.common.registry import register_task
 
 from maniskill_dda.actions import Keypose
-from maniskill_dda.geometry import quat_multiply
 
 NUM_BUTTONS = 3
 NUM_COLORS = len(PALETTE)
@@ -38,8 +36,7 @@ FINGERTIP_BELOW_TCP = 0.0085  # the closed Panda fingertips reach this far below
 SPRING_STIFFNESS = 500.0
 SPRING_DAMPING = 5.0
 HOVER = 0.05  # TCP height above the cap top before and after a press
-# Top-down with the hand's rest yaw (TOP_DOWN turned by 180 degrees), so closing needs no wrist turn.
-PRESS_QUAT = quat_multiply(yaw_quat(np.pi), TOP_DOWN)
+PRESS_QUAT = REST_DOWN
 
 
 def _count(length: int) -> int:

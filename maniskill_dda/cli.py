@@ -12,55 +12,78 @@ import tyro
 from maniskill_dda.tasks.common.base import RLBENCH_CAMERAS
 
 
-def tasks(json_output: Annotated[bool, tyro.conf.arg(name="json")] = False) -> None:
-    """List every registered task: variations, keyposes, cameras and an example instruction."""
-    from maniskill_dda.tasks import TASKS
+def tasks(
+    suite: str | None = None,
+    json_output: Annotated[bool, tyro.conf.arg(name="json")] = False,
+) -> None:
+    """List the registered tasks (or one suite's): variations, keyposes, cameras, an example instruction."""
+    from maniskill_dda.tasks import TASKS, get_suite
 
+    if suite is not None:
+        s = get_suite(suite)
+        s.check_registered()
+        uids, cameras = list(s.tasks), list(s.cameras)
+    else:
+        uids, cameras = sorted(TASKS), list(RLBENCH_CAMERAS)
     rows = []
-    for uid, cls in sorted(TASKS.items()):
+    for uid in uids:
+        cls = TASKS[uid]
         rows.append({
             "task": uid,
             "variations": cls.num_variations,
             "max_keyposes": cls.max_keyposes,
-            "cameras": list(RLBENCH_CAMERAS),
+            "cameras": cameras,
             "camera_setups": {"multi_view": list(RLBENCH_CAMERAS), "single_view": ["front"]},
             "example_instruction": cls.instructions(0)[0],
-            "description": (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else "",
         })
     if json_output:
         print(json.dumps(rows, indent=2))
         return
-    header = f"{'task':<26} {'variations':>10} {'max keyposes':>12}  cameras (multi / single view)  example instruction"
+    if suite is not None:
+        print(f"suite {s.name}: {s.description}")
+    header = f"{'task':<26} {'variations':>10} {'max keyposes':>12}  {'cameras':<44} example instruction"
     print(header)
     print("-" * len(header))
     for r in rows:
-        cams = "front+left_shoulder+right_shoulder+wrist / front"
-        print(f"{r['task']:<26} {r['variations']:>10} {r['max_keyposes']:>12}  {cams}  {r['example_instruction']}")
+        cams = "+".join(r["cameras"]) if suite is not None else "multi-view (4 cameras) / single-view (front)"
+        print(f"{r['task']:<26} {r['variations']:>10} {r['max_keyposes']:>12}  {cams:<44} {r['example_instruction']}")
 
 
 def collect(
-    task: str,
-    episodes: int,
     out: Path,
+    task: str | None = None,
+    suite: str | None = None,
+    episodes: int | None = None,
     seed: int = 0,
     cameras: tuple[str, ...] = RLBENCH_CAMERAS,
     image_size: int = 128,
     overwrite: bool = False,
 ) -> None:
-    """Collect scripted-expert demos of TASK into OUT/TASK (ManiSkill trajectory format + annotations)."""
-    from maniskill_dda.data.collect import CollectRequest, collect_task
+    """Collect scripted-expert demos of --task (or of every task of --suite, resumably) into OUT/TASK.
 
-    req = CollectRequest(task=task, episodes=episodes, seed=seed, cameras=tuple(cameras), image_size=image_size)
-    req.validate()
-    if (Path(out) / task).exists() and not overwrite:
-        raise ValueError(f"{Path(out) / task} already exists; pass --overwrite or choose another --out")
-    summary = collect_task(req, out)
-    print_summary([summary])
-    if not summary["complete"]:
-        raise RuntimeError(
-            f"only {summary['succeeded']}/{episodes} demos succeeded in {summary['attempted']} attempts; "
-            f"see {Path(out) / task / 'summary.json'}"
-        )
+    Demos are in ManiSkill's trajectory format, with keypose annotations, posed RGB-D
+    observations at each keypose and a summary. A suite uses its own cameras and demo count
+    (override the count with --episodes); rerunning it skips tasks already complete.
+    """
+    from maniskill_dda.data.collect import CollectRequest, collect_suite, collect_task
+
+    if (task is None) == (suite is None):
+        raise ValueError("give exactly one of --task T or --suite NAME (see `mdda tasks`)")
+    if suite is not None:
+        summaries = collect_suite(suite, out, episodes=episodes, seed=seed, image_size=image_size)
+    else:
+        req = CollectRequest(task=task, episodes=episodes or 10, seed=seed, cameras=tuple(cameras),
+                             image_size=image_size)
+        req.validate()
+        if (Path(out) / task).exists() and not overwrite:
+            raise ValueError(f"{Path(out) / task} already exists; pass --overwrite or choose another --out")
+        summaries = [collect_task(req, out)]
+    print_summary(summaries)
+    incomplete = [s for s in summaries if not s["complete"]]
+    if incomplete:
+        raise RuntimeError("; ".join(
+            f"{s['task']}: only {s['succeeded']}/{s['requested']} demos in {s['attempted']} attempts"
+            for s in incomplete))
 
 
 def print_summary(summaries: list[dict]) -> None:

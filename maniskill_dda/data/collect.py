@@ -13,6 +13,7 @@ interrupted run leaves no half-written output.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import time
@@ -31,7 +32,7 @@ from maniskill_dda.data.observation_store import write_observations
 from maniskill_dda.io import check_writable_dir, replace_dir, write_json_atomic
 from maniskill_dda.provenance import provenance
 from maniskill_dda.seeds import check_demo_seeds
-from maniskill_dda.tasks import GYM_MODULE_PREFIX, get_task
+from maniskill_dda.tasks import GYM_MODULE_PREFIX, get_suite, get_task
 from maniskill_dda.tasks.common.base import RLBENCH_CAMERAS
 
 SUMMARY = "summary.json"
@@ -167,3 +168,39 @@ def _collect_into(req: CollectRequest, folder: Path, progress: bool) -> dict:
     }
     write_json_atomic(folder / SUMMARY, summary)
     return summary
+
+
+def completed_summary(folder: Path, req: CollectRequest) -> dict | None:
+    """The summary of a finished collection in `folder` that satisfies `req`, else None."""
+    path = Path(folder) / SUMMARY
+    if not path.is_file():
+        return None
+    try:
+        summary = json.loads(path.read_text())
+    except (json.JSONDecodeError, OSError):
+        return None  # unreadable: collect again
+    matches = (
+        summary.get("complete")
+        and summary.get("succeeded", 0) >= req.episodes
+        and tuple(summary.get("cameras", ())) == tuple(req.cameras)
+        and summary.get("image_size") == req.image_size
+        and summary.get("seed_first") == req.seed
+    )
+    return summary if matches else None
+
+
+def collect_suite(suite_name: str, out: str | os.PathLike, episodes: int | None = None, seed: int = 0,
+                  image_size: int = 128, progress: bool = True) -> list[dict]:
+    """Collect every task of a suite into `out/<task>/`, skipping tasks already completed there."""
+    suite = get_suite(suite_name)
+    suite.check_registered()
+    out = check_writable_dir(out)
+    requests = [CollectRequest(task=t, episodes=episodes or suite.demos_per_task, seed=seed,
+                               cameras=suite.cameras, image_size=image_size) for t in suite.tasks]
+    for req in requests:
+        req.validate()
+    summaries = []
+    for req in tqdm(requests, desc=suite.name, unit="task", disable=not progress):
+        done = completed_summary(out / req.task, req)
+        summaries.append(done if done is not None else collect_task(req, out, progress))
+    return summaries

@@ -1,0 +1,60 @@
+"""Scripted-expert success rate, seconds per demo (no rendering) and keypose counts per task.
+
+Usage: python benchmarks/expert_success.py [--seeds 50] [--tasks ...] [--json OUT.json]
+Seeds 0..N-1 (the demo range). Prints one row per task.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import gymnasium as gym
+import maniskill_dda.tasks as tasks
+import numpy as np
+
+from maniskill_dda.control import KeyposeExecutor
+from maniskill_dda.data.expert import run_expert
+from maniskill_dda.io import write_json_atomic
+
+
+def measure(task: str, seeds: int) -> dict:
+    env = gym.make(task, obs_mode="rgb+depth+segmentation", render_every_step=False, cameras=("front",))
+    executor = KeyposeExecutor(env)
+    ok, secs, nkp, failures = 0, [], [], []
+    for seed in range(seeds):
+        env.reset(seed=seed)
+        t0 = time.perf_counter()
+        run = run_expert(env, executor)
+        secs.append(time.perf_counter() - t0)
+        if run.success:
+            ok += 1
+            nkp.append(len(run.keyposes))
+        else:
+            failures.append({"seed": seed, "reason": run.failure})
+    env.close()
+    return {"task": task, "seeds": seeds, "succeeded": ok, "success_rate": ok / seeds,
+            "seconds_per_demo": float(np.mean(secs)), "keyposes_mean": float(np.mean(nkp)) if nkp else None,
+            "keyposes_min": min(nkp) if nkp else None, "keyposes_max": max(nkp) if nkp else None,
+            "failures": failures}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--seeds", type=int, default=50)
+    ap.add_argument("--tasks", nargs="*")
+    ap.add_argument("--json")
+    args = ap.parse_args()
+    rows = []
+    print(f"{'task':<26} {'success':>9} {'s/demo':>7} {'keyposes (mean, range)':>24}")
+    for task in args.tasks or sorted(tasks.TASKS):
+        r = measure(task, args.seeds)
+        rows.append(r)
+        print(f"{task:<26} {r['succeeded']:>4}/{r['seeds']:<4} {r['seconds_per_demo']:>7.2f} "
+              f"{r['keyposes_mean']:>12.1f} ({r['keyposes_min']}-{r['keyposes_max']})", flush=True)
+    if args.json:
+        write_json_atomic(args.json, rows)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,57 @@
+"""Named task suites: which tasks, which cameras, how many demos per task."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from maniskill_dda.tasks.common.base import RLBENCH_CAMERAS
+
+GNFACTOR10_TASKS: tuple[str, ...] = (
+    "RLB-OpenDrawer-v1",
+    "RLB-SlideBlock-v1",
+    "RLB-TurnTap-v1",
+    "RLB-CloseJar-v1",
+    "RLB-PushButtons-v1",
+    "RLB-SweepToDustpan-v1",
+    "RLB-MeatOffGrill-v1",
+    "RLB-PutItemInDrawer-v1",
+    "RLB-DragStick-v1",
+    "RLB-StackBlocks-v1",
+)
+
+
+@dataclass(frozen=True)
+class Suite:
+    """A benchmark setup: tasks, camera set and default number of demos per task."""
+
+    name: str
+    tasks: tuple[str, ...]
+    cameras: tuple[str, ...]
+    demos_per_task: int
+    description: str
+
+    def check_registered(self) -> None:
+        """Raise ValueError if a task of the suite is not registered."""
+        from maniskill_dda.tasks.common.registry import TASKS
+
+        missing = [t for t in self.tasks if t not in TASKS]
+        if missing:
+            raise ValueError(f"suite '{self.name}' needs tasks that are not registered: {missing}")
+
+
+SUITES: dict[str, Suite] = {
+    s.name: s
+    for s in (
+        Suite("gnfactor10", GNFACTOR10_TASKS, ("front",), 20,
+              "the paper's single-view 10-task setup (GNFactor): front camera, 20 demos per task"),
+        Suite("peract10", GNFACTOR10_TASKS, RLBENCH_CAMERAS, 100,
+              "the first 10 of the 18 PerAct tasks: 4 cameras, 100 demos per task"),
+    )
+}
+
+
+def get_suite(name: str) -> Suite:
+    """The suite called `name`, or a ValueError listing the known suites."""
+    if name not in SUITES:
+        raise ValueError(f"unknown suite '{name}'. Known suites: {', '.join(sorted(SUITES))}")
+    return SUITES[name]

@@ -142,3 +142,25 @@ def test_tasks_command_lists_every_task_as_json():
     assert all(r["variations"] >= 1 and r["max_keyposes"] >= 1 for r in rows)
     table = _mdda("tasks")
     assert all(t in table.stdout for t in TASK_IDS)
+
+
+def test_cameras_render_only_where_observations_are_stored(tmp_path, monkeypatch):
+    from maniskill_dda.tasks.common.base import RLBenchMirrorEnv
+
+    calls = []
+    original = RLBenchMirrorEnv._get_obs_sensor_data
+
+    def counting(self, *a, **k):
+        calls.append(1)
+        return original(self, *a, **k)
+
+    monkeypatch.setattr(RLBenchMirrorEnv, "_get_obs_sensor_data", counting)
+    summary = collect_task(CollectRequest(task=TASK_IDS[0], episodes=1, seed=300, cameras=("front",),
+                                          image_size=32), tmp_path, progress=False)
+    assert summary["succeeded"] == 1
+    ann = json.loads((tmp_path / TASK_IDS[0] / "annotations.json").read_text())["episodes"][0]
+    stored_frames = len(ann["observation_frames"])
+    attempts = summary["attempted"]
+    # one render per stored frame (failed attempts render too, but never per physics step)
+    assert stored_frames <= len(calls) <= stored_frames * attempts
+    assert len(calls) < ann["num_steps"] / 10

@@ -33,7 +33,7 @@ REST_DOWN = grasp_quat(np.array([0.0, 0.0, -1.0]), np.array([0.0, -1.0, 0.0]))
 
 _CAMERA_POSES = {
     # eye, look-at target (world frame); the robot stands at x = -0.615 facing +x.
-    "front": ([0.75, 0.0, 0.55], [0.0, 0.0, 0.1]),
+    "front": ([0.75, 0.0, 0.85], [-0.1, 0.0, 0.1]),  # high enough to see over the cabinet
     "left_shoulder": ([-0.35, 0.55, 0.6], [0.1, 0.0, 0.05]),
     "right_shoulder": ([-0.35, -0.55, 0.6], [0.1, 0.0, 0.05]),
 }

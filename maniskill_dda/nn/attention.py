@@ -1,0 +1,395 @@
+"""Attention building blocks: 3D relative (rotary) or absolute attention, FFN, AdaLN, stacks.
+
+Tokens are (B, N, C) tensors, optionally with xyz positions (B, N, 3) normalised to [-1, 1].
+
+``attention="relative"``: the rotary encoding of :mod:`maniskill_dda.nn.rotary` is applied
+to every head's queries and keys (the head dimension is split into x, y, z blocks), so the
+attention weights depend only on relative positions ``p_q - p_k`` (translation invariant).
+``attention="absolute"``: no rotary; a 3D absolute position embedding (sinusoidal or
+learned) is added to the tokens that feed the query and key projections (values stay
+content only), the "w/o relative attention" ablation of 3D Diffuser Actor.
+Token sets without positions (language) pass ``None`` and get plain content attention in
+either mode.
+
+Layers are pre-norm residual blocks. Each can be conditioned through adaptive LayerNorm
+(:class:`AdaLN`): ``x * (1 + scale) + shift`` with ``(scale, shift)`` from
+``SiLU -> Linear(C, 2C)`` of the conditioning vector, zero-initialised so that a new layer
+starts unmodulated. Padding masks follow PyTorch's convention: ``True`` marks a padded key
+that must be ignored (a row with every key masked yields NaN, as in PyTorch).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from maniskill_dda.nn.rotary import DEFAULT_POSITION_SCALE, RotaryPositionEncoding3D, apply_rotary
+
+__all__ = [
+    "AttentionKind",
+    "AbsolutePositionKind",
+    "AdaLN",
+    "FeedForward",
+    "AbsolutePositionEmbedding3D",
+    "MultiheadAttention3D",
+    "SelfAttentionLayer",
+    "CrossAttentionLayer",
+    "AttentionStack",
+    "sinusoidal_embedding",
+]
+
+AttentionKind = Literal["relative", "absolute"]
+AbsolutePositionKind = Literal["sinusoidal", "learned"]
+
+
+class AdaLN(nn.Module):
+    """Adaptive LayerNorm modulation: ``x * (1 + scale) + shift``, (scale, shift) = Linear(SiLU(cond)).
+
+    The linear layer is zero-initialised, so the module is the identity until trained.
+    ``cond`` is (B, cond_dim) (broadcast over tokens) or (B, N, cond_dim) (per token);
+    ``cond=None`` returns ``x`` unchanged. Apply it to an already normalised ``x``.
+    """
+
+    def __init__(self, dim: int, cond_dim: int | None = None) -> None:
+        super().__init__()
+        self.act = nn.SiLU()
+        self.linear = nn.Linear(cond_dim or dim, 2 * dim)
+        nn.init.zeros_(self.linear.weight)
+        nn.init.zeros_(self.linear.bias)
+
+    def forward(self, x: torch.Tensor, cond: torch.Tensor | None) -> torch.Tensor:
+        """Modulate tokens ``x`` (B, N, C) with ``cond``."""
+        if cond is None:
+            return x
+        scale, shift = self.linear(self.act(cond)).chunk(2, dim=-1)
+        if cond.dim() == x.dim() - 1:
+            scale, shift = scale.unsqueeze(-2), shift.unsqueeze(-2)
+        return x * (1 + scale) + shift
+
+
+class FeedForward(nn.Module):
+    """Position-wise MLP: Linear(C, hidden) -> GELU -> Dropout -> Linear(hidden, C) -> Dropout."""
+
+    def __init__(self, dim: int, hidden_dim: int | None = None, dropout: float = 0.0) -> None:
+        super().__init__()
+        hidden_dim = hidden_dim or 4 * dim
+        self.net = nn.Sequential(
+            nn.Linear(dim, hidden_dim), nn.GELU(), nn.Dropout(dropout), nn.Linear(hidden_dim, dim), nn.Dropout(dropout)
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Apply the MLP to every token of ``x`` (..., C)."""
+        return self.net(x)
+
+
+class AbsolutePositionEmbedding3D(nn.Module):
+    """Absolute embedding (..., dim) of xyz positions (..., 3), added to tokens by the absolute variant.
+
+    ``kind="sinusoidal"``: per axis ``dim / 3`` channels, ``[sin(a_i), cos(a_i)]`` with
+    ``a_i = position_scale * coordinate * base ** (-2 i / (dim / 3))`` (needs ``dim % 6 == 0``).
+    ``kind="learned"``: an MLP Linear(3, dim) -> ReLU -> Linear(dim, dim) of the coordinates.
+    """
+
+    def __init__(
+        self,
+        dim: int,
+        kind: AbsolutePositionKind = "sinusoidal",
+        base: float = 10000.0,
+        position_scale: float = DEFAULT_POSITION_SCALE,
+    ) -> None:
+        super().__init__()
+        self.kind = kind
+        if kind == "sinusoidal":
+            # The rotary module computes exactly the angles needed.
+            self.angles = RotaryPositionEncoding3D(dim, base=base, position_scale=position_scale)
+        elif kind == "learned":
+            self.mlp = nn.Sequential(nn.Linear(3, dim), nn.ReLU(), nn.Linear(dim, dim))
+        else:
+            raise ValueError(f"unknown absolute position embedding kind {kind!r}")
+
+    def forward(self, positions: torch.Tensor) -> torch.Tensor:
+        """Embed positions (..., 3)."""
+        if self.kind == "learned":
+            return self.mlp(positions)
+        ang = self.angles.angles(positions).unflatten(-1, (3, -1))  # (..., 3, d/2)
+        return torch.cat([ang.sin(), ang.cos()], dim=-1).flatten(-2)
+
+
+class MultiheadAttention3D(nn.Module):
+    """Multi-head attention with optional 3D rotary encoding of queries and keys.
+
+    Args:
+        dim: token dimension C (queries, keys and values all have C channels).
+        num_heads: number of heads; must divide ``dim``.
+        rotary: apply the 3D rotary encoding per head when positions are given; then the head
+            dimension must split into 3 even per-axis blocks (``(dim // num_heads) % 6 == 0``).
+        dropout: attention-weight dropout (training only).
+        position_scale: rotary position scale (see :mod:`maniskill_dda.nn.rotary`).
+    """
+
+    def __init__(
+        self,
+        dim: int,
+        num_heads: int,
+        rotary: bool = True,
+        dropout: float = 0.0,
+        position_scale: float = DEFAULT_POSITION_SCALE,
+    ) -> None:
+        super().__init__()
+        if dim % num_heads != 0:
+            raise ValueError(f"num_heads={num_heads} must divide dim={dim}")
+        self.dim, self.num_heads, self.head_dim = dim, num_heads, dim // num_heads
+        if rotary and self.head_dim % 6 != 0:
+            raise ValueError(
+                f"relative attention needs a head dim split into 3 even per-axis blocks (head_dim % 6 == 0); "
+                f"dim={dim}, num_heads={num_heads} give head_dim={self.head_dim}"
+            )
+        self.rope = RotaryPositionEncoding3D(self.head_dim, position_scale=position_scale) if rotary else None
+        self.dropout = dropout
+        self.q_proj = nn.Linear(dim, dim)
+        self.k_proj = nn.Linear(dim, dim)
+        self.v_proj = nn.Linear(dim, dim)
+        self.out_proj = nn.Linear(dim, dim)
+
+    def _heads(self, x: torch.Tensor) -> torch.Tensor:
+        return x.unflatten(-1, (self.num_heads, self.head_dim)).transpose(1, 2)  # (B, H, N, dh)
+
+    def forward(
+        self,
+        query: torch.Tensor,
+        key: torch.Tensor,
+        value: torch.Tensor | None = None,
+        query_pos: torch.Tensor | None = None,
+        key_pos: torch.Tensor | None = None,
+        key_padding_mask: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Attend from ``query`` (B, Nq, C) to ``key``/``value`` (B, Nk, C); returns (B, Nq, C).
+
+        ``query_pos``/``key_pos`` (B, N, 3) are used by the rotary encoding (both or neither);
+        ``key_padding_mask`` (B, Nk) is True at keys to ignore.
+        """
+        value = key if value is None else value
+        q, k, v = self._heads(self.q_proj(query)), self._heads(self.k_proj(key)), self._heads(self.v_proj(value))
+        if self.rope is not None and (query_pos is None) != (key_pos is None):
+            raise ValueError("relative attention needs positions for both queries and keys, or for neither")
+        if self.rope is not None and query_pos is not None:
+            cos_q, sin_q = self.rope(query_pos)
+            cos_k, sin_k = self.rope(key_pos)
+            q = apply_rotary(q, cos_q.unsqueeze(1).to(q.dtype), sin_q.unsqueeze(1).to(q.dtype))
+            k = apply_rotary(k, cos_k.unsqueeze(1).to(k.dtype), sin_k.unsqueeze(1).to(k.dtype))
+        attn_mask = None
+        if key_padding_mask is not None:
+            attn_mask = ~key_padding_mask.bool()[:, None, None, :]
+        out = F.scaled_dot_product_attention(
+            q, k, v, attn_mask=attn_mask, dropout_p=self.dropout if self.training else 0.0
+        )
+        return self.out_proj(out.transpose(1, 2).flatten(-2))
+
+
+class _Layer(nn.Module):
+    """Shared parts of the attention layers: attention module, norms, AdaLN, FFN, absolute embedding."""
+
+    def __init__(
+        self,
+        dim: int,
+        num_heads: int,
+        attention: AttentionKind,
+        ffn: bool,
+        ffn_dim: int | None,
+        adaln: bool,
+        cond_dim: int | None,
+        dropout: float,
+        position_scale: float,
+        absolute_kind: AbsolutePositionKind,
+    ) -> None:
+        super().__init__()
+        if attention not in ("relative", "absolute"):
+            raise ValueError(f"attention must be 'relative' or 'absolute', got {attention!r}")
+        self.attention = attention
+        self.attn = MultiheadAttention3D(
+            dim, num_heads, rotary=attention == "relative", dropout=dropout, position_scale=position_scale
+        )
+        self.abs_pos = (
+            AbsolutePositionEmbedding3D(dim, kind=absolute_kind, position_scale=position_scale)
+            if attention == "absolute"
+            else None
+        )
+        self.norm_attn = nn.LayerNorm(dim)
+        self.ada_attn = AdaLN(dim, cond_dim) if adaln else None
+        self.drop = nn.Dropout(dropout)
+        self.ffn = FeedForward(dim, ffn_dim, dropout) if ffn else None
+        self.norm_ffn = nn.LayerNorm(dim) if ffn else None
+        self.ada_ffn = AdaLN(dim, cond_dim) if ffn and adaln else None
+
+    @staticmethod
+    def _modulate(x: torch.Tensor, norm: nn.LayerNorm, ada: AdaLN | None, cond: torch.Tensor | None) -> torch.Tensor:
+        h = norm(x)
+        return ada(h, cond) if ada is not None else h
+
+    def _with_abs_pos(self, x: torch.Tensor, pos: torch.Tensor | None) -> torch.Tensor:
+        if self.abs_pos is None or pos is None:
+            return x
+        return x + self.abs_pos(pos).to(x.dtype)
+
+    def _ffn_block(self, x: torch.Tensor, cond: torch.Tensor | None) -> torch.Tensor:
+        if self.ffn is None:
+            return x
+        return x + self.ffn(self._modulate(x, self.norm_ffn, self.ada_ffn, cond))
+
+
+class SelfAttentionLayer(_Layer):
+    """Pre-norm self-attention (+ optional FFN) over a token set, relative or absolute, AdaLN-conditioned.
+
+    Args:
+        dim: token dimension C.
+        num_heads: attention heads (must divide C; relative needs ``(C // heads) % 6 == 0``).
+        attention: ``"relative"`` (3D rotary) or ``"absolute"`` (position embedding added).
+        ffn: add a feed-forward block after the attention.
+        ffn_dim: FFN hidden size (default 4 C).
+        adaln: condition both blocks with :class:`AdaLN` (then ``cond`` may be passed to forward).
+        cond_dim: conditioning vector size (default C).
+        dropout: dropout on attention weights and residual branches.
+        position_scale: coordinate multiplier for rotary or sinusoidal encodings.
+        absolute_kind: ``"sinusoidal"`` or ``"learned"`` embedding for the absolute variant.
+    """
+
+    def __init__(
+        self,
+        dim: int,
+        num_heads: int,
+        attention: AttentionKind = "relative",
+        ffn: bool = True,
+        ffn_dim: int | None = None,
+        adaln: bool = False,
+        cond_dim: int | None = None,
+        dropout: float = 0.0,
+        position_scale: float = DEFAULT_POSITION_SCALE,
+        absolute_kind: AbsolutePositionKind = "sinusoidal",
+    ) -> None:
+        super().__init__(
+            dim, num_heads, attention, ffn, ffn_dim, adaln, cond_dim, dropout, position_scale, absolute_kind
+        )
+
+    def forward(
+        self,
+        x: torch.Tensor,
+        pos: torch.Tensor | None = None,
+        cond: torch.Tensor | None = None,
+        padding_mask: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Update tokens ``x`` (B, N, C) at positions ``pos`` (B, N, 3); ``padding_mask`` (B, N) True = pad."""
+        h = self._modulate(x, self.norm_attn, self.ada_attn, cond)
+        qk = self._with_abs_pos(h, pos)
+        x = x + self.drop(self.attn(qk, qk, h, query_pos=pos, key_pos=pos, key_padding_mask=padding_mask))
+        return self._ffn_block(x, cond)
+
+
+class CrossAttentionLayer(_Layer):
+    """Pre-norm cross-attention from query tokens to context tokens (+ optional FFN), AdaLN-conditioned.
+
+    Same arguments as :class:`SelfAttentionLayer`. The context is layer-normalised (without
+    modulation) before the key/value projections.
+    """
+
+    def __init__(
+        self,
+        dim: int,
+        num_heads: int,
+        attention: AttentionKind = "relative",
+        ffn: bool = True,
+        ffn_dim: int | None = None,
+        adaln: bool = False,
+        cond_dim: int | None = None,
+        dropout: float = 0.0,
+        position_scale: float = DEFAULT_POSITION_SCALE,
+        absolute_kind: AbsolutePositionKind = "sinusoidal",
+    ) -> None:
+        super().__init__(
+            dim, num_heads, attention, ffn, ffn_dim, adaln, cond_dim, dropout, position_scale, absolute_kind
+        )
+        self.norm_context = nn.LayerNorm(dim)
+
+    def forward(
+        self,
+        x: torch.Tensor,
+        context: torch.Tensor,
+        pos: torch.Tensor | None = None,
+        context_pos: torch.Tensor | None = None,
+        cond: torch.Tensor | None = None,
+        context_padding_mask: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Update ``x`` (B, Nq, C) at ``pos`` by attending to ``context`` (B, Nk, C) at ``context_pos``.
+
+        ``context_padding_mask`` (B, Nk) is True at context tokens to ignore. Pass no positions
+        (both None) for position-free context such as language tokens.
+        """
+        h = self._modulate(x, self.norm_attn, self.ada_attn, cond)
+        c = self.norm_context(context)
+        q_in, k_in = self._with_abs_pos(h, pos), self._with_abs_pos(c, context_pos)
+        out = self.attn(q_in, k_in, c, query_pos=pos, key_pos=context_pos, key_padding_mask=context_padding_mask)
+        x = x + self.drop(out)
+        return self._ffn_block(x, cond)
+
+
+class AttentionStack(nn.Module):
+    """``num_layers`` identical self- or cross-attention layers applied in sequence.
+
+    ``kind="self"`` stacks :class:`SelfAttentionLayer`, ``kind="cross"`` stacks
+    :class:`CrossAttentionLayer`; the remaining keyword arguments go to every layer.
+    """
+
+    def __init__(
+        self, num_layers: int, dim: int, num_heads: int, kind: Literal["self", "cross"] = "self", **layer_kwargs: object
+    ) -> None:
+        super().__init__()
+        if kind not in ("self", "cross"):
+            raise ValueError(f"kind must be 'self' or 'cross', got {kind!r}")
+        self.kind = kind
+        cls = SelfAttentionLayer if kind == "self" else CrossAttentionLayer
+        self.layers = nn.ModuleList(cls(dim, num_heads, **layer_kwargs) for _ in range(num_layers))
+
+    def __len__(self) -> int:
+        """Number of layers."""
+        return len(self.layers)
+
+    def forward(
+        self,
+        x: torch.Tensor,
+        pos: torch.Tensor | None = None,
+        cond: torch.Tensor | None = None,
+        context: torch.Tensor | None = None,
+        context_pos: torch.Tensor | None = None,
+        padding_mask: torch.Tensor | None = None,
+        return_intermediate: bool = False,
+    ) -> torch.Tensor | list[torch.Tensor]:
+        """Run every layer on ``x`` (B, N, C).
+
+        For a self stack ``padding_mask`` masks ``x``'s own tokens; for a cross stack ``context``
+        is required and ``padding_mask`` masks the context. With ``return_intermediate`` the
+        output of every layer is returned as a list (the last item is the final output).
+        """
+        outs = []
+        for layer in self.layers:
+            if self.kind == "self":
+                x = layer(x, pos=pos, cond=cond, padding_mask=padding_mask)
+            else:
+                if context is None:
+                    raise ValueError("a cross-attention stack needs a context")
+                x = layer(x, context, pos=pos, context_pos=context_pos, cond=cond, context_padding_mask=padding_mask)
+            outs.append(x)
+        return outs if return_intermediate else x
+
+
+def sinusoidal_embedding(t: torch.Tensor, dim: int, max_period: float = 10000.0) -> torch.Tensor:
+    """Standard 1D sinusoidal embedding (..., dim) of scalars ``t`` (diffusion steps, token indices)."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(max_period) * torch.arange(half, device=t.device, dtype=torch.float32) / half)
+    ang = t.float()[..., None] * freqs
+    emb = torch.cat([ang.sin(), ang.cos()], dim=-1)
+    if dim % 2:
+        emb = F.pad(emb, (0, 1))
+    return emb

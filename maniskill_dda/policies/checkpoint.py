@@ -1,0 +1,156 @@
+"""Checkpoint folders: `model.safetensors`, `config.json`, `stats.json`, and the train state.
+
+Layout of a run folder `RUN/`:
+    RUN/last/   the latest checkpoint (with `train_state.safetensors` + `train_state.json`)
+    RUN/best/   the checkpoint with the best validation position error
+    RUN/tb/     TensorBoard scalars
+Nothing is pickled: tensors go to safetensors, everything else to JSON. Every folder is
+written under a temporary name and renamed into place, so a crash never leaves a
+half-written checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from maniskill_dda.data.stats import DatasetStats
+from maniskill_dda.io import read_json, replace_dir, write_json_atomic
+from maniskill_dda.policies.base import Policy, get_policy_entry
+
+MODEL_FILE = "model.safetensors"
+CONFIG_FILE = "config.json"
+STATS_FILE = "stats.json"
+STATE_TENSORS = "train_state.safetensors"
+STATE_JSON = "train_state.json"
+
+
+def _split_state(obj: Any, prefix: str, tensors: dict[str, torch.Tensor]) -> Any:
+    """Replace every tensor in a nested structure by a reference into `tensors`."""
+    if isinstance(obj, torch.Tensor):
+        tensors[prefix] = obj.detach().cpu().contiguous()
+        return {"__tensor__": prefix}
+    if isinstance(obj, dict):
+        return {"__dict__": [[_split_state(k, f"{prefix}.k{i}", tensors), _split_state(v, f"{prefix}.{i}", tensors)]
+                             for i, (k, v) in enumerate(obj.items())]}
+    if isinstance(obj, (list, tuple)):
+        items = [_split_state(v, f"{prefix}.{i}", tensors) for i, v in enumerate(obj)]
+        return {"__tuple__": items} if isinstance(obj, tuple) else items
+    if isinstance(obj, np.ndarray):
+        return {"__ndarray__": obj.tolist(), "dtype": str(obj.dtype)}
+    return obj
+
+
+def _join_state(obj: Any, tensors: dict[str, torch.Tensor]) -> Any:
+    """Inverse of `_split_state`."""
+    if isinstance(obj, dict):
+        if "__tensor__" in obj:
+            return tensors[obj["__tensor__"]]
+        if "__dict__" in obj:
+            return {_join_state(k, tensors): _join_state(v, tensors) for k, v in obj["__dict__"]}
+        if "__tuple__" in obj:
+            return tuple(_join_state(v, tensors) for v in obj["__tuple__"])
+        if "__ndarray__" in obj:
+            return np.asarray(obj["__ndarray__"], dtype=obj["dtype"])
+        return {k: _join_state(v, tensors) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_join_state(v, tensors) for v in obj]
+    return obj
+
+
+def rng_state() -> dict[str, Any]:
+    """The torch, numpy and python RNG states."""
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    """Restore what `rng_state` returned."""
+    torch.set_rng_state(state["torch"])
+    kind, keys, pos, has_gauss, cached = state["numpy"]
+    np.random.set_state((kind, np.asarray(keys, dtype=np.uint32), int(pos), int(has_gauss), float(cached)))
+    version, internal, gauss = state["python"]
+    random.setstate((version, tuple(internal), gauss))
+
+
+def save_checkpoint(folder: str | Path, policy: Policy, stats: DatasetStats,
+                    train_state: dict[str, Any] | None = None) -> Path:
+    """Write a checkpoint folder atomically (replacing an existing one)."""
+    folder = Path(folder)
+    tmp = folder.with_name(f".{folder.name}.tmp")
+    if tmp.exists():
+        import shutil
+
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    save_file({k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}, str(tmp / MODEL_FILE))
+    write_json_atomic(tmp / CONFIG_FILE, policy.config.to_dict())
+    write_json_atomic(tmp / STATS_FILE, stats.to_dict())
+    if train_state is not None:
+        tensors: dict[str, torch.Tensor] = {}
+        structure = _split_state(train_state, "s", tensors)
+        save_file(tensors, str(tmp / STATE_TENSORS))
+        write_json_atomic(tmp / STATE_JSON, structure)
+    replace_dir(tmp, folder)
+    return folder
+
+
+def resolve_checkpoint(path: str | Path, which: str = "best") -> Path:
+    """A checkpoint folder from a run folder (`RUN/best`, falling back to `RUN/last`) or a checkpoint path."""
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"checkpoint not found: {path} (give a run folder from `mdda train` or its last/ or best/)")
+    if (path / CONFIG_FILE).is_file():
+        return path
+    for name in (which, "last", "best"):
+        if (path / name / CONFIG_FILE).is_file():
+            return path / name
+    raise ValueError(f"{path} holds no checkpoint ({CONFIG_FILE} missing); was the run trained?")
+
+
+def _load_tensors(path: Path) -> dict[str, torch.Tensor]:
+    if not path.is_file():
+        raise ValueError(f"checkpoint file missing: {path}")
+    try:
+        return load_file(str(path))
+    except (SafetensorError, OSError, ValueError) as e:
+        raise ValueError(f"checkpoint file {path} is corrupt ({e}); retrain or restore it") from e
+
+
+def load_policy(path: str | Path, which: str = "best", device: str = "cpu") -> Policy:
+    """Restore a policy for inference from a checkpoint folder alone (eval mode)."""
+    folder = resolve_checkpoint(path, which)
+    config_data = read_json(folder / CONFIG_FILE, "checkpoint config")
+    if "policy" not in config_data:
+        raise ValueError(f"{folder / CONFIG_FILE} does not name its policy")
+    entry = get_policy_entry(config_data["policy"])
+    config = entry.config_cls.from_dict(config_data)
+    stats = DatasetStats.from_dict(read_json(folder / STATS_FILE, "checkpoint dataset statistics"))
+    policy = entry.policy_cls(config, stats)
+    state = _load_tensors(folder / MODEL_FILE)
+    try:
+        policy.load_state_dict(state, strict=True)
+    except RuntimeError as e:
+        raise ValueError(f"checkpoint {folder} does not match the model built from its config: {e}") from e
+    policy.to(device).eval()
+    policy.stats = stats
+    return policy
+
+
+def load_train_state(folder: str | Path) -> dict[str, Any]:
+    """The train state saved next to a checkpoint (optimizer, step, RNG states)."""
+    folder = Path(folder)
+    structure_path = folder / STATE_JSON
+    if not structure_path.is_file():
+        raise ValueError(f"no train state in {folder}; cannot resume (start without --resume)")
+    try:
+        structure = json.loads(structure_path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"train state {structure_path} is corrupt ({e})") from e
+    return _join_state(structure, _load_tensors(folder / STATE_TENSORS))

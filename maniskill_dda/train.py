@@ -1,0 +1,209 @@
+"""One training loop for every policy: `mdda train --policy NAME --preset P --data DIR... --out RUN`.
+
+Exact resume: the batch of step k is drawn from an RNG seeded by (seed, k), and torch's
+global RNG (diffusion noise, timesteps, augmentation) is reseeded from (seed, k) before each
+step, so the losses of a run interrupted at step k and resumed equal those of an
+uninterrupted run. The model, the optimiser and the step are restored from `RUN/last`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from maniskill_dda.data.stats import DatasetStats
+from maniskill_dda.geometry import quat_angle
+from maniskill_dda.io import read_json, write_json_atomic
+from maniskill_dda.observation import CameraView, PosedObservation
+from maniskill_dda.policies.base import Policy, get_policy_entry, make_config
+from maniskill_dda.policies.checkpoint import (
+    CONFIG_FILE,
+    load_train_state,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+
+
+@dataclass
+class TrainResult:
+    """What a training run ended with."""
+
+    step: int
+    losses: list[float]
+    best_val_position_cm: float | None
+    run_dir: Path
+
+
+def _step_seed(seed: int, step: int) -> int:
+    return (seed * 1_000_003 + step * 7_919) % (2**31 - 1)
+
+
+def merge_stats(stats: list[DatasetStats]) -> DatasetStats:
+    """Union of several datasets' statistics (bounds enclose all of them)."""
+    first = stats[0]
+    for s in stats[1:]:
+        if s.cameras != first.cameras or s.image_size != first.image_size:
+            raise ValueError("datasets disagree on cameras or image size; build them with the same settings")
+    return DatasetStats(
+        workspace_min=np.min([s.workspace_min for s in stats], axis=0).tolist(),
+        workspace_max=np.max([s.workspace_max for s in stats], axis=0).tolist(),
+        cameras=list(first.cameras),
+        image_size=first.image_size,
+        tasks=sorted({t for s in stats for t in s.tasks}),
+        instructions=sorted({i for s in stats for i in s.instructions}),
+        num_samples=sum(s.num_samples for s in stats),
+    )
+
+
+def load_datasets(paths: list[Path], split: str, config: Any, augment: bool):
+    """A concatenated KeyposeDataset over `paths` for `split`, and the merged statistics."""
+    from torch.utils.data import ConcatDataset
+
+    from maniskill_dda.data.dataset import KeyposeDataset
+
+    if not paths:
+        raise ValueError("no training data given: pass --data DIR (a dataset built from demos)")
+    parts = [KeyposeDataset(p, split, cameras=tuple(config.cameras), augment=augment,
+                            traj_mode=getattr(config, "mode", "keypose") == "trajectory") for p in paths]
+    stats = merge_stats([p.stats for p in parts])
+    missing = [c for c in config.cameras if c not in stats.cameras]
+    if missing:
+        raise ValueError(f"the data has no camera(s) {missing} (it has {stats.cameras}); "
+                         "rebuild it or change --cameras")
+    dataset = ConcatDataset(parts)
+    if len(dataset) == 0:
+        raise ValueError(f"the {split} split of {[str(p) for p in paths]} is empty; collect more demos")
+    return dataset, stats, parts[0].collate
+
+
+def _sample_observation(sample: dict[str, Any], cameras: tuple[str, ...]) -> PosedObservation:
+    """Turn one dataset sample back into the observation contract (for validation through `act`)."""
+    views = {}
+    for i, cam in enumerate(cameras):
+        rgb = (sample["rgb"][i].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+        xyz = sample["xyz"][i].permute(1, 2, 0).numpy().astype(np.float32)
+        views[cam] = CameraView(rgb=rgb, xyz=xyz, intrinsic=np.eye(3, dtype=np.float32),
+                                cam2world=np.eye(4, dtype=np.float32))
+    return PosedObservation(cameras=views, proprio=sample["proprio"].numpy(), instruction=sample["instruction"])
+
+
+@torch.no_grad()
+def validate(policy: Policy, dataset, max_samples: int = 64) -> dict[str, float]:
+    """Full sampling on (up to `max_samples` of) the val split: position, rotation and gripper errors."""
+    from maniskill_dda.actions import Keypose
+
+    policy.eval()
+    pos_err, rot_err, grip_ok = [], [], []
+    n = min(len(dataset), max_samples)
+    for i in np.linspace(0, len(dataset) - 1, n).round().astype(int):
+        sample = dataset[int(i)]
+        pred = policy.act(_sample_observation(sample, tuple(policy.config.cameras)))
+        target = sample["action"][-1].numpy()
+        if isinstance(pred, Keypose):
+            p, q, g = pred.position, pred.quat, pred.gripper_open
+        else:
+            p, q, g = pred.positions[-1], pred.quats[-1], bool(pred.gripper_open[-1])
+        pos_err.append(float(np.linalg.norm(p - target[:3])))
+        rot_err.append(float(np.degrees(quat_angle(q, target[3:7]))))
+        grip_ok.append(float(g == (target[7] > 0.5)))
+    policy.train()
+    return {"val/position_error_cm": float(np.median(pos_err) * 100),
+            "val/rotation_error_deg": float(np.median(rot_err)),
+            "val/gripper_accuracy": float(np.mean(grip_ok))}
+
+
+def train(
+    policy: str,
+    data: list[Path],
+    out: Path,
+    preset: str | None = "cpu",
+    steps: int | None = None,
+    resume: bool = False,
+    seed: int = 0,
+    overrides: dict[str, Any] | None = None,
+    progress: bool = True,
+) -> TrainResult:
+    """Train (or resume) a policy; checkpoints go to `out/last` and `out/best`."""
+    out = Path(out)
+    overrides = dict(overrides or {})
+    if resume:
+        if not (out / "last" / CONFIG_FILE).is_file():
+            raise ValueError(f"nothing to resume in {out} (no last/ checkpoint); drop --resume to start")
+        saved = read_json(out / "last" / CONFIG_FILE, "checkpoint config")
+        if saved.get("policy") != policy:
+            raise ValueError(f"{out} holds a '{saved.get('policy')}' run, not '{policy}'")
+        entry = get_policy_entry(policy)
+        config = entry.config_cls.from_dict({**saved, **overrides})
+    else:
+        if (out / "last").exists():
+            raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+        config = make_config(policy, preset, **overrides)
+    total_steps = int(steps if steps is not None else getattr(config, "train_steps", 1000))
+    train_set, stats, collate = load_datasets(list(data), "train", config, augment=getattr(config, "augment", True))
+    val_set, _, _ = load_datasets(list(data), "val", config, augment=False)
+
+    torch.manual_seed(seed)
+    model = get_policy_entry(policy).policy_cls(config, stats)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=getattr(config, "lr", 1e-4),
+                                  weight_decay=getattr(config, "weight_decay", 5e-4))
+    start, losses, best = 0, [], None
+    if resume:
+        from safetensors.torch import load_file
+
+        model.load_state_dict(load_file(str(out / "last" / "model.safetensors")))
+        state = load_train_state(out / "last")
+        optimizer.load_state_dict(state["optimizer"])
+        start, losses, best = int(state["step"]), list(state["losses"]), state.get("best")
+        set_rng_state(state["rng"])
+    if start >= total_steps:
+        return TrainResult(start, losses, best, out)
+
+    from tensorboardX import SummaryWriter
+
+    writer = SummaryWriter(str(out / "tb"))
+    batch_size = int(getattr(config, "batch_size", 8))
+    val_every = int(getattr(config, "val_every", max(total_steps // 4, 1)))
+    write_json_atomic(out / "run.json", {"policy": policy, "preset": config.preset, "data": [str(d) for d in data],
+                                         "seed": seed, "steps": total_steps, "config": config.to_dict()})
+    model.train()
+    bar = tqdm(range(start, total_steps), initial=start, total=total_steps, desc=f"train {policy}",
+               disable=not progress)
+    t0 = time.perf_counter()
+    for step in bar:
+        rng = np.random.RandomState(_step_seed(seed, step))
+        idx = rng.randint(0, len(train_set), size=batch_size)
+        torch.manual_seed(_step_seed(seed, step))
+        batch = collate([train_set[int(i)] for i in idx])
+        loss, metrics = model.compute_loss(batch)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"non-finite loss {loss.item()} at step {step}; lower lr or check the data")
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        losses.append(float(loss.item()))
+        bar.set_postfix(loss=f"{losses[-1]:.4f}")
+        writer.add_scalar("train/loss", losses[-1], step)
+        for k, v in metrics.items():
+            writer.add_scalar(f"train/{k}", float(v), step)
+        done = step + 1
+        if done % val_every == 0 or done == total_steps:
+            val = validate(model, val_set)
+            for k, v in val.items():
+                writer.add_scalar(k, v, done)
+            improved = best is None or val["val/position_error_cm"] < best
+            if improved:
+                best = val["val/position_error_cm"]
+                save_checkpoint(out / "best", model, stats)
+            save_checkpoint(out / "last", model, stats, {
+                "optimizer": optimizer.state_dict(), "step": done, "losses": losses, "best": best,
+                "rng": rng_state(), "seconds": time.perf_counter() - t0})
+            writer.flush()
+    writer.close()
+    return TrainResult(total_steps, losses, best, out)

@@ -1,0 +1,170 @@
+"""The shared training loop: exact resume, checkpoints, loading, and bad input.
+
+Uses a tiny registered toy policy and a synthetic dataset so the loop is tested apart
+from any particular model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from maniskill_dda import train as train_mod
+from maniskill_dda.actions import Keypose
+from maniskill_dda.data.stats import DatasetStats
+from maniskill_dda.policies.base import Policy, PolicyConfig, register_policy
+from maniskill_dda.policies.checkpoint import load_policy
+
+
+@dataclass
+class ToyConfig(PolicyConfig):
+    name = "_toy"
+    hidden: int = 16
+    lr: float = 1e-2
+    weight_decay: float = 0.0
+    batch_size: int = 4
+    val_every: int = 3
+    train_steps: int = 6
+
+    def validate(self) -> None:
+        super().validate()
+        if self.hidden < 1:
+            raise ValueError("hidden must be >= 1")
+
+
+@register_policy(ToyConfig, presets={"cpu": {"hidden": 8}})
+class ToyPolicy(Policy):
+    """Predicts the target position from the proprio and a noisy image summary."""
+
+    def __init__(self, config: ToyConfig, stats: DatasetStats) -> None:
+        super().__init__()
+        self.config, self.stats = config, stats
+        self.net = nn.Sequential(nn.Linear(9, config.hidden), nn.ReLU(), nn.Linear(config.hidden, 3))
+
+    def _features(self, proprio: torch.Tensor, xyz: torch.Tensor) -> torch.Tensor:
+        return torch.cat([proprio[:, -1, :3], xyz.mean(dim=(1, 3, 4)), proprio[:, -1, 3:6]], -1)
+
+    def compute_loss(self, batch):
+        noise = 0.01 * torch.randn_like(batch["proprio"])  # exercises the reseeded global RNG
+        pred = self.net(self._features(batch["proprio"] + noise, batch["xyz"]))
+        loss = (pred - batch["action"][:, -1, :3]).abs().mean()
+        return loss, {"l1": float(loss)}
+
+    @torch.no_grad()
+    def act(self, obs):
+        xyz = torch.as_tensor(np.stack([v.xyz for v in obs.cameras.values()])).permute(0, 3, 1, 2)[None]
+        pos = self.net(self._features(torch.as_tensor(obs.proprio)[None], xyz))[0].numpy()
+        return Keypose(pos, [1, 0, 0, 0], True)
+
+
+class SyntheticDataset(torch.utils.data.Dataset):
+    def __init__(self, n: int, seed: int) -> None:
+        rng = np.random.RandomState(seed)
+        self.proprio = rng.uniform(-0.3, 0.3, size=(n, 3, 8)).astype(np.float32)
+        self.proprio[..., 3:7] = [1, 0, 0, 0]
+        self.xyz = rng.uniform(-0.5, 0.5, size=(n, 1, 3, 8, 8)).astype(np.float32)
+        self.action = np.concatenate([self.proprio[:, -1:, :3] + 0.1, np.tile([[1, 0, 0, 0, 1]], (n, 1, 1))],
+                                     -1).astype(np.float32)
+
+    def __len__(self):
+        return len(self.proprio)
+
+    def __getitem__(self, i):
+        return {"rgb": torch.zeros(1, 3, 8, 8), "xyz": torch.as_tensor(self.xyz[i]),
+                "proprio": torch.as_tensor(self.proprio[i]), "action": torch.as_tensor(self.action[i]),
+                "instruction": "reach", "task_id": torch.tensor(0), "variation": torch.tensor(0)}
+
+    @staticmethod
+    def collate(samples):
+        out = {k: torch.stack([s[k] for s in samples]) for k in samples[0] if k != "instruction"}
+        out["instruction"] = [s["instruction"] for s in samples]
+        return out
+
+
+STATS = DatasetStats(workspace_min=[-1, -1, -1], workspace_max=[1, 1, 1], cameras=["front"], image_size=8,
+                     tasks=["RLB-OpenDrawer-v1"], num_samples=40)
+
+
+@pytest.fixture
+def synthetic(monkeypatch):
+    def fake(paths, split, config, augment):
+        if not paths:
+            raise ValueError("no training data given")
+        return SyntheticDataset(32 if split == "train" else 8, 0 if split == "train" else 1), STATS, \
+            SyntheticDataset.collate
+
+    monkeypatch.setattr(train_mod, "load_datasets", fake)
+
+
+def _train(out, **kw):
+    kw.setdefault("overrides", {"cameras": ("front",), "image_size": 16})
+    return train_mod.train("_toy", [out / "data"], out / "run", preset="cpu", progress=False, **kw)
+
+
+def test_resume_gives_the_same_losses_as_an_uninterrupted_run(tmp_path, synthetic):
+    full = _train(tmp_path / "a", steps=6)
+    first = _train(tmp_path / "b", steps=3)
+    resumed = _train(tmp_path / "b", steps=6, resume=True)
+    assert len(full.losses) == 6 and first.losses == full.losses[:3]
+    assert resumed.losses == full.losses
+    a = load_policy(tmp_path / "a" / "run", which="last").state_dict()
+    b = load_policy(tmp_path / "b" / "run", which="last").state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_checkpoint_folders_and_loading(tmp_path, synthetic):
+    result = _train(tmp_path, steps=6)
+    run = tmp_path / "run"
+    for name in ("last", "best"):
+        assert {"model.safetensors", "config.json", "stats.json"} <= {p.name for p in (run / name).iterdir()}
+    assert (run / "last" / "train_state.safetensors").is_file() and any((run / "tb").iterdir())
+    policy = load_policy(run)
+    assert isinstance(policy, ToyPolicy) and not policy.training and policy.config.hidden == 8
+    assert result.best_val_position_cm is not None and result.best_val_position_cm >= 0
+    assert json.loads((run / "best" / "config.json").read_text())["policy"] == "_toy"
+    assert not list(run.glob(".*tmp*")), "temporary checkpoint folders left behind"
+
+
+def test_bad_checkpoints_are_clear_errors(tmp_path, synthetic):
+    with pytest.raises(ValueError, match="checkpoint not found"):
+        load_policy(tmp_path / "nope")
+    _train(tmp_path, steps=3)
+    run = tmp_path / "run"
+    (run / "best" / "model.safetensors").write_bytes(b"garbage")
+    with pytest.raises(ValueError, match="corrupt"):
+        load_policy(run, which="best")
+    cfg = json.loads((run / "last" / "config.json").read_text())
+    (run / "last" / "config.json").write_text(json.dumps({**cfg, "bogus_key": 1}))
+    with pytest.raises(ValueError, match="unknown config key.*bogus_key"):
+        load_policy(run, which="last")
+    (run / "last" / "config.json").write_text(json.dumps({**cfg, "hidden": 5}))
+    with pytest.raises(ValueError, match="does not match the model"):
+        load_policy(run, which="last")
+
+
+def test_training_input_errors(tmp_path, synthetic):
+    with pytest.raises(ValueError, match="no training data"):
+        train_mod.train("_toy", [], tmp_path / "run", preset="cpu", steps=1, progress=False)
+    with pytest.raises(ValueError, match="unknown policy"):
+        train_mod.train("nope", [tmp_path], tmp_path / "run", preset="cpu", steps=1, progress=False)
+    with pytest.raises(ValueError, match="nothing to resume"):
+        _train(tmp_path, steps=1, resume=True)
+    _train(tmp_path, steps=1)
+    with pytest.raises(ValueError, match="already holds a run"):
+        _train(tmp_path, steps=1)
+
+
+def test_config_validates_itself():
+    with pytest.raises(ValueError, match="hidden"):
+        ToyConfig(hidden=0)
+    with pytest.raises(ValueError, match="unknown config key"):
+        ToyConfig.from_dict({"hiddn": 3})
+    cfg = ToyConfig(cameras=["front"])
+    assert ToyConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    assert dataclasses.asdict(cfg)["cameras"] == ("front",)

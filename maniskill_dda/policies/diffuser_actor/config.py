@@ -1,0 +1,289 @@
+"""Configuration of 3D Diffuser Actor (policy name ``3dda``) and its presets.
+
+One config fully describes a run: the model, the diffusion, the loss and the training
+hyper-parameters read by the shared training loop (``lr``, ``weight_decay``,
+``batch_size``, ``train_steps``, ``val_every``, ``augment``).
+
+Heads and the rotary encoding. The shared relative attention applies the 3D rotary
+encoding per head, so the head dimension must split into three even per-axis blocks
+(``(embedding_dim // num_heads) % 6 == 0``). The paper's C = 120 with 8 heads (head dim 15)
+does not satisfy this. The ``paper`` preset keeps C = 120 and uses **5 heads** (head dim 24:
+8 channels, i.e. 4 rotary frequencies, per axis). With the default position scale of 100
+on [-1, 1]-normalised coordinates those frequencies are 100, 10, 1 and 0.1 rad per unit,
+wavelengths from ~6 cm to far beyond a ~1 m workspace. 10 heads (head dim 12) would be the
+closest count to 8, but it leaves only 2 frequencies per axis (100 and 1 rad per unit).
+The fast one wraps every ~3 cm and the slow one turns only ~0.2 rad over 10 cm, so
+object-scale offsets (5-20 cm) would be poorly resolved.
+The ``cpu`` preset uses the same head dimension (C = 72, 3 heads).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from maniskill_dda.nn.rotary import DEFAULT_POSITION_SCALE
+from maniskill_dda.policies.base import PolicyConfig
+
+__all__ = ["DiffuserActorConfig", "PRESETS", "PAPER_PRESET", "CPU_PRESET"]
+
+_CHOICES: dict[str, tuple[str, ...]] = {
+    "attention": ("relative", "absolute"),
+    "absolute_embedding": ("sinusoidal", "learned"),
+    "backbone": ("resnet", "clip_rn50"),
+    "fps_space": ("features", "xyz"),
+    "traj_feature_xyz": ("gripper_offset", "world"),
+    "mode": ("keypose", "trajectory"),
+    "action_space": ("absolute", "relative"),
+    "sampler": ("ddpm", "ddim"),
+}
+
+
+@dataclass
+class DiffuserActorConfig(PolicyConfig):
+    """3D Diffuser Actor hyper-parameters (inherits ``preset``, ``cameras``, ``image_size``, ``nhist``).
+
+    Scene encoder:
+        backbone: ``"resnet"`` (ResNet-style trunk + FPN from scratch) or ``"clip_rn50"``
+            (frozen CLIP ResNet-50 trunk loaded from ``clip_weights``, a local file path).
+        backbone_width, backbone_blocks: size of the from-scratch trunk (4 stages).
+        feature_stride: stride of the FPN level used as scene tokens (8 in the paper).
+        fps_ratio: fraction of scene tokens kept by farthest point sampling (1/5 RLBench).
+        fps_space: FPS on token ``"features"`` (the reference) or on their ``"xyz"``.
+        text_max_length: padded instruction length in tokens (53 as CLIP's in the paper).
+    Transformer:
+        attention: ``"relative"`` (3D rotary) or ``"absolute"`` (the ablation); only the
+            attention / position-encoding kind changes, everything else is identical.
+        absolute_embedding: position embedding of the absolute variant.
+        embedding_dim, num_heads: width C and heads (see the module docstring).
+        position_scale: multiplier on normalised coordinates in the rotary / sinusoidal
+            encodings (see :mod:`maniskill_dda.nn.rotary`).
+        num_lang_layers: scene -> language cross-attention layers (2).
+        num_proprio_layers: proprioception -> scene cross-attention layers (3).
+        num_cross_layers: trajectory -> scene relative cross-attention layers (2).
+        num_self_layers: self-attention layers over [trajectory; FPS scene tokens] (4).
+        num_branch_layers: self-attention layers of each of the position and rotation branches (2).
+        dropout: attention and residual dropout.
+        traj_feature_xyz: xyz fed to the trajectory tokens' Linear(9 -> C): ``"gripper_offset"``
+            (noisy position minus the current gripper position, both normalised; keeps the
+            relative model exactly translation invariant) or ``"world"`` (the normalised
+            noisy position itself, as the reference code does; leaks absolute position into
+            the token content).
+    Actions:
+        mode: ``"keypose"`` (predict the next keypose, ``traj_len == 1``) or ``"trajectory"``
+            (``traj_len > 1`` poses up to the next keypose).
+        traj_len: number of predicted poses T.
+        action_space: ``"absolute"`` positions, or ``"relative"`` displacements from the
+            current gripper position (rotations stay absolute). Outputs of ``act`` are always
+            world poses.
+    Diffusion:
+        diffusion_steps: training timesteps (100 RLBench, 25 CALVIN).
+        sampler: ``"ddpm"`` (all steps, the paper) or ``"ddim"`` with ``ddim_steps`` steps.
+    Loss: ``loss_weight_position * L1(eps_pos) + loss_weight_rotation * L1(eps_rot) +
+        loss_weight_gripper * BCE(open)`` (30, 10, 1).
+    Training (read by the shared loop): lr, weight_decay (AdamW), batch_size, train_steps,
+        val_every (steps between validations/checkpoints), augment (the dataset's random
+        rescale-and-crop of RGB and XYZ), seed.
+    """
+
+    name: ClassVar[str] = "3dda"
+
+    # scene encoder
+    backbone: str = "resnet"
+    backbone_width: int = 32
+    backbone_blocks: tuple[int, ...] = (1, 1, 1, 1)
+    feature_stride: int = 8
+    clip_weights: str = ""
+    fps_ratio: float = 0.2
+    fps_space: str = "features"
+    text_max_length: int = 53
+    # transformer
+    attention: str = "relative"
+    absolute_embedding: str = "sinusoidal"
+    embedding_dim: int = 120
+    num_heads: int = 5
+    position_scale: float = DEFAULT_POSITION_SCALE
+    num_lang_layers: int = 2
+    num_proprio_layers: int = 3
+    num_cross_layers: int = 2
+    num_self_layers: int = 4
+    num_branch_layers: int = 2
+    dropout: float = 0.0
+    traj_feature_xyz: str = "gripper_offset"
+    # actions
+    mode: str = "keypose"
+    traj_len: int = 1
+    action_space: str = "absolute"
+    # diffusion
+    diffusion_steps: int = 100
+    sampler: str = "ddpm"
+    ddim_steps: int = 10
+    # loss
+    loss_weight_position: float = 30.0
+    loss_weight_rotation: float = 10.0
+    loss_weight_gripper: float = 1.0
+    # training
+    lr: float = 1e-4
+    weight_decay: float = 5e-4
+    batch_size: int = 8
+    train_steps: int = 100_000
+    val_every: int = 1000
+    augment: bool = True
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        self.backbone_blocks = tuple(int(b) for b in self.backbone_blocks)
+        super().__post_init__()
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad field."""
+        super().validate()
+        for key, choices in _CHOICES.items():
+            value = getattr(self, key)
+            if value not in choices:
+                raise ValueError(f"config.{key} must be one of {list(choices)}, got {value!r}")
+        if len(set(self.cameras)) != len(self.cameras):
+            raise ValueError(f"config.cameras has duplicates: {list(self.cameras)}")
+        if self.image_size < 32:
+            raise ValueError(f"config.image_size must be >= 32, got {self.image_size}")
+        if self.backbone == "clip_rn50" and not str(self.clip_weights).strip():
+            raise ValueError("config.clip_weights must be the local path of CLIP ResNet-50 weights when "
+                             "backbone='clip_rn50' (nothing is downloaded); or use backbone='resnet'")
+        if self.backbone_width < 4:
+            raise ValueError(f"config.backbone_width must be >= 4, got {self.backbone_width}")
+        if len(self.backbone_blocks) != 4 or min(self.backbone_blocks) < 1:
+            raise ValueError(f"config.backbone_blocks must be 4 positive integers, got {list(self.backbone_blocks)}")
+        if self.feature_stride not in (2, 4, 8, 16, 32):
+            raise ValueError(f"config.feature_stride must be one of 2, 4, 8, 16, 32, got {self.feature_stride}")
+        if self.feature_stride > self.image_size:
+            raise ValueError(f"config.feature_stride ({self.feature_stride}) exceeds image_size ({self.image_size})")
+        if not 0.0 < self.fps_ratio <= 1.0:
+            raise ValueError(f"config.fps_ratio must be in (0, 1], got {self.fps_ratio}")
+        if self.text_max_length < 2:
+            raise ValueError(f"config.text_max_length must be >= 2 (CLS and SEP), got {self.text_max_length}")
+        if self.embedding_dim < 6:
+            raise ValueError(f"config.embedding_dim must be >= 6, got {self.embedding_dim}")
+        if self.num_heads < 1 or self.embedding_dim % self.num_heads:
+            raise ValueError(f"config.num_heads ({self.num_heads}) must divide embedding_dim ({self.embedding_dim})")
+        head_dim = self.embedding_dim // self.num_heads
+        if self.attention == "relative" and head_dim % 6:
+            raise ValueError(
+                f"config.num_heads: relative attention needs a head dim divisible by 6 (3 axes x rotary pairs); "
+                f"embedding_dim={self.embedding_dim} / num_heads={self.num_heads} = {head_dim}"
+            )
+        if self.attention == "absolute" and self.absolute_embedding == "sinusoidal" and self.embedding_dim % 6:
+            raise ValueError(f"config.embedding_dim must be divisible by 6 for sinusoidal absolute embeddings, "
+                             f"got {self.embedding_dim}")
+        if self.position_scale <= 0:
+            raise ValueError(f"config.position_scale must be > 0, got {self.position_scale}")
+        for key in ("num_lang_layers", "num_proprio_layers", "num_cross_layers", "num_self_layers",
+                    "num_branch_layers"):
+            if getattr(self, key) < 1:
+                raise ValueError(f"config.{key} must be >= 1, got {getattr(self, key)}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"config.dropout must be in [0, 1), got {self.dropout}")
+        if self.traj_len < 1:
+            raise ValueError(f"config.traj_len must be >= 1, got {self.traj_len}")
+        if self.mode == "keypose" and self.traj_len != 1:
+            raise ValueError(f"config.traj_len must be 1 in keypose mode, got {self.traj_len}")
+        if self.mode == "trajectory" and self.traj_len < 2:
+            raise ValueError(f"config.traj_len must be >= 2 in trajectory mode, got {self.traj_len}")
+        if self.diffusion_steps < 1:
+            raise ValueError(f"config.diffusion_steps must be >= 1, got {self.diffusion_steps}")
+        if self.sampler == "ddim" and not 1 <= self.ddim_steps <= self.diffusion_steps:
+            raise ValueError(f"config.ddim_steps must be in 1..diffusion_steps ({self.diffusion_steps}), "
+                             f"got {self.ddim_steps}")
+        for key in ("loss_weight_position", "loss_weight_rotation", "loss_weight_gripper"):
+            if getattr(self, key) < 0:
+                raise ValueError(f"config.{key} must be >= 0, got {getattr(self, key)}")
+        if self.lr <= 0:
+            raise ValueError(f"config.lr must be > 0, got {self.lr}")
+        if self.weight_decay < 0:
+            raise ValueError(f"config.weight_decay must be >= 0, got {self.weight_decay}")
+        for key in ("batch_size", "train_steps", "val_every"):
+            if getattr(self, key) < 1:
+                raise ValueError(f"config.{key} must be >= 1, got {getattr(self, key)}")
+
+    @property
+    def head_dim(self) -> int:
+        """Channels per attention head."""
+        return self.embedding_dim // self.num_heads
+
+    @property
+    def inference_steps(self) -> int:
+        """Denoiser calls per `act`: every training step for DDPM, ``ddim_steps`` for DDIM."""
+        return self.diffusion_steps if self.sampler == "ddpm" else self.ddim_steps
+
+
+#: RLBench multi-view hyper-parameters of the paper (its Table of hyper-parameters and REFERENCE.md).
+#: The backbone is the from-scratch ResNet-18-shaped trunk because no CLIP weights install offline;
+#: pass ``backbone="clip_rn50", clip_weights=PATH`` to use the paper's frozen CLIP ResNet-50.
+PAPER_PRESET: dict[str, Any] = {
+    "cameras": ["front", "left_shoulder", "right_shoulder", "wrist"],
+    "image_size": 256,
+    "nhist": 3,
+    "backbone": "resnet",
+    "backbone_width": 64,
+    "backbone_blocks": [2, 2, 2, 2],
+    "feature_stride": 8,
+    "fps_ratio": 0.2,
+    "text_max_length": 53,
+    "attention": "relative",
+    "embedding_dim": 120,
+    "num_heads": 5,
+    "num_lang_layers": 2,
+    "num_proprio_layers": 3,
+    "num_cross_layers": 2,
+    "num_self_layers": 4,
+    "num_branch_layers": 2,
+    "mode": "keypose",
+    "traj_len": 1,
+    "action_space": "absolute",
+    "diffusion_steps": 100,
+    "sampler": "ddpm",
+    "loss_weight_position": 30.0,
+    "loss_weight_rotation": 10.0,
+    "loss_weight_gripper": 1.0,
+    "lr": 1e-4,
+    "weight_decay": 5e-4,
+    "batch_size": 240,
+    "train_steps": 600_000,
+    "val_every": 4000,
+    "augment": True,
+}
+
+#: Sized for 2 CPU cores: 2 cameras at 128 px (16 x 16 tokens each), C = 72 (3 heads of 24),
+#: 1-2 layers per stack, 100 training steps and DDIM-10 sampling, batch 8.
+CPU_PRESET: dict[str, Any] = {
+    "cameras": ["front", "wrist"],
+    "image_size": 128,
+    "nhist": 3,
+    "backbone": "resnet",
+    "backbone_width": 16,
+    "backbone_blocks": [1, 1, 1, 1],
+    "feature_stride": 8,
+    "fps_ratio": 0.2,
+    "text_max_length": 53,
+    "attention": "relative",
+    "embedding_dim": 72,
+    "num_heads": 3,
+    "num_lang_layers": 1,
+    "num_proprio_layers": 1,
+    "num_cross_layers": 1,
+    "num_self_layers": 2,
+    "num_branch_layers": 1,
+    "mode": "keypose",
+    "traj_len": 1,
+    "action_space": "absolute",
+    "diffusion_steps": 100,
+    "sampler": "ddim",
+    "ddim_steps": 10,
+    "lr": 3e-4,
+    "weight_decay": 5e-4,
+    "batch_size": 8,
+    "train_steps": 20_000,
+    "val_every": 1000,
+    "augment": True,
+}
+
+PRESETS: dict[str, dict[str, Any]] = {"paper": PAPER_PRESET, "cpu": CPU_PRESET}

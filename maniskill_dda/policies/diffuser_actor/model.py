@@ -1,0 +1,395 @@
+"""3D Diffuser Actor (Ke, Gkanatsios, Fragkiadaki, CoRL 2024): a 3D relative denoising transformer.
+
+Pipeline (B samples, V cameras, T poses, C = ``embedding_dim``):
+
+1. Scene tokens: each camera image goes through :class:`~maniskill_dda.nn.backbone.ImageBackbone`
+   (trunk + FPN, stride-8 level); the xyz map is bilinearly resized to the feature grid and
+   normalised to [-1, 1] with the workspace bounds. N = V * h * w tokens with 3D positions.
+2. Language: MiniLM token features (:class:`~maniskill_dda.nn.text.TextEncoder`) -> Linear -> C.
+   Scene tokens cross-attend to them (``num_lang_layers``, with FFN, no positions).
+3. FPS on the scene token features keeps ``fps_ratio`` of them.
+4. Proprioception: ``nhist`` learnable tokens placed at the last gripper positions
+   cross-attend to all N scene tokens (``num_proprio_layers``); flattened -> MLP -> C and
+   added to the diffusion-step embedding (sinusoidal -> MLP). The sum conditions every
+   denoiser layer through AdaLN.
+5. Denoiser: trajectory tokens = Linear(9 -> C) of the noisy [xyz, 6D rotation] + a
+   sinusoidal index embedding, at the rotary position of their own noisy xyz. Cross-
+   attention to all N scene tokens, self-attention over [trajectory; FPS tokens], then
+   separate position and rotation branches (self-attention stacks) with MLP heads:
+   position noise (3), rotation noise (6), gripper-open logit (1, from the position branch).
+
+Steps 1-4 depend on the observation only: :meth:`DiffuserActor.encode` runs them once per
+observation and :meth:`DiffuserActor.denoise` runs step 5 once per diffusion step.
+
+Diffusion variables (all in normalised units): position ``x = normalize(p)`` in the
+absolute action space, ``x = (p - p_gripper) / (max - min)`` in the relative one (a
+displacement, also inside [-1, 1]; its attention position is ``normalize(p_gripper) + 2 x``);
+the 6D rotation (first two matrix columns, decoded by Gram-Schmidt). Two schedules (position
+``scaled_linear``, rotation ``squaredcos_cap_v2``, epsilon prediction) from
+:mod:`maniskill_dda.nn.schedules`. Loss: ``30 L1(eps_pos) + 10 L1(eps_rot) + BCE(open)``.
+
+Deviations from the reference code, on purpose: (a) by default the trajectory tokens'
+Linear sees the noisy xyz relative to the current gripper (``traj_feature_xyz=
+"gripper_offset"``), so the relative model is exactly translation invariant;
+``"world"`` restores the reference's absolute xyz input. (b) Per-head rotary encoding, hence
+5 heads at C = 120 (see :mod:`.config`). (c) The proprioception tokens condition the
+denoiser through AdaLN only; they are not among the self-attention tokens (REFERENCE.md).
+Proprioception enters through the gripper positions only (the learnable tokens' rotary
+positions); its orientation and gripper state are not inputs, as in REFERENCE.md.
+The random rescale augmentation is the dataset's job (``config.augment``), not the model's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from maniskill_dda.actions import Keypose, Trajectory
+from maniskill_dda.data.stats import DatasetStats
+from maniskill_dda.nn.attention import AttentionStack, sinusoidal_embedding
+from maniskill_dda.nn.backbone import ImageBackbone, WorkspaceNormalizer, lift_features
+from maniskill_dda.nn.fps import sample_tokens
+from maniskill_dda.nn.rotations import quat_to_6d, sixd_to_quat
+from maniskill_dda.nn.text import TextEncoder, TextTokens
+from maniskill_dda.observation import PROPRIO_DIM, PosedObservation
+from maniskill_dda.policies.base import Policy, register_policy
+from maniskill_dda.policies.diffuser_actor.config import PRESETS, DiffuserActorConfig
+
+if TYPE_CHECKING:
+    from maniskill_dda.nn.schedules import PoseDiffusion
+
+__all__ = ["DiffuserActor", "SceneContext", "TextEncoderLike"]
+
+
+class TextEncoderLike(Protocol):
+    """What the policy needs from a text encoder (``TextEncoder`` or a test double)."""
+
+    feature_dim: int
+
+    def encode_batch(self, texts: list[str]) -> TextTokens:
+        """Padded token features (B, L, feature_dim) and masks (B, L), True at real tokens."""
+        ...
+
+
+@dataclass
+class SceneContext:
+    """Everything the denoiser needs from one batch of observations (computed once per observation).
+
+    Attributes:
+        tokens: (B, N, C) scene tokens after the language cross-attention.
+        positions: (B, N, 3) their normalised positions.
+        fps_tokens: (B, K, C) the FPS-sampled scene tokens.
+        fps_positions: (B, K, 3) their positions.
+        proprio: (B, C) proprioception embedding (added to the diffusion-step embedding).
+        anchor: (B, 3) normalised current gripper position (last proprio row).
+    """
+
+    tokens: torch.Tensor
+    positions: torch.Tensor
+    fps_tokens: torch.Tensor
+    fps_positions: torch.Tensor
+    proprio: torch.Tensor
+    anchor: torch.Tensor
+
+
+def _mlp(dim: int, out: int) -> nn.Sequential:
+    return nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, out))
+
+
+@register_policy(DiffuserActorConfig, presets=PRESETS)
+class DiffuserActor(Policy):
+    """3D Diffuser Actor policy.
+
+    Args:
+        config: the validated :class:`DiffuserActorConfig`.
+        stats: dataset statistics; ``workspace_min``/``workspace_max`` normalise positions.
+        text_encoder: instruction encoder (default: a cached MiniLM :class:`TextEncoder` with
+            ``config.text_max_length``); it is not a submodule and holds no trainable weights.
+
+    Training: ``loss, metrics = policy.compute_loss(batch)`` (layout in
+    :mod:`maniskill_dda.policies.base`), optimise ``policy.parameters()`` (the frozen CLIP
+    trunk, if used, has ``requires_grad=False``). Inference: ``policy.act(obs)``.
+    """
+
+    config: DiffuserActorConfig
+
+    def __init__(
+        self, config: DiffuserActorConfig, stats: DatasetStats, text_encoder: TextEncoderLike | None = None
+    ) -> None:
+        super().__init__()
+        from maniskill_dda.nn.schedules import DiffusionConfig, PoseDiffusion  # diffusers is slow to import
+
+        if not isinstance(config, DiffuserActorConfig):
+            raise TypeError(f"config must be a DiffuserActorConfig, got {type(config).__name__}")
+        self.config, self.stats = config, stats
+        c, heads = config.embedding_dim, config.num_heads
+        self.text_encoder: TextEncoderLike = (
+            TextEncoder(max_length=config.text_max_length) if text_encoder is None else text_encoder
+        )
+        self.normalizer = WorkspaceNormalizer(stats.workspace_min, stats.workspace_max)
+        layer = dict(attention=config.attention, dropout=config.dropout, position_scale=config.position_scale,
+                     absolute_kind=config.absolute_embedding)
+
+        # Observation encoder.
+        self.backbone = ImageBackbone(c, kind=config.backbone, width=config.backbone_width,
+                                      blocks=config.backbone_blocks, feature_stride=config.feature_stride,
+                                      clip_weights=config.clip_weights or None)
+        self.text_proj = nn.Linear(self.text_encoder.feature_dim, c)
+        self.scene_language = AttentionStack(config.num_lang_layers, c, heads, kind="cross", **layer)
+        self.proprio_queries = nn.Parameter(torch.randn(config.nhist, c) * 0.02)
+        self.proprio_scene = AttentionStack(config.num_proprio_layers, c, heads, kind="cross", **layer)
+        self.proprio_mlp = nn.Sequential(nn.Linear(config.nhist * c, c), nn.ReLU(), nn.Linear(c, c))
+
+        # Denoiser.
+        self.time_mlp = nn.Sequential(nn.Linear(c, c), nn.ReLU(), nn.Linear(c, c))
+        self.traj_in = nn.Linear(9, c)
+        self.register_buffer("traj_index", sinusoidal_embedding(torch.arange(config.traj_len), c), persistent=False)
+        cond = dict(layer, adaln=True)
+        self.traj_scene = AttentionStack(config.num_cross_layers, c, heads, kind="cross", **cond)
+        self.joint = AttentionStack(config.num_self_layers, c, heads, kind="self", **cond)
+        self.position_branch = AttentionStack(config.num_branch_layers, c, heads, kind="self", **cond)
+        self.rotation_branch = AttentionStack(config.num_branch_layers, c, heads, kind="self", **cond)
+        self.position_head = _mlp(c, 3)
+        self.rotation_head = _mlp(c, 6)
+        self.open_head = _mlp(c, 1)
+
+        self.diffusion: PoseDiffusion = PoseDiffusion(DiffusionConfig(
+            num_train_timesteps=config.diffusion_steps,
+            sampler=config.sampler,
+            num_inference_steps=config.ddim_steps if config.sampler == "ddim" else None,
+        ))
+        #: denoiser calls of the last `act` (DDPM: diffusion_steps, DDIM: ddim_steps).
+        self.last_num_denoiser_calls = 0
+
+    # ------------------------------------------------------------------ helpers
+
+    @property
+    def _device(self) -> torch.device:
+        return self.traj_in.weight.device
+
+    @property
+    def _dtype(self) -> torch.dtype:
+        return self.traj_in.weight.dtype
+
+    def _resize(self, maps: torch.Tensor) -> torch.Tensor:
+        """(N, 3, H, W) -> (N, 3, S, S) with S = config.image_size (bilinear), when needed."""
+        size = self.config.image_size
+        if tuple(maps.shape[-2:]) == (size, size):
+            return maps
+        return F.interpolate(maps, size=(size, size), mode="bilinear", align_corners=False)
+
+    def encode_text(self, instructions: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Raw token features (B, L, D_text) and padding mask (B, L), True at padding, on the model's device."""
+        tokens = self.text_encoder.encode_batch(list(instructions))
+        return tokens.features.to(self._device, self._dtype), (~tokens.mask.bool()).to(self._device)
+
+    def encode_images(self, rgb: torch.Tensor, xyz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Scene tokens (B, V*h*w, C) and normalised positions (B, V*h*w, 3) from rgb/xyz (B, V, 3, H, W)."""
+        if rgb.dim() != 5 or xyz.shape != rgb.shape or rgb.shape[2] != 3:
+            raise ValueError(f"rgb and xyz must both be (B, V, 3, H, W); got {tuple(rgb.shape)} and {tuple(xyz.shape)}")
+        b, v = rgb.shape[:2]
+        if v != len(self.config.cameras):
+            raise ValueError(f"got {v} camera views; the policy uses {len(self.config.cameras)}: "
+                             f"{list(self.config.cameras)}")
+        rgb = self._resize(rgb.flatten(0, 1))
+        xyz = self._resize(xyz.flatten(0, 1))
+        return lift_features(self.backbone(rgb), xyz, v, self.normalizer)
+
+    def condition(
+        self,
+        scene_tokens: torch.Tensor,
+        scene_positions: torch.Tensor,
+        text_features: torch.Tensor,
+        text_padding: torch.Tensor | None,
+        proprio_positions: torch.Tensor,
+    ) -> SceneContext:
+        """Language fusion, FPS and proprioception: the observation-dependent part of the model.
+
+        ``scene_tokens`` (B, N, C) at normalised ``scene_positions`` (B, N, 3); raw
+        ``text_features`` (B, L, D_text) with ``text_padding`` (B, L) True at padding;
+        ``proprio_positions`` (B, nhist, 3) normalised gripper positions, oldest first.
+        """
+        lang = self.text_proj(text_features)
+        tokens = self.scene_language(scene_tokens, context=lang, padding_mask=text_padding)
+        k = max(1, round(tokens.shape[1] * self.config.fps_ratio))
+        fps_tokens, fps_positions, _ = sample_tokens(tokens, scene_positions, k, space=self.config.fps_space)
+        queries = self.proprio_queries.to(tokens.dtype).expand(tokens.shape[0], -1, -1)
+        proprio = self.proprio_scene(queries, pos=proprio_positions, context=tokens, context_pos=scene_positions)
+        return SceneContext(tokens=tokens, positions=scene_positions, fps_tokens=fps_tokens,
+                            fps_positions=fps_positions, proprio=self.proprio_mlp(proprio.flatten(1)),
+                            anchor=proprio_positions[:, -1])
+
+    def encode(
+        self, rgb: torch.Tensor, xyz: torch.Tensor, proprio: torch.Tensor, instructions: list[str]
+    ) -> SceneContext:
+        """The full observation encoding from batch tensors (rgb/xyz (B, V, 3, H, W), proprio (B, nhist, 8))."""
+        tokens, positions = self.encode_images(rgb, xyz)
+        text, padding = self.encode_text(instructions)
+        return self.condition(tokens, positions, text, padding, self.normalizer.normalize(proprio[..., :3]))
+
+    def trajectory_positions(self, noisy_position: torch.Tensor, context: SceneContext) -> torch.Tensor:
+        """Normalised world positions (B, T, 3) of the trajectory tokens from the position diffusion variable."""
+        if self.config.action_space == "relative":
+            return context.anchor[:, None] + 2 * noisy_position
+        return noisy_position
+
+    def denoise(
+        self, noisy_position: torch.Tensor, noisy_rotation: torch.Tensor, timesteps: torch.Tensor,
+        context: SceneContext,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One denoiser call: ``(eps_position (B, T, 3), eps_rotation (B, T, 6), open_logit (B, T))``.
+
+        ``noisy_position`` (B, T, 3) is the position diffusion variable, ``noisy_rotation``
+        (B, T, 6) the noisy 6D rotation, ``timesteps`` (B,) the diffusion steps.
+        """
+        t_len = noisy_position.shape[1]
+        if t_len != self.config.traj_len:
+            raise ValueError(f"trajectory length {t_len} != config.traj_len {self.config.traj_len}")
+        pos = self.trajectory_positions(noisy_position, context)
+        xyz_in = pos - context.anchor[:, None] if self.config.traj_feature_xyz == "gripper_offset" else pos
+        x = self.traj_in(torch.cat([xyz_in, noisy_rotation], -1)) + self.traj_index.to(noisy_position.dtype)
+        step = sinusoidal_embedding(timesteps, self.config.embedding_dim).to(noisy_position.dtype)
+        cond = self.time_mlp(step) + context.proprio
+
+        x = self.traj_scene(x, pos=pos, cond=cond, context=context.tokens, context_pos=context.positions)
+        joint = torch.cat([x, context.fps_tokens], 1)
+        joint_pos = torch.cat([pos, context.fps_positions], 1)
+        joint = self.joint(joint, pos=joint_pos, cond=cond)
+        pos_feats = self.position_branch(joint, pos=joint_pos, cond=cond)[:, :t_len]
+        rot_feats = self.rotation_branch(joint, pos=joint_pos, cond=cond)[:, :t_len]
+        return self.position_head(pos_feats), self.rotation_head(rot_feats), self.open_head(pos_feats)[..., 0]
+
+    # ------------------------------------------------------------------ targets
+
+    def position_variable(self, positions: torch.Tensor, gripper: torch.Tensor) -> torch.Tensor:
+        """World positions (B, T, 3) -> the position diffusion variable, given the current gripper (B, 3)."""
+        if self.config.action_space == "relative":
+            return self.normalizer.normalize_offset(positions - gripper[:, None]) / 2
+        return self.normalizer.normalize(positions)
+
+    def world_positions(self, variable: torch.Tensor, gripper: torch.Tensor) -> torch.Tensor:
+        """Inverse of :meth:`position_variable`."""
+        if self.config.action_space == "relative":
+            return gripper[:, None] + self.normalizer.denormalize_offset(2 * variable)
+        return self.normalizer.denormalize(variable)
+
+    def _batch_tensors(self, batch: dict[str, Any]) -> tuple[torch.Tensor, ...]:
+        missing = [k for k in ("rgb", "xyz", "proprio", "action", "instruction") if k not in batch]
+        if missing:
+            raise ValueError(f"batch lacks {missing}; see the batch layout in maniskill_dda.policies.base")
+        rgb, xyz, proprio, action = (torch.as_tensor(batch[k]).to(self._device, self._dtype)
+                                     for k in ("rgb", "xyz", "proprio", "action"))
+        b = rgb.shape[0]
+        if proprio.shape != (b, self.config.nhist, PROPRIO_DIM):
+            raise ValueError(f"batch['proprio'] must be (B, nhist={self.config.nhist}, 8), got {tuple(proprio.shape)}")
+        if action.shape != (b, self.config.traj_len, PROPRIO_DIM):
+            raise ValueError(f"batch['action'] must be (B, traj_len={self.config.traj_len}, 8) in {self.config.mode} "
+                             f"mode, got {tuple(action.shape)}")
+        if len(batch["instruction"]) != b:
+            raise ValueError(f"batch['instruction'] has {len(batch['instruction'])} strings for {b} samples")
+        return rgb, xyz, proprio, action
+
+    # ------------------------------------------------------------------ Policy API
+
+    def compute_loss(self, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
+        """Diffusion training loss on a batch; metrics are the unweighted terms and the gripper accuracy.
+
+        Uses torch's global RNG for the timesteps and noises (the training loop reseeds it).
+        """
+        rgb, xyz, proprio, action = self._batch_tensors(batch)
+        context = self.encode(rgb, xyz, proprio, list(batch["instruction"]))
+        gripper = proprio[:, -1, :3]
+        pos0 = self.position_variable(action[..., :3], gripper)
+        rot0 = quat_to_6d(action[..., 3:7])
+        open_target = (action[..., 7] > 0.5).to(pos0.dtype)
+        t = self.diffusion.sample_timesteps(rgb.shape[0], device=self._device)
+        noisy_pos, noisy_rot, eps_pos, eps_rot = self.diffusion.add_noise(pos0, rot0, t)
+        pred_pos, pred_rot, open_logit = self.denoise(noisy_pos, noisy_rot, t, context)
+        l_pos = F.l1_loss(pred_pos, eps_pos)
+        l_rot = F.l1_loss(pred_rot, eps_rot)
+        l_open = F.binary_cross_entropy_with_logits(open_logit, open_target)
+        cfg = self.config
+        loss = cfg.loss_weight_position * l_pos + cfg.loss_weight_rotation * l_rot + cfg.loss_weight_gripper * l_open
+        acc = ((open_logit > 0).to(pos0.dtype) == open_target).float().mean()
+        metrics = {"loss": float(loss.detach()), "loss_position": float(l_pos.detach()),
+                   "loss_rotation": float(l_rot.detach()), "loss_gripper": float(l_open.detach()),
+                   "gripper_accuracy": float(acc)}
+        return loss, metrics
+
+    def _observation_tensors(self, obs: PosedObservation) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Validate one observation; (rgb, xyz) (1, V, 3, S, S) and proprio (1, nhist, 8)."""
+        cams = tuple(self.config.cameras)
+        missing = [c for c in cams if c not in obs.cameras]
+        if missing:
+            raise ValueError(f"observation has no camera {missing[0]!r}; the policy was trained with cameras "
+                             f"{list(cams)} (the observation has {sorted(obs.cameras)})")
+        rgbs, xyzs = [], []
+        for cam in cams:
+            view = obs.cameras[cam]
+            for key in ("rgb", "xyz"):
+                a = np.asarray(getattr(view, key))
+                if a.ndim != 3 or a.shape[-1] != 3:
+                    raise ValueError(f"observation field cameras[{cam!r}].{key} must be (H, W, 3), got {a.shape}")
+                if not np.all(np.isfinite(a)):
+                    raise ValueError(f"observation field cameras[{cam!r}].{key} has non-finite values (NaN or inf)")
+            rgb = torch.as_tensor(np.asarray(view.rgb, dtype=np.float32)).permute(2, 0, 1)
+            if np.asarray(view.rgb).dtype == np.uint8:
+                rgb = rgb / 255.0
+            xyz = torch.as_tensor(np.asarray(view.xyz, dtype=np.float32)).permute(2, 0, 1)
+            if rgb.shape != xyz.shape:
+                raise ValueError(f"camera {cam!r}: rgb {tuple(rgb.shape)} and xyz {tuple(xyz.shape)} differ in size")
+            rgbs.append(self._resize(rgb[None])[0])
+            xyzs.append(self._resize(xyz[None])[0])
+        proprio = np.asarray(obs.proprio, dtype=np.float32)
+        if proprio.ndim == 1:
+            proprio = proprio[None]
+        if proprio.ndim != 2 or proprio.shape[-1] != PROPRIO_DIM or len(proprio) == 0:
+            raise ValueError(f"observation field 'proprio' must be (nhist, 8), got {proprio.shape}")
+        if not np.all(np.isfinite(proprio)):
+            raise ValueError("observation field 'proprio' has non-finite values (NaN or inf)")
+        if not isinstance(obs.instruction, str):
+            raise ValueError(f"observation field 'instruction' must be a str, got {type(obs.instruction).__name__}")
+        n = self.config.nhist  # keep the last nhist states; repeat the oldest when fewer (as ProprioHistory)
+        proprio = proprio[-n:]
+        proprio = np.concatenate([np.repeat(proprio[:1], n - len(proprio), 0), proprio], 0)
+        to = dict(device=self._device, dtype=self._dtype)
+        return (torch.stack(rgbs)[None].to(**to), torch.stack(xyzs)[None].to(**to),
+                torch.as_tensor(proprio)[None].to(**to))
+
+    @torch.no_grad()
+    def sample(self, context: SceneContext, gripper: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Reverse diffusion for a batch of contexts: world positions (B, T, 3), wxyz quats (B, T, 4), open (B, T).
+
+        DDPM with every step or DDIM with ``ddim_steps`` per the config; initial and DDPM
+        noises come from torch's global RNG (``torch.manual_seed`` makes it deterministic).
+        """
+        b, t_len = gripper.shape[0], self.config.traj_len
+        result = self.diffusion.sample(
+            lambda p, r, t: self.denoise(p, r, t, context), (b, t_len, 3), (b, t_len, 6),
+            device=self._device, dtype=self._dtype,
+        )
+        self.last_num_denoiser_calls = result.num_model_calls
+        positions = self.world_positions(result.position, gripper)
+        quats = sixd_to_quat(result.rotation)
+        return positions, quats, result.last_output[2] > 0
+
+    @torch.no_grad()
+    def act(self, obs: PosedObservation) -> Keypose | Trajectory:
+        """The next keypose (keypose mode) or trajectory (trajectory mode), world frame, wxyz quaternions.
+
+        Raises ValueError for a missing camera (naming it and the trained cameras) and for
+        non-finite values (naming the field).
+        """
+        rgb, xyz, proprio = self._observation_tensors(obs)
+        context = self.encode(rgb, xyz, proprio, [obs.instruction])
+        positions, quats, is_open = self.sample(context, proprio[:, -1, :3])
+        positions, quats = positions[0].double().cpu().numpy(), quats[0].double().cpu().numpy()
+        is_open = is_open[0].cpu().numpy()
+        if self.config.mode == "keypose":
+            return Keypose(positions[0], quats[0], bool(is_open[0]))
+        return Trajectory(positions, quats, is_open)

@@ -1,0 +1,338 @@
+"""3D Diffuser Actor: translation invariance, loss and gradients, sampling, config validation (tiny, CPU)."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+import torch
+
+from maniskill_dda.actions import Keypose, Trajectory
+from maniskill_dda.data.stats import DatasetStats
+from maniskill_dda.nn.backbone import ClipResNet50Trunk, ImageBackbone, WorkspaceNormalizer, lift_features
+from maniskill_dda.nn.text import TextTokens
+from maniskill_dda.observation import CameraView, PosedObservation
+from maniskill_dda.policies.base import get_policy_entry, make_config
+from maniskill_dda.policies.diffuser_actor import DiffuserActor, DiffuserActorConfig
+
+STATS = DatasetStats(workspace_min=[-0.4, -0.5, 0.0], workspace_max=[0.4, 0.3, 0.6], cameras=["front", "wrist"],
+                     image_size=32)
+TEXT_DIM, TEXT_LEN = 16, 6
+
+
+class HashText:
+    """Deterministic stand-in for the MiniLM encoder (keeps the tests fast)."""
+
+    feature_dim = TEXT_DIM
+
+    def encode_batch(self, texts: list[str]) -> TextTokens:
+        feats, mask = torch.zeros(len(texts), TEXT_LEN, TEXT_DIM), torch.zeros(len(texts), TEXT_LEN, dtype=torch.bool)
+        for i, t in enumerate(texts):
+            seed = int(hashlib.sha256(t.encode()).hexdigest()[:8], 16)
+            n = 2 + seed % (TEXT_LEN - 2)
+            feats[i, :n] = torch.randn(n, TEXT_DIM, generator=torch.Generator().manual_seed(seed))
+            mask[i, :n] = True
+        return TextTokens(feats, mask)
+
+
+def tiny(**overrides) -> DiffuserActorConfig:
+    values = dict(cameras=("front", "wrist"), image_size=32, nhist=2, backbone_width=8, embedding_dim=24, num_heads=2,
+                  num_lang_layers=1, num_proprio_layers=1, num_cross_layers=1, num_self_layers=1, num_branch_layers=1,
+                  fps_ratio=0.25, diffusion_steps=10, text_max_length=TEXT_LEN)
+    values.update(overrides)
+    return DiffuserActorConfig(**values)
+
+
+def build(**overrides) -> DiffuserActor:
+    torch.manual_seed(0)
+    return DiffuserActor(tiny(**overrides), STATS, text_encoder=HashText())
+
+
+def randomise_adaln(model: torch.nn.Module, scale: float = 0.1) -> None:
+    """AdaLN is zero-initialised (identity); give it weights so that the conditioning path matters."""
+    gen = torch.Generator().manual_seed(1)
+    for name, p in model.named_parameters():
+        if ".ada_" in name:
+            with torch.no_grad():
+                p.copy_(scale * torch.randn(p.shape, generator=gen, dtype=p.dtype))
+
+
+def random_quats(gen: torch.Generator, *shape: int) -> torch.Tensor:
+    q = torch.randn(*shape, 4, generator=gen)
+    return q / q.norm(dim=-1, keepdim=True)
+
+
+def make_batch(b: int = 2, t: int = 1, nhist: int = 2, size: int = 32, seed: int = 0) -> dict:
+    gen = torch.Generator().manual_seed(seed)
+    lo, hi = torch.tensor(STATS.workspace_min), torch.tensor(STATS.workspace_max)
+    xyz = lo[:, None, None] + torch.rand(b, 2, 3, size, size, generator=gen) * (hi - lo)[:, None, None]
+    proprio = torch.cat([lo + torch.rand(b, nhist, 3, generator=gen) * (hi - lo), random_quats(gen, b, nhist),
+                         torch.ones(b, nhist, 1)], -1)
+    action = torch.cat([lo + torch.rand(b, t, 3, generator=gen) * (hi - lo), random_quats(gen, b, t),
+                        (torch.rand(b, t, 1, generator=gen) > 0.5).float()], -1)
+    return {"rgb": torch.rand(b, 2, 3, size, size, generator=gen), "xyz": xyz, "proprio": proprio, "action": action,
+            "instruction": ["open the top drawer", "push the red button"][:b] + ["x"] * max(0, b - 2),
+            "task_id": torch.zeros(b, dtype=torch.long), "variation": torch.zeros(b, dtype=torch.long)}
+
+
+def make_obs(batch: dict, i: int = 0) -> PosedObservation:
+    views = {}
+    for v, cam in enumerate(("front", "wrist")):
+        rgb = (batch["rgb"][i, v].permute(1, 2, 0).numpy() * 255).astype(np.uint8)
+        views[cam] = CameraView(rgb=rgb, xyz=batch["xyz"][i, v].permute(1, 2, 0).numpy().copy(),
+                                intrinsic=np.eye(3, dtype=np.float32), cam2world=np.eye(4, dtype=np.float32))
+    return PosedObservation(cameras=views, proprio=batch["proprio"][i].numpy().copy(),
+                            instruction=batch["instruction"][i])
+
+
+# ---------------------------------------------------------------- translation invariance
+
+
+@pytest.mark.parametrize("attention", ["relative", "absolute"])
+@pytest.mark.parametrize("variant", [dict(), dict(mode="trajectory", traj_len=3, action_space="relative")],
+                         ids=["keypose-absolute", "trajectory-relative"])
+def test_denoiser_translation_invariance(attention: str, variant: dict) -> None:
+    model = build(attention=attention, **variant).double().eval()
+    randomise_adaln(model)
+    gen = torch.Generator().manual_seed(2)
+    b, n, t_len, c = 2, 20, model.config.traj_len, model.config.embedding_dim
+
+    def rnd(*shape, scale=1.0):
+        return scale * torch.randn(*shape, generator=gen, dtype=torch.float64)
+
+    tokens, scene_pos = rnd(b, n, c), rnd(b, n, 3, scale=0.4)
+    text, padding = rnd(b, TEXT_LEN, TEXT_DIM), torch.zeros(b, TEXT_LEN, dtype=torch.bool)
+    padding[1, -2:] = True
+    proprio_pos, noisy_pos, noisy_rot = rnd(b, 2, 3, scale=0.4), rnd(b, t_len, 3, scale=0.4), rnd(b, t_len, 6)
+    timesteps = torch.tensor([3, 7])
+    relative_space = model.config.action_space == "relative"
+
+    def run(shift: torch.Tensor):
+        ctx = model.condition(tokens, scene_pos + shift, text, padding, proprio_pos + shift)
+        # A displacement (relative action space) does not move with the scene; an absolute position does.
+        return model.denoise(noisy_pos if relative_space else noisy_pos + shift, noisy_rot, timesteps, ctx)
+
+    base = run(torch.zeros(3, dtype=torch.float64))
+    shifted = run(torch.tensor([0.23, -0.31, 0.12], dtype=torch.float64))
+    assert all(torch.isfinite(x).all() for x in base)
+    diff = max(float((x - y).abs().max()) for x, y in zip(base, shifted, strict=True))
+    if attention == "relative":
+        assert diff < 1e-4, diff
+    else:
+        assert diff > 1e-3, diff
+
+
+# ---------------------------------------------------------------- loss and gradients
+
+
+def test_loss_finite_and_gradients_reach_every_parameter() -> None:
+    model = build()
+    randomise_adaln(model)
+    torch.manual_seed(0)
+    loss, metrics = model.compute_loss(make_batch())
+    assert torch.isfinite(loss) and loss.dim() == 0
+    assert {"loss_position", "loss_rotation", "loss_gripper", "gripper_accuracy"} <= set(metrics)
+    loss.backward()
+    for name, p in model.named_parameters():
+        assert p.grad is not None, f"no gradient for {name}"
+        assert torch.isfinite(p.grad).all(), name
+    for name, child in model.named_children():
+        params = list(child.parameters())
+        if params:
+            assert sum(float(p.grad.abs().sum()) for p in params) > 0, f"zero gradient for {name}"
+    assert float(model.proprio_queries.grad.abs().sum()) > 0
+
+
+def test_overfit_one_batch() -> None:
+    model = build(mode="trajectory", traj_len=2)
+    batch = make_batch(t=2)
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3, weight_decay=0.0)
+
+    def loss_at_seed() -> torch.Tensor:
+        torch.manual_seed(123)  # same timesteps and noises every time: a pure overfit of one batch
+        return model.compute_loss(batch)[0]
+
+    with torch.no_grad():
+        before = float(loss_at_seed())
+    for _ in range(15):
+        loss = loss_at_seed()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        after = float(loss_at_seed())
+    assert after < 0.7 * before, (before, after)
+
+
+def test_batch_shape_errors() -> None:
+    model = build()
+    batch = make_batch(t=3)
+    with pytest.raises(ValueError, match="traj_len"):
+        model.compute_loss(batch)
+
+
+# ---------------------------------------------------------------- act
+
+
+def test_act_keypose_in_workspace_and_deterministic() -> None:
+    model = build(sampler="ddpm").eval()
+    obs = make_obs(make_batch())
+    torch.manual_seed(5)
+    a = model.act(obs)
+    assert isinstance(a, Keypose)
+    assert model.last_num_denoiser_calls == model.config.diffusion_steps
+    assert abs(np.linalg.norm(a.quat) - 1) < 1e-6
+    assert np.all(a.position >= np.array(STATS.workspace_min) - 1e-6)
+    assert np.all(a.position <= np.array(STATS.workspace_max) + 1e-6)
+    torch.manual_seed(5)
+    b = model.act(obs)
+    np.testing.assert_array_equal(a.to_array(), b.to_array())
+
+
+@pytest.mark.parametrize("action_space", ["absolute", "relative"])
+def test_act_trajectory(action_space: str) -> None:
+    model = build(mode="trajectory", traj_len=4, action_space=action_space, sampler="ddim", ddim_steps=3).eval()
+    torch.manual_seed(0)
+    traj = model.act(make_obs(make_batch()))
+    assert isinstance(traj, Trajectory) and len(traj) == 4
+    np.testing.assert_allclose(np.linalg.norm(traj.quats, axis=-1), 1.0, atol=1e-6)
+    assert np.all(np.isfinite(traj.positions))
+    # Relative displacements are at most one workspace extent from the gripper.
+    extent = np.array(STATS.workspace_max) - np.array(STATS.workspace_min)
+    if action_space == "relative":
+        assert np.all(np.abs(traj.positions - make_obs(make_batch()).ee_position) <= extent + 1e-6)
+    else:
+        assert np.all(traj.positions >= np.array(STATS.workspace_min) - 1e-6)
+
+
+def test_ddim_calls_denoiser_k_times(monkeypatch) -> None:
+    model = build(sampler="ddim", ddim_steps=3).eval()
+    calls = []
+    original = model.denoise
+
+    def counting(*args, **kwargs):
+        calls.append(int(args[2][0]))
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(model, "denoise", counting)
+    model.act(make_obs(make_batch()))
+    assert len(calls) == 3 and model.last_num_denoiser_calls == 3
+    assert calls == sorted(calls, reverse=True) and calls[0] == model.config.diffusion_steps - 1
+
+
+def test_act_validates_observation() -> None:
+    model = build().eval()
+    batch = make_batch()
+    obs = make_obs(batch)
+    obs.cameras["wrist"].xyz[3, 4, 1] = np.nan
+    with pytest.raises(ValueError, match=r"cameras\['wrist'\]\.xyz"):
+        model.act(obs)
+    obs = make_obs(batch)
+    obs.proprio[-1, 0] = np.nan
+    with pytest.raises(ValueError, match="proprio"):
+        model.act(obs)
+    obs = make_obs(batch)
+    del obs.cameras["wrist"]
+    with pytest.raises(ValueError, match=r"'wrist'.*\['front', 'wrist'\]"):
+        model.act(obs)
+
+
+def test_minilm_resized_images_and_checkpoint_round_trip(tmp_path) -> None:
+    """The default text encoder (real MiniLM, offline), observations larger than image_size, save/load."""
+    from maniskill_dda.policies.checkpoint import load_policy, save_checkpoint
+
+    torch.manual_seed(0)
+    model = DiffuserActor(tiny(sampler="ddim", ddim_steps=2), STATS).eval()
+    batch = make_batch(size=48)
+    loss, _ = model.compute_loss(batch)
+    assert torch.isfinite(loss)
+    torch.manual_seed(4)
+    a = model.act(make_obs(batch))
+    assert isinstance(a, Keypose)
+    save_checkpoint(tmp_path / "ckpt", model, STATS)
+    loaded = load_policy(tmp_path / "ckpt")
+    torch.manual_seed(4)
+    np.testing.assert_allclose(loaded.act(make_obs(batch)).to_array(), a.to_array(), atol=1e-6)
+
+
+# ---------------------------------------------------------------- config
+
+
+def test_config_validation_errors() -> None:
+    with pytest.raises(ValueError, match="attention"):
+        tiny(attention="relativ")
+    with pytest.raises(ValueError, match="num_heads"):
+        tiny(embedding_dim=24, num_heads=5)
+    with pytest.raises(ValueError, match="num_heads"):
+        tiny(embedding_dim=24, num_heads=8)  # head dim 3: no rotary blocks
+    with pytest.raises(ValueError, match="traj_len"):
+        tiny(mode="keypose", traj_len=4)
+    with pytest.raises(ValueError, match="sampler"):
+        tiny(sampler="euler")
+    with pytest.raises(ValueError, match="ddim_steps"):
+        tiny(sampler="ddim", ddim_steps=50)
+    with pytest.raises(ValueError, match="bogus"):
+        DiffuserActorConfig.from_dict({**tiny().to_dict(), "bogus": 1})
+    cfg = tiny(backbone_blocks=[2, 1, 1, 1])
+    assert DiffuserActorConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_presets_build() -> None:
+    entry = get_policy_entry("3dda")
+    assert set(entry.presets) >= {"cpu", "paper"} and entry.policy_cls is DiffuserActor
+    paper = make_config("3dda", "paper")
+    assert (paper.embedding_dim, paper.image_size, len(paper.cameras), paper.diffusion_steps) == (120, 256, 4, 100)
+    assert (paper.fps_ratio, paper.nhist, paper.lr, paper.weight_decay, paper.sampler) == (0.2, 3, 1e-4, 5e-4, "ddpm")
+    cpu = make_config("3dda", "cpu")
+    assert cpu.sampler == "ddim" and cpu.ddim_steps == 10 and cpu.diffusion_steps == 100
+    for cfg in (cpu, paper):
+        model = DiffuserActor(cfg, STATS, text_encoder=HashText())
+        assert sum(p.numel() for p in model.parameters()) > 0
+
+
+# ---------------------------------------------------------------- backbone
+
+
+def test_clip_backbone_needs_weights_file(tmp_path) -> None:
+    with pytest.raises(ValueError, match="clip_weights"):
+        tiny(backbone="clip_rn50")
+    with pytest.raises(ValueError, match="clip_weights"):
+        ImageBackbone(24, kind="clip_rn50", clip_weights=None)
+    with pytest.raises(FileNotFoundError, match="not found"):
+        ImageBackbone(24, kind="clip_rn50", clip_weights=str(tmp_path / "RN50.pt"))
+    with pytest.raises(FileNotFoundError):
+        build(backbone="clip_rn50", clip_weights=str(tmp_path / "missing.pt"))
+
+
+def test_clip_backbone_loads_local_weights(tmp_path) -> None:
+    from safetensors.torch import save_file
+
+    torch.manual_seed(0)
+    source = ClipResNet50Trunk()
+    state = {f"visual.{k}": v.half() for k, v in source.state_dict().items() if not k.endswith("num_batches_tracked")}
+    state["visual.attnpool.positional_embedding"] = torch.zeros(2, 2)
+    state["token_embedding.weight"] = torch.zeros(2, 2)
+    save_file(state, str(tmp_path / "clip.safetensors"))
+    backbone = ImageBackbone(24, kind="clip_rn50", clip_weights=tmp_path / "clip.safetensors").train()
+    assert not backbone.trunk.training and not any(p.requires_grad for p in backbone.trunk.parameters())
+    assert all(p.requires_grad for p in backbone.fpn.parameters())
+    torch.testing.assert_close(backbone.trunk.layer3[2].conv2.weight, source.layer3[2].conv2.weight.half().float())
+    assert backbone(torch.rand(1, 3, 64, 64)).shape == (1, 24, 8, 8)
+    save_file({"conv1.weight": torch.zeros(1)}, str(tmp_path / "bad.safetensors"))
+    with pytest.raises(ValueError, match="missing key"):
+        ImageBackbone(24, kind="clip_rn50", clip_weights=tmp_path / "bad.safetensors")
+
+
+def test_lifting_normalises_with_workspace_bounds() -> None:
+    norm = WorkspaceNormalizer(STATS.workspace_min, STATS.workspace_max)
+    xyz = torch.tensor(STATS.workspace_max).view(1, 3, 1, 1).expand(2, 3, 16, 16).clone()
+    xyz[1] = torch.tensor(STATS.workspace_min).view(3, 1, 1)
+    tokens, pos = lift_features(torch.randn(2, 5, 2, 2), xyz, num_views=2, normalizer=norm)
+    assert tokens.shape == (1, 8, 5) and pos.shape == (1, 8, 3)
+    torch.testing.assert_close(pos[0, :4], torch.ones(4, 3))
+    torch.testing.assert_close(pos[0, 4:], -torch.ones(4, 3))
+    p = torch.tensor([[0.1, -0.2, 0.3]])
+    torch.testing.assert_close(norm.denormalize(norm.normalize(p)), p)
+    backbone = ImageBackbone(24, width=8, feature_stride=8)
+    assert backbone(torch.rand(3, 3, 64, 48)).shape == (3, 24, 8, 6)

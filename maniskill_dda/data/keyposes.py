@@ -1,0 +1,192 @@
+"""Keypose discovery from a recorded ManiSkill trajectory (the RLBench heuristic).
+
+RLBench (and so 3D Diffuser Actor) turns a dense demonstration into keyposes with three
+rules: a frame is a keypose when the gripper state changes, when the arm comes to rest
+(joint velocities near zero) after having moved, or when it is the last frame. This module
+applies those rules to what ManiSkill's `RecordEpisode` stores per episode (`traj_<i>`):
+`actions` (N, 8) `pd_joint_pos` targets (7 arm joints + gripper command, > 0 open) and
+`obs/agent/qpos`, `obs/agent/qvel` (N + 1, 9). Frame f is the state after f actions (frame 0
+is the reset state, frame N the last), the indexing of the experts' `keypose_steps`.
+
+Which joint velocities. By default (`velocity="command"`) the rest test uses the commanded
+joint velocity, i.e. the step between consecutive `pd_joint_pos` targets: frame f is *still*
+when `actions[f - 1, :7]` equals `actions[f - 2, :7]` to within `still_step` rad. The measured
+`qvel` of ManiSkill's PD-driven Panda is a poor rest signal: the arm lags its target and
+stays slightly in motion while it presses on a button, a tap or a heavy drawer, and the
+time-optimal (TOPPRA) paths of the planner dip to near-zero speed a few frames before their
+end. `velocity="measured"` (max |qvel| of the arm < `stop_velocity` rad/s) is kept for
+demos whose actions are not joint targets; on the experts' demos of the 9 tasks it finds
+them clearly less reliably (precision 0.77, recall 0.85 within +-3 frames with its defaults;
+`benchmarks/dataset_speed.py` prints both variants).
+
+The rules, precisely:
+- A *rest* is a maximal run of still frames (frame 0 is never part of one).
+- A rest ends in a keypose at its last frame (the frame before the arm is commanded to move
+  again) when the arm moved since the previous keypose (some frame's commanded step above
+  `move_step`; this keeps the resting frames at the very start out), and the rest ends at
+  least `min_gap` frames after the previous keypose.
+- Gripper: a change of the gripper command (action t differs from action t - 1; for t = 0,
+  from the opening at reset) is a keypose at the end of the rest that follows it, i.e. when
+  the actuation is over and the arm is about to move again; if the arm keeps moving, at the
+  first frame that carries the new command (t + 1, RLBench's choice). It needs no prior motion.
+- A rest that ends right before a gripper change (the arm stops, then actuates) is a keypose
+  of its own unless `merge_into_gripper` is set (then only the actuation's end is kept when
+  the rest ends at most `merge_gap` frames before the change). The recorded actions cannot
+  tell the two apart: the experts script "move, then actuate" sometimes as one keypose and
+  sometimes as two (a move, then a gripper-only keypose at the same pose), and the executor
+  records both as move, settle, hold. Keeping both finds every expert keypose (on 239 expert
+  keyposes of the 9 tasks: recall 1.00, precision 0.88 within +-3 frames; merged: 0.88 and
+  1.00); the extra keypose is a genuine stop of the arm, as in RLBench's own heuristic, which
+  only ignores a stop within two frames of a gripper change.
+- The last frame N is always a keypose; any other keypose less than `min_gap` frames before
+  it merges into it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import h5py
+import numpy as np
+
+
+@dataclass(frozen=True)
+class KeyposeParams:
+    """Thresholds of the discovery heuristic (commanded steps in rad per control step)."""
+
+    velocity: Literal["command", "measured"] = "command"
+    still_step: float = 1e-5  # a frame is still if its commanded arm step is below this
+    move_step: float = 1e-3  # the arm moved if some commanded step exceeds this
+    stop_velocity: float = 0.02  # rad/s, only for velocity="measured"
+    move_velocity: float = 0.06  # rad/s, only for velocity="measured"
+    min_gap: int = 4
+    merge_into_gripper: bool = False
+    merge_gap: int = 2
+
+    def __post_init__(self) -> None:
+        if self.velocity not in ("command", "measured"):
+            raise ValueError(f"velocity must be 'command' or 'measured', got {self.velocity!r}")
+        if not 0 < self.still_step < self.move_step:
+            raise ValueError(f"need 0 < still_step < move_step, got {self.still_step}, {self.move_step}")
+        if not 0 < self.stop_velocity < self.move_velocity:
+            raise ValueError(f"need 0 < stop_velocity < move_velocity, got {self.stop_velocity}, {self.move_velocity}")
+        if self.min_gap < 1 or self.merge_gap < 0:
+            raise ValueError(f"need min_gap >= 1 and merge_gap >= 0, got {self.min_gap}, {self.merge_gap}")
+
+
+def _rests(still: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) frame of every maximal run of True in `still` (frame 0 excluded)."""
+    runs, start = [], None
+    for f in range(1, len(still)):
+        if still[f] and start is None:
+            start = f
+        elif not still[f] and start is not None:
+            runs.append((start, f - 1))
+            start = None
+    if start is not None:
+        runs.append((start, len(still) - 1))
+    return runs
+
+
+def discover_keyposes(actions: np.ndarray, qpos: np.ndarray, qvel: np.ndarray,
+                      params: KeyposeParams | None = None) -> list[int]:
+    """Keypose frame indices (sorted, unique, in 1..N; the last is N) of one trajectory.
+
+    `actions` (N, 8) pd_joint_pos targets, `qpos` and `qvel` (N + 1, >= 9) Panda joint states.
+    """
+    p = params or KeyposeParams()
+    actions = np.asarray(actions, dtype=np.float64)
+    qpos = np.asarray(qpos, dtype=np.float64)
+    qvel = np.asarray(qvel, dtype=np.float64)
+    if actions.ndim != 2 or len(actions) < 1 or actions.shape[1] != 8:
+        raise ValueError(f"actions must be (N >= 1, 8) pd_joint_pos targets, got shape {actions.shape}")
+    n = len(actions)
+    if qpos.shape[0] != n + 1 or qvel.shape[0] != n + 1 or qpos.shape[1] < 9 or qvel.shape[1] < 7:
+        raise ValueError(f"qpos/qvel must have N + 1 = {n + 1} rows of Panda joints, got {qpos.shape}, {qvel.shape}")
+
+    # Commanded arm step of the action that leads to each frame (frame 1: from the reset state).
+    prev_target = np.concatenate([qpos[:1, :7], actions[:-1, :7]])
+    step = np.concatenate([[0.0], np.abs(actions[:, :7] - prev_target).max(axis=1)])  # (N + 1,)
+    if p.velocity == "command":
+        still, moving = step < p.still_step, step > p.move_step
+    else:
+        speed = np.abs(qvel[:, :7]).max(axis=1)
+        still, moving = speed < p.stop_velocity, speed > p.move_velocity
+    still[0] = moving[0] = False
+
+    cmd_open = actions[:, 7] > 0.0
+    prev_open = np.concatenate([[(qpos[0, 7] + qpos[0, 8]) / 0.08 > 0.5], cmd_open[:-1]])
+    change_frames = (np.flatnonzero(cmd_open != prev_open) + 1).tolist()  # first frame with the new command
+
+    rests = _rests(still)
+    events: list[tuple[int, str]] = []  # (frame, kind) candidates in time order
+    for c in change_frames:
+        # the actuation ends with the rest that follows the change (or at c if the arm keeps moving)
+        end = next((last for first, last in rests if first <= c + 1 and last >= c), None)
+        events.append((end if end is not None else c, "gripper"))
+    gripper_frames = sorted({f for f, _ in events})
+    for first, last in rests:
+        if p.merge_into_gripper and any(0 <= c - last - 1 <= p.merge_gap for c in change_frames):
+            continue  # this stop is the start of a gripper actuation
+        if any(first - 1 <= g <= last for g in gripper_frames):
+            continue  # the rest of an actuation: already a gripper keypose
+        events.append((last, "rest"))
+    events.sort()
+
+    keyposes: list[int] = []
+    prev = 0
+    for frame, kind in events:
+        if frame <= prev and keyposes:
+            continue
+        if kind == "rest":
+            if frame - prev < p.min_gap or not np.any(moving[prev + 1:frame + 1]):
+                continue
+        keyposes.append(frame)
+        prev = frame
+    keyposes = [k for k in keyposes if 1 <= k <= n - p.min_gap]
+    return [*keyposes, n]
+
+
+def discover_keyposes_h5(traj: h5py.Group, params: KeyposeParams | None = None) -> list[int]:
+    """Keypose frames of one episode group (`traj_<i>`) of a ManiSkill `trajectory.h5`."""
+    missing = [k for k in ("actions", "obs/agent/qpos", "obs/agent/qvel") if k not in traj]
+    if missing:
+        raise ValueError(
+            f"trajectory group {getattr(traj, 'name', traj)} lacks {missing}: keypose discovery needs the "
+            "pd_joint_pos actions and the agent's qpos/qvel (record with an obs_mode that includes the agent state)"
+        )
+    return discover_keyposes(traj["actions"][:], traj["obs/agent/qpos"][:], traj["obs/agent/qvel"][:], params)
+
+
+@dataclass
+class KeyposeMatch:
+    """One-to-one matching of discovered keyposes to reference ones within a tolerance."""
+
+    true_positives: int
+    predicted: int
+    expected: int
+
+    @property
+    def precision(self) -> float:
+        return self.true_positives / self.predicted if self.predicted else 1.0
+
+    @property
+    def recall(self) -> float:
+        return self.true_positives / self.expected if self.expected else 1.0
+
+    def __add__(self, other: KeyposeMatch) -> KeyposeMatch:
+        return KeyposeMatch(self.true_positives + other.true_positives, self.predicted + other.predicted,
+                            self.expected + other.expected)
+
+
+def match_keyposes(predicted: list[int], expected: list[int], tolerance: int = 3) -> KeyposeMatch:
+    """Greedy one-to-one matching: each expected frame takes the nearest unused prediction within `tolerance`."""
+    used: set[int] = set()
+    tp = 0
+    for e in expected:
+        candidates = [(abs(q - e), i) for i, q in enumerate(predicted) if i not in used and abs(q - e) <= tolerance]
+        if candidates:
+            used.add(min(candidates)[1])
+            tp += 1
+    return KeyposeMatch(tp, len(predicted), len(expected))

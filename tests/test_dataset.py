@@ -1,0 +1,321 @@
+"""Training set: keypose discovery, build (splits, stats, atomic write, bad input) and the torch Dataset."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+
+import h5py
+import numpy as np
+import pytest
+import torch
+from torch.utils.data import DataLoader
+
+from maniskill_dda.data import dataset as dataset_mod
+from maniskill_dda.data.collect import CollectRequest, collect_task
+from maniskill_dda.data.dataset import (
+    KeyposeDataset,
+    build_dataset_cli,
+    build_training_set,
+    collate,
+    resample_path,
+    rescale_crop,
+    tcp_poses,
+)
+from maniskill_dda.data.keyposes import (
+    KeyposeMatch,
+    KeyposeParams,
+    discover_keyposes,
+    discover_keyposes_h5,
+    match_keyposes,
+)
+from maniskill_dda.data.observation_store import read_observation
+from maniskill_dda.data.stats import DatasetStats
+from maniskill_dda.geometry import quat_angle
+
+TASKS = ("RLB-CloseJar-v1", "RLB-OpenDrawer-v1")
+NHIST, TRAJ_LEN = 3, 10
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demos")
+    for task in TASKS:
+        collect_task(CollectRequest(task=task, episodes=2, seed=300, cameras=("front",), image_size=32), out,
+                     progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def built(demos, tmp_path_factory):
+    path = tmp_path_factory.mktemp("train") / "train.h5"
+    summary = build_training_set([demos], path, cameras=["front"], image_size=32, nhist=NHIST, traj_len=TRAJ_LEN,
+                                 val_fraction=0.5, seed=0)
+    return path, summary
+
+
+def _annotations(demos):
+    return {t: json.loads((demos / t / "annotations.json").read_text()) for t in TASKS}
+
+
+# ------------------------------------------------------------------------------------------ keyposes
+def test_keypose_discovery_matches_the_experts(demos):
+    total = KeyposeMatch(0, 0, 0)
+    for task, ann in _annotations(demos).items():
+        with h5py.File(demos / task / "trajectory.h5") as f:
+            for ep in ann["episodes"]:
+                found = discover_keyposes_h5(f[f"traj_{ep['episode_id']}"])
+                assert found[-1] == ep["num_steps"] and found == sorted(set(found)) and found[0] >= 1
+                total = total + match_keyposes(found, ep["keypose_steps"], tolerance=3)
+    assert total.expected >= 20
+    # Every expert keypose is found; the extra ones are the arm's stops right before an actuation that an
+    # expert scripted as one "move, then actuate" keypose (see maniskill_dda.data.keyposes).
+    assert total.recall >= 0.95 and total.precision >= 0.85, total
+
+
+def _synthetic(gripper_cmd):
+    """A rest, a ramped move with settle steps, then an actuation at rest, then a second move."""
+    arm, grip = [], []
+    q = np.zeros(7)
+    for _ in range(3):  # initial rest
+        arm.append(q.copy())
+    for v in list(np.linspace(0.005, 0.02, 5)) + list(np.linspace(0.02, 0.005, 5)):  # move to frame 13
+        q = q + v
+        arm.append(q.copy())
+    arm += [q.copy(), q.copy()]  # settle -> keypose at frame 15
+    hold = q + 1e-4
+    arm += [hold.copy()] * 8  # actuation with the arm held: keypose at frame 23
+    for v in np.linspace(0.01, 0.001, 6):
+        q = hold + v
+        arm.append(q.copy())
+    arm += [q.copy(), q.copy()]  # last frame 31
+    n = len(arm)
+    grip = np.ones(n)
+    grip[15:] = gripper_cmd
+    actions = np.concatenate([np.asarray(arm), grip[:, None]], axis=1)
+    qpos = np.zeros((n + 1, 9))
+    qpos[0, 7:] = 0.04
+    qpos[1:, :7] = actions[:, :7]
+    return actions, qpos, np.zeros((n + 1, 9))
+
+
+def test_keypose_rules_on_a_synthetic_trajectory():
+    actions, qpos, qvel = _synthetic(gripper_cmd=-1.0)
+    # no keypose in the initial rest; the move's rest, the end of the actuation, the last frame
+    assert discover_keyposes(actions, qpos, qvel) == [15, 23, len(actions)]
+    # the move's rest merged into the actuation that follows it
+    assert discover_keyposes(actions, qpos, qvel, KeyposeParams(merge_into_gripper=True)) == [23, len(actions)]
+    actions, qpos, qvel = _synthetic(gripper_cmd=1.0)  # no gripper change: the move's rest is the keypose
+    assert discover_keyposes(actions, qpos, qvel) == [15, len(actions)]
+    with pytest.raises(ValueError, match="N \\+ 1"):
+        discover_keyposes(actions, qpos[:-1], qvel)
+    with pytest.raises(ValueError, match="actions"):
+        discover_keyposes(actions[:, :7], qpos, qvel)
+    assert match_keyposes([10, 20], [11, 30], tolerance=3).recall == 0.5
+
+
+# ------------------------------------------------------------------------------------------ build
+def test_split_is_by_episode_and_deterministic(built, demos, tmp_path):
+    path, summary = built
+    with h5py.File(path) as f:
+        ep_split = f["episodes/split"].asstr()[:]
+        sample_ep = f["samples/episode"][:]
+        train, val = f["splits/train"][:], f["splits/val"][:]
+        tasks = f["episodes/task"].asstr()[:]
+    assert set(sample_ep[train]).isdisjoint(sample_ep[val])
+    assert len(train) + len(val) == len(sample_ep) and len(np.intersect1d(train, val)) == 0
+    assert all(ep_split[e] == "train" for e in sample_ep[train]) and all(ep_split[e] == "val" for e in sample_ep[val])
+    for task in TASKS:  # stratified: 2 episodes per task at val_fraction 0.5 -> one of each
+        assert sorted(ep_split[tasks == task]) == ["train", "val"]
+    again = build_training_set([demos], tmp_path / "again.h5", cameras=["front"], image_size=32, nhist=NHIST,
+                               traj_len=TRAJ_LEN, val_fraction=0.5, seed=0)
+    assert again["splits"] == summary["splits"]
+    with h5py.File(tmp_path / "again.h5") as f:
+        assert list(f["episodes/split"].asstr()[:]) == list(ep_split)
+
+
+def test_one_sample_per_keypose(built, demos):
+    path, summary = built
+    anns = _annotations(demos)
+    expected = sum(len(ep["keyposes"]) for a in anns.values() for ep in a["episodes"])
+    assert summary["num_samples"] == expected
+    assert summary["splits"]["train"] + summary["splits"]["val"] == expected
+    assert len(KeyposeDataset(path, "train")) + len(KeyposeDataset(path, "val")) == expected
+    with h5py.File(path) as f:
+        # the target of sample k is the expert's keypose k, observed at the frame where keypose k - 1 ended
+        task = f["episodes/task"].asstr()[0]
+        ep = anns[task]["episodes"][int(f["episodes/episode_id"][0])]
+        n = len(ep["keyposes"])
+        np.testing.assert_allclose(f["samples/keypose"][:n, :3], np.asarray(ep["keyposes"])[:, :3], atol=1e-6)
+        assert list(f["samples/frame"][:n]) == [0, *ep["keypose_steps"][:-1]]
+
+
+def test_stats(built):
+    path, summary = built
+    ds = KeyposeDataset(path, "train")
+    st = ds.stats
+    assert isinstance(st, DatasetStats) and st.cameras == ["front"] and st.image_size == 32
+    assert st.tasks == sorted(TASKS) and st.num_samples == summary["num_samples"]
+    with h5py.File(path) as f:
+        assert DatasetStats.from_dict(json.loads(f.attrs["stats"])) == st
+        assert set(st.instructions) == set(f["samples/instruction"].asstr()[:])
+        train = f["splits/train"][:]
+        pts = np.concatenate([f["samples/keypose"][:][train, :3],
+                              f["samples/proprio"][:][train][..., :3].reshape(-1, 3),
+                              f["samples/trajectory"][:][train][..., :3].reshape(-1, 3)])
+    lo, hi = np.asarray(st.workspace_min), np.asarray(st.workspace_max)
+    assert np.all(pts >= lo + 0.05 - 1e-6) and np.all(pts <= hi - 0.05 + 1e-6)  # inside, with the margin
+    assert np.all(hi - lo < 2.0) and lo[2] < 0.0 < hi[2]  # a tabletop crop, not the whole room; table at z = 0
+
+
+# ------------------------------------------------------------------------------------------ reading
+def test_batch_layout(built):
+    path, _ = built
+    for traj_mode, t in ((False, 1), (True, TRAJ_LEN)):
+        ds = KeyposeDataset(path, "train", traj_mode=traj_mode)
+        workers = 0 if traj_mode else 1  # one worker: the file is opened lazily in the worker process
+        batch = next(iter(DataLoader(ds, batch_size=3, shuffle=True, collate_fn=collate, num_workers=workers)))
+        b = 3
+        assert batch["rgb"].shape == (b, 1, 3, 32, 32) and batch["rgb"].dtype == torch.float32
+        assert 0.0 <= batch["rgb"].min() and batch["rgb"].max() <= 1.0
+        assert batch["xyz"].shape == (b, 1, 3, 32, 32) and batch["xyz"].dtype == torch.float32
+        assert batch["proprio"].shape == (b, NHIST, 8) and batch["proprio"].dtype == torch.float32
+        assert batch["action"].shape == (b, t, 8) and batch["action"].dtype == torch.float32
+        assert isinstance(batch["instruction"], list) and len(batch["instruction"]) == b
+        assert all(isinstance(s, str) and s for s in batch["instruction"])
+        for key in ("task_id", "variation"):
+            assert batch[key].shape == (b,) and batch[key].dtype == torch.int64
+        q = batch["action"][..., 3:7]
+        torch.testing.assert_close(q.norm(dim=-1), torch.ones(b, t), atol=1e-5, rtol=0)
+        assert set(batch["action"][..., 7].unique().tolist()) <= {0.0, 1.0}
+
+
+def test_xyz_rgb_and_proprio_round_trip_vs_the_observation_store(built):
+    path, _ = built
+    ds = KeyposeDataset(path, "val")
+    with h5py.File(path) as f:
+        rows = f["splits/val"][:]
+        folders = f["episodes/folder"].asstr()[:]
+        ep_ids, ep_of, kidx = f["episodes/episode_id"][:], f["samples/episode"][:], f["samples/keypose_index"][:]
+    for i in (0, len(ds) - 1):
+        s, e, k = ds[i], ep_of[rows[i]], int(kidx[rows[i]])
+        with h5py.File(os.path.join(folders[e], "observations.h5")) as f:
+            g = f[f"traj_{ep_ids[e]}"]
+            ref = read_observation(g, k, cameras=("front",)).cameras["front"]
+            proprio = g["proprio"][:]
+        xyz = s["xyz"][0].permute(1, 2, 0).numpy()
+        assert np.abs(xyz - ref.xyz).max() < 2e-3
+        np.testing.assert_array_equal(np.round(s["rgb"][0].permute(1, 2, 0).numpy() * 255).astype(np.uint8), ref.rgb)
+        history = proprio[[max(0, k - NHIST + 1 + j) for j in range(NHIST)]]
+        np.testing.assert_allclose(s["proprio"].numpy(), history, atol=1e-6)
+
+
+def test_trajectory_endpoints_and_path(built):
+    path, _ = built
+    keys = KeyposeDataset(path, "train")
+    trajs = KeyposeDataset(path, "train", traj_mode=True)
+    for i in range(len(keys)):
+        a, target, proprio = trajs[i]["action"].numpy(), keys[i]["action"][0].numpy(), keys[i]["proprio"].numpy()
+        assert a.shape == (TRAJ_LEN, 8)
+        assert np.linalg.norm(a[0, :3] - proprio[-1, :3]) < 1e-4 and quat_angle(a[0, 3:7], proprio[-1, 3:7]) < 1e-3
+        np.testing.assert_allclose(a[-1], target, atol=1e-6)
+        assert np.all(a[:-1, 7] == float(proprio[-1, 7] > 0.5))  # the gripper actuates at the end of the move
+    # interior points follow the recorded TCP path (up to the spread-out ~1 cm end residual)
+    with h5py.File(path) as f:
+        folder, ep_id = f["episodes/folder"].asstr()[0], int(f["episodes/episode_id"][0])
+        traj = f["samples/trajectory"][1]
+        frame_a, frame_b = f["samples/frame"][1], f["samples/frame"][2]
+    with h5py.File(os.path.join(folder, "trajectory.h5")) as f:
+        g = f[f"traj_{ep_id}"]
+        dense = tcp_poses(g["obs/agent/qpos"][frame_a:frame_b + 1],
+                          g["env_states/articulations/panda"][frame_a:frame_b + 1, :7])
+    dist = np.linalg.norm(traj[:, None, :3] - dense[None, :, :3], axis=-1).min(axis=1)
+    assert dist.max() < 0.015
+
+
+def test_resample_path_spacing_and_degenerate_paths():
+    p = np.stack([np.linspace(0, 0.3, 50) ** 2 / 0.3, np.zeros(50), np.zeros(50)], 1)  # uneven recording
+    q = np.tile([1.0, 0, 0, 0], (50, 1))
+    target = np.array([0.3, 0, 0, 1, 0, 0, 0, 0.0])
+    out = resample_path(p, q, np.ones(50), target, 7)
+    np.testing.assert_allclose(np.diff(out[:, 0]), 0.05, atol=1e-9)  # even in arc length
+    assert list(out[:, 7]) == [1, 1, 1, 1, 1, 1, 0]
+    still = resample_path(p[:1], q[:1], np.ones(1), np.array([0, 0, 0, 1, 0, 0, 0, 0.0]), 5)
+    assert np.allclose(still[:, :7], [0, 0, 0, 1, 0, 0, 0]) and list(still[:, 7]) == [1, 1, 1, 1, 0]
+
+
+def test_augmentation_keeps_each_pixels_point():
+    gen = torch.Generator().manual_seed(0)
+    xyz = torch.rand(2, 3, 40, 40, generator=gen)
+    rgb = xyz.clone()  # rgb encodes the point
+    for lo, hi in ((0.75, 0.75), (1.25, 1.25), (0.75, 1.25)):
+        for _ in range(5):
+            a_rgb, a_xyz = rescale_crop(rgb, xyz, (lo, hi), generator=gen)
+            assert a_rgb.shape == rgb.shape and torch.equal(a_rgb, a_xyz)
+    same_rgb, _ = rescale_crop(rgb, xyz, (1.0, 1.0), generator=gen)
+    assert torch.equal(same_rgb, rgb)
+    zoom, _ = rescale_crop(rgb, xyz, (1.25, 1.25), generator=gen)
+    assert not torch.equal(zoom, rgb)
+    # zooming in by 1.25 shows 32 of the 40 source columns
+    assert len(torch.unique(zoom[0, 0], dim=1).T) <= 33
+
+
+def test_augmented_samples_pair_rgb_and_xyz_from_the_same_pixel(built):
+    path, _ = built
+    plain, aug = KeyposeDataset(path, "train"), KeyposeDataset(path, "train", augment=True)
+    torch.manual_seed(1)
+    for i in range(3):
+        a, b = plain[i], aug[i]
+        src = torch.cat([a["rgb"], a["xyz"]], 1)[0].reshape(6, -1).T
+        out = torch.cat([b["rgb"], b["xyz"]], 1)[0].reshape(6, -1).T
+        assert not torch.equal(out, src)
+        known = {tuple(r) for r in src.tolist()}
+        assert all(tuple(r) in known for r in out.tolist())
+
+
+# ------------------------------------------------------------------------------------------ errors
+def test_bad_inputs_are_clear_errors(built, demos, tmp_path):
+    path, _ = built
+    out = tmp_path / "x.h5"
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="no demos found"):
+        build_training_set([tmp_path / "empty"], out)
+    with pytest.raises(ValueError, match="no demos found"):
+        build_training_set([], out)
+    partial = tmp_path / "partial" / TASKS[0]
+    partial.mkdir(parents=True)
+    shutil.copy(demos / TASKS[0] / "annotations.json", partial)
+    with pytest.raises(ValueError, match="missing.*observations.h5"):
+        build_training_set([partial.parent], out)
+    with pytest.raises(ValueError, match="camera.*wrist.*not present"):
+        build_training_set([demos], out, cameras=["wrist"])
+    with pytest.raises(ValueError, match="image size mismatch"):
+        build_training_set([demos], out, image_size=64)
+    assert not out.exists()
+    with pytest.raises(ValueError, match="unknown camera"):
+        KeyposeDataset(path, "train", cameras=["left_shoulder"])
+    with pytest.raises(ValueError, match="unknown split"):
+        KeyposeDataset(path, "test")
+    no_val = tmp_path / "no_val.h5"
+    build_training_set([demos / TASKS[1]], no_val, val_fraction=0.0)
+    with pytest.raises(ValueError, match="split 'val'.*no samples"):
+        KeyposeDataset(no_val, "val")
+
+
+def test_write_is_atomic(demos, tmp_path, monkeypatch, capsys):
+    path = tmp_path / "train.h5"
+    build_dataset_cli([demos / TASKS[1]], path, val_fraction=0.0)
+    assert "samples" in capsys.readouterr().out
+    before = path.read_bytes()
+
+    def boom(*args, **kwargs):
+        raise RuntimeError("forced failure while writing")
+
+    monkeypatch.setattr(dataset_mod, "_scene_bounds", boom)
+    with pytest.raises(RuntimeError, match="forced failure"):
+        build_training_set([demos], path)
+    with pytest.raises(RuntimeError, match="forced failure"):
+        build_training_set([demos], tmp_path / "fresh.h5")
+    assert path.read_bytes() == before  # the previous file is untouched
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["train.h5"]  # no partial or temporary file

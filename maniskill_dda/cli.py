@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import tyro
 
@@ -105,9 +105,54 @@ def demo(episodes: int = 3, out: Path = Path("runs/demo")) -> None:
     print_summary(summaries)
 
 
+def eval_(
+    task: tuple[str, ...],
+    out: Path,
+    checkpoint: Path | None = None,
+    policy: str | None = None,
+    preset: str | None = None,
+    episodes: int = 25,
+    seed: int = 0,
+    video: Path | None = None,
+    depth_noise: float = 0.0,
+    sampler: Literal["ddpm", "ddim"] | None = None,
+    steps: int | None = None,
+) -> None:
+    """Closed-loop evaluation of --checkpoint RUN (or a registered --policy such as `oracle`) on --task T...
+
+    Episode seeds are held out from every demo (1 000 000 + SEED + i). The result JSON at
+    --out is rewritten after every episode; rerunning with the same --out resumes, skipping
+    finished episodes. --video DIR writes an mp4 per episode; --depth-noise SIGMA adds
+    Gaussian noise (metres) to every observed xyz point; --sampler/--steps pick a diffusion
+    policy's sampler and its number of denoising steps.
+    """
+    from maniskill_dda.evaluate import evaluate, make_policy
+    from maniskill_dda.report import markdown_table, table_rows
+
+    if (checkpoint is None) == (policy is None):
+        raise ValueError("give exactly one of --checkpoint RUN or --policy NAME (e.g. --policy oracle)")
+    if preset is not None and policy is None:
+        raise ValueError("--preset applies to --policy only (a checkpoint carries its own config)")
+    target = checkpoint if checkpoint is not None else make_policy(policy, preset)
+    result = evaluate(target, list(task), episodes, seed, out, video_dir=video, depth_noise=depth_noise,
+                      sampler=sampler, steps=steps, progress=True)
+    print(markdown_table(table_rows([result])), end="")
+    print(f"results: {out}")
+
+
+def report(results: tuple[Path, ...], out: Path | None = None) -> None:
+    """Markdown table (success %, 95% interval, episodes per task and policy) from result JSONs or folders of them."""
+    from maniskill_dda.report import report as make_report
+
+    text = make_report(results, out)
+    print(text, end="")
+    if out is not None:
+        print(f"written to {out}")
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the `mdda` console script."""
-    commands = {"tasks": tasks, "collect": collect, "demo": demo}
+    commands = {"tasks": tasks, "collect": collect, "demo": demo, "eval": eval_, "report": report}
     try:
         tyro.extras.subcommand_cli_from_dict(commands, args=argv)
     except (ValueError, KeyError, OSError, RuntimeError) as e:

@@ -26,9 +26,9 @@ def test_wheel_has_no_top_level_tasks_or_baselines(tmp_path):
 
 def test_import_registers_tasks_with_gymnasium():
     import gymnasium as gym
+    from maniskill_dda.tasks import TASKS
 
     import maniskill_dda
-    from maniskill_dda.tasks import TASKS
 
     assert maniskill_dda.tasks.__name__ == "maniskill_dda.tasks"
     assert TASKS and all(uid in gym.registry for uid in TASKS)

@@ -1,9 +1,28 @@
 """Reach an end-effector keypose with the mplib motion planner, then actuate the gripper.
 
-Short moves use mplib's screw motion (a straight Cartesian line, deterministic); longer
-ones use RRTConnect. If the preferred planner fails the other one is tried. The robot is
-driven with `pd_joint_pos` targets, one per control step, through `env.step`, so wrappers
-such as ManiSkill's `RecordEpisode` see every action.
+Planners, in order:
+- short moves: mplib's screw motion (a straight Cartesian line), then a straight TCP line
+  through bounded IK ("cartesian") when the screw hits a joint limit;
+- long moves: a straight line in joint space ("joint_line"): the deterministic bounded-IK
+  goal, linearly interpolated from the current joints, checked for collision in the
+  planner's `planning_world` every 0.02 rad, and timed with TOPPRA;
+- mplib's RRTConnect only as the last fallback of either order.
+RRTConnect (OMPL) draws from a random seed that mplib does not expose, and long moves used
+to go to it first, so repeated runs of one seed ended in different joint states. Every
+planner above it is deterministic: for the same episode seed the executor now gives the
+same joint trajectory, unless all of them fail. PhysX itself keeps contact state across
+plain resets, so bit-exact repeats also need a reconfiguring reset
+(`options={"reconfigure": True}`, as the evaluator does).
+
+Accuracy fixes (same module, small): a screw path, which mplib integrates with first-order
+Jacobian steps and so ends ~5 mm off, gets a short TOPPRA tail to the exact bounded-IK
+solution near its end; a screw path ending more than 3 cm from the target (mplib reports
+success towards unreachable targets, stretching the arm out) is a planning failure
+(`_refine_end`); after a path the arm is held on its last target until it has caught up
+(`settle`: 2 to 10 steps, to within 2e-3 rad per joint) rather than for 2 fixed steps.
+
+The robot is driven with `pd_joint_pos` targets, one per control step, through `env.step`,
+so wrappers such as ManiSkill's `RecordEpisode` see every action.
 """
 
 from __future__ import annotations
@@ -31,7 +50,7 @@ class ExecutionOutcome:
     position_error: float  # metres between the target and the final TCP position
     rotation_error: float  # radians
     failure: str | None = None  # "ik_failed" | "planning_failed" | "collision" | "not_reached"
-    planner: str | None = None  # "screw" | "rrt_connect" | None (gripper-only or failure)
+    planner: str | None = None  # "screw" | "cartesian" | "joint_line" | "rrt_connect" | "toppra" | None
     steps: int = 0
     detail: str = ""
 
@@ -57,6 +76,8 @@ class KeyposeExecutor:
         gripper_steps: int = 8,
         settle_steps: int = 2,
         reach_tolerance: float = 0.01,
+        max_settle_steps: int = 10,
+        settle_tolerance: float = 2e-3,
     ) -> None:
         self.env = env
         self.base = env.unwrapped
@@ -67,6 +88,8 @@ class KeyposeExecutor:
         self.screw_max_distance = screw_max_distance
         self.gripper_steps = gripper_steps
         self.settle_steps = settle_steps
+        self.max_settle_steps = max(settle_steps, max_settle_steps)
+        self.settle_tolerance = settle_tolerance
         self.reach_tolerance = reach_tolerance
         robot = self.base.agent.robot
         self.planner = mplib.Planner(
@@ -139,13 +162,60 @@ class KeyposeExecutor:
             return {"status": "cartesian path: TOPPRA found no parameterisation"}
         return {"status": "Success", "position": samples}
 
+    def _plan_joint_line(self, target: np.ndarray, max_step: float = 0.02) -> dict:
+        """A straight joint-space line to the IK goal, collision-checked every `max_step` rad, then TOPPRA."""
+        goal_q = self.solve_ik(target)
+        if goal_q is None:
+            return {"status": "IK Failed: no collision-free solution within the joint limits"}
+        q = self.qpos()
+        n = max(2, int(np.ceil(np.abs(goal_q[:7] - q[:7]).max() / max_step)) + 1)
+        world, idx = self.planner.planning_world, self.planner.move_group_joint_indices
+        path = q[:7] + np.linspace(0.0, 1.0, n)[:, None] * (goal_q[:7] - q[:7])
+        for arm in path[1:]:
+            world.set_qpos_all(np.concatenate([arm, q[7:]])[idx])
+            if len(world.collide_full()) != 0:
+                return {"status": "joint line: collision along the straight joint path"}
+        samples = time_parameterize(path, self.base.control_timestep, self.velocity_fraction,
+                                    self.acceleration_fraction)
+        if samples is None:
+            return {"status": "joint line: TOPPRA found no parameterisation"}
+        return {"status": "Success", "position": samples}
+
+    def _refine_end(self, res: dict, target: np.ndarray, fingers: np.ndarray, max_jump: float = 0.1,
+                    max_miss: float = 0.03) -> dict:
+        """Check where a screw path ends, and append a short TOPPRA move to the exact IK solution near it.
+
+        mplib integrates the screw motion with first-order Jacobian steps, which ends the
+        path ~5 mm from the target; bounded IK warm-started at the path's end removes that.
+        mplib also reports success for a screw towards an unreachable target (the arm
+        stretches out until the twist is used up): a path ending more than `max_miss` from
+        the target is a planning failure.
+        """
+        if res.get("status") != "Success" or not len(res["position"]):
+            return res
+        last = np.asarray(res["position"][-1], dtype=np.float64)
+        end = self.ik.fk(np.concatenate([last, fingers]))
+        miss = float(np.linalg.norm(end[:3] - self.planner.transform_goal_to_wrt_base(target)[:3]))
+        if miss > max_miss:
+            return {"status": f"screw plan failed: its path ends {miss:.3f} m from the target"}
+        exact = self.ik.solve(target, np.concatenate([last, fingers]), restarts=False)
+        if exact is None or np.abs(exact[:7] - last).max() > max_jump:
+            return res
+        tail = time_parameterize(np.stack([last, exact[:7]]), self.base.control_timestep,
+                                 self.velocity_fraction, self.acceleration_fraction)
+        if tail is not None and np.abs(exact[:7] - last).max() > 1e-6:
+            res = {**res, "position": np.concatenate([np.asarray(res["position"]), tail])}
+        return res
+
     def _plan(self, target: np.ndarray, method: str) -> dict:
         qpos = self.qpos()
         dt = self.base.control_timestep
         if method == "screw":
-            return self.planner.plan_screw(target, qpos, time_step=dt)
+            return self._refine_end(self.planner.plan_screw(target, qpos, time_step=dt), target, qpos[7:])
         if method == "cartesian":
             return self._plan_cartesian(target)
+        if method == "joint_line":
+            return self._plan_joint_line(target)
         goal_q = self.solve_ik(target)
         if goal_q is None:
             return {"status": "IK Failed: no collision-free solution within the joint limits"}
@@ -160,8 +230,10 @@ class KeyposeExecutor:
             return self._outcome(target)  # already there (e.g. a gripper-only keypose)
         short = distance <= self.screw_max_distance
         # Straight lines first for short moves (screw, then IK along the line when the screw
-        # hits a joint limit); RRTConnect for long ones.
-        order = ["screw", "cartesian", "rrt_connect"] if short else ["rrt_connect", "screw"]
+        # hits a joint limit); a straight joint-space line for long ones. RRTConnect (random)
+        # only when every deterministic planner failed.
+        order = (["screw", "cartesian", "joint_line", "rrt_connect"] if short
+                 else ["joint_line", "screw", "rrt_connect"])
         result, used, statuses = None, None, []
         for method in order:
             try:
@@ -177,9 +249,23 @@ class KeyposeExecutor:
         path = result["position"]
         for q in path:
             self._step(q)
-        for _ in range(self.settle_steps):
-            self._step(path[-1] if len(path) else self.qpos()[:7])
-        return self._outcome(target, planner=used, steps=len(path) + self.settle_steps)
+        settled = self.settle(path[-1] if len(path) else self.qpos()[:7])
+        return self._outcome(target, planner=used, steps=len(path) + settled)
+
+    def settle(self, arm_target: np.ndarray) -> int:
+        """Hold the final joint target until the PD-driven arm has caught up with it.
+
+        At least `settle_steps` steps, then more (up to `max_settle_steps`) while a joint is
+        more than `settle_tolerance` rad away: the arm trails a plan's last sample by ~1 cm
+        of TCP, which two fixed steps did not remove. Returns the steps taken.
+        """
+        arm_target = np.asarray(arm_target, dtype=np.float64)
+        n = 0
+        while n < self.settle_steps or (n < self.max_settle_steps
+                                        and np.abs(self.qpos()[:7] - arm_target).max() > self.settle_tolerance):
+            self._step(arm_target)
+            n += 1
+        return n
 
     def set_gripper(self, open_: bool) -> int:
         """Open or close the gripper while holding the arm still; returns the steps taken."""

@@ -35,6 +35,21 @@ class CabinetGeometry:
     def height(self) -> float:
         return self.plinth + 3 * self.slot + 4 * self.wall
 
+    @property
+    def inner_width(self) -> float:
+        """Outer width of a drawer tray (between the cabinet's side walls, less a running gap)."""
+        return self.width - 2 * self.wall - 0.006
+
+    @property
+    def tray_depth(self) -> float:
+        """Length of a drawer tray along the rail, from the front panel to the back wall's outer face."""
+        return self.depth - self.wall - 0.01
+
+    @property
+    def tray_height(self) -> float:
+        """Nominal height of a drawer tray, from the floor's underside; the walls stop 2 cm short of it."""
+        return self.slot - 0.012
+
     def slot_center_z(self, drawer: int) -> float:
         """Height of the centre of drawer `drawer` (0 = top)."""
         k = 2 - drawer  # count slots from the bottom
@@ -64,9 +79,7 @@ def build_cabinet(scene, name: str = "cabinet", g: CabinetGeometry = GEOM):
         add_box(body, [d / 2, w / 2, t / 2], BODY_COLOR, sapien.Pose(p=[0, 0, z]))
     add_box(body, [d / 2, w / 2, t / 2], BODY_COLOR, sapien.Pose(p=[0, 0, g.plinth + t / 2]))
 
-    inner_w = w - 2 * t - 0.006
-    tray_d = d - t - 0.01
-    tray_h = g.slot - 0.012
+    inner_w, tray_d, tray_h = g.inner_width, g.tray_depth, g.tray_height
     for i, dname in enumerate(DRAWER_NAMES):
         link = ab.create_link_builder(body)
         link.set_name(f"{name}_drawer_{dname}")
@@ -117,6 +130,36 @@ def drawer_link(cabinet, drawer: int):
 def drawer_qpos(cabinet, drawer: int) -> float:
     """How far drawer `drawer` is open (metres)."""
     return float(cabinet.get_qpos()[0, drawer].item())
+
+
+def tray_interior(g: CabinetGeometry = GEOM) -> tuple[np.ndarray, np.ndarray]:
+    """Corners (low, high) of the inside of a drawer's tray in its link frame, from the floor to the wall tops.
+
+    The link frame is at the centre of the drawer front; the tray extends towards +x. The
+    front panel is 0.016 m thick, the floor and the walls 0.008 m.
+    """
+    low = np.array([0.008, -(g.inner_width / 2 - 0.008), -g.tray_height / 2 + 0.008])
+    high = np.array([g.tray_depth - 0.008, g.inner_width / 2 - 0.008, g.tray_height / 2 - 0.02])
+    return low, high
+
+
+def drawer_to_world(cabinet, drawer: int, local: np.ndarray) -> np.ndarray:
+    """World position of a point given in the link frame of drawer `drawer`."""
+    raw = drawer_link(cabinet, drawer).pose.raw_pose[0].cpu().numpy().astype(np.float64)
+    return raw[:3] + quat_to_matrix(raw[3:]) @ np.asarray(local, dtype=np.float64)
+
+
+def world_to_drawer(cabinet, drawer: int, point: np.ndarray) -> np.ndarray:
+    """A world point expressed in the link frame of drawer `drawer`."""
+    raw = drawer_link(cabinet, drawer).pose.raw_pose[0].cpu().numpy().astype(np.float64)
+    return quat_to_matrix(raw[3:]).T @ (np.asarray(point, dtype=np.float64) - raw[:3])
+
+
+def in_tray(cabinet, drawer: int, point: np.ndarray, g: CabinetGeometry = GEOM) -> bool:
+    """Whether a world point lies inside the tray of drawer `drawer` (see `tray_interior`)."""
+    low, high = tray_interior(g)
+    local = world_to_drawer(cabinet, drawer, point)
+    return bool(np.all(local >= low) and np.all(local <= high))
 
 
 def handle_grasp_frame(cabinet, drawer: int, g: CabinetGeometry = GEOM) -> tuple[np.ndarray, np.ndarray]:

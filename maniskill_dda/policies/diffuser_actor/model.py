@@ -122,7 +122,6 @@ class DiffuserActor(Policy):
         self, config: DiffuserActorConfig, stats: DatasetStats, text_encoder: TextEncoderLike | None = None
     ) -> None:
         super().__init__()
-        from maniskill_dda.nn.schedules import DiffusionConfig, PoseDiffusion  # diffusers is slow to import
 
         if not isinstance(config, DiffuserActorConfig):
             raise TypeError(f"config must be a DiffuserActorConfig, got {type(config).__name__}")
@@ -158,13 +157,25 @@ class DiffuserActor(Policy):
         self.rotation_head = _mlp(c, 6)
         self.open_head = _mlp(c, 1)
 
-        self.diffusion: PoseDiffusion = PoseDiffusion(DiffusionConfig(
-            num_train_timesteps=config.diffusion_steps,
-            sampler=config.sampler,
-            num_inference_steps=config.ddim_steps if config.sampler == "ddim" else None,
-        ))
+        self.set_sampler(config.sampler, config.ddim_steps)
         #: denoiser calls of the last `act` (DDPM: diffusion_steps, DDIM: ddim_steps).
         self.last_num_denoiser_calls = 0
+
+    def set_sampler(self, sampler: str, steps: int | None = None) -> None:
+        """Switch inference between full DDPM ("ddpm", all steps) and DDIM with `steps` steps."""
+        if sampler not in ("ddpm", "ddim"):
+            raise ValueError(f"sampler must be 'ddpm' or 'ddim', got '{sampler}'")
+        steps = int(steps if steps is not None else self.config.ddim_steps)
+        if sampler == "ddim" and not 1 <= steps <= self.config.diffusion_steps:
+            raise ValueError(f"DDIM steps must be in [1, {self.config.diffusion_steps}], got {steps}")
+        self.config.sampler = sampler
+        if sampler == "ddim":
+            self.config.ddim_steps = steps
+        self.diffusion: PoseDiffusion = PoseDiffusion(DiffusionConfig(
+            num_train_timesteps=self.config.diffusion_steps,
+            sampler=sampler,
+            num_inference_steps=steps if sampler == "ddim" else None,
+        ))
 
     # ------------------------------------------------------------------ helpers
 

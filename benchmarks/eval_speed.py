@@ -1,0 +1,60 @@
+"""Seconds per evaluation episode, split into reset, rendering, inference, planning and physics.
+
+Usage:
+    python benchmarks/eval_speed.py [--episodes 3] [--tasks ...] [--policy oracle [--preset trajectory]]
+    python benchmarks/eval_speed.py --checkpoint RUN [--sampler ddim --steps 10] [--tasks ...]
+Runs `maniskill_dda.evaluate.evaluate` on held-out seeds into a temporary result file and
+prints one row per task plus the mean (seconds per episode; planning = executor time outside
+`env.step`, physics = `env.step`). --json OUT keeps the rows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from maniskill_dda.tasks import TASKS
+
+from maniskill_dda.evaluate import evaluate, make_policy
+from maniskill_dda.io import write_json_atomic
+
+COLUMNS = ("reset_s", "render_s", "inference_s", "planning_s", "physics_s", "total_s")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--tasks", nargs="*")
+    ap.add_argument("--policy", default="oracle")
+    ap.add_argument("--preset")
+    ap.add_argument("--checkpoint")
+    ap.add_argument("--sampler", choices=("ddpm", "ddim"))
+    ap.add_argument("--steps", type=int)
+    ap.add_argument("--json")
+    args = ap.parse_args()
+    target = args.checkpoint if args.checkpoint else make_policy(args.policy, args.preset)
+    tasks = args.tasks or sorted(TASKS)
+    with tempfile.TemporaryDirectory() as tmp:
+        result = evaluate(target, tasks, args.episodes, args.seed, Path(tmp) / "result.json",
+                          sampler=args.sampler, steps=args.steps)
+    name = result["policy"]["name"] + (f" ({args.checkpoint})" if args.checkpoint else "")
+    print(f"policy: {name}; s/episode over {args.episodes} episode(s) per task")
+    print(f"{'task':<26} {'success':>8} " + " ".join(f"{c[:-2]:>9}" for c in COLUMNS))
+    rows = []
+    for task in tasks:
+        s = result["summary"]["tasks"][task]
+        t = s["timings_mean"]
+        rows.append({"task": task, "success_rate": s["success_rate"], **{c: t[c] for c in COLUMNS}})
+        print(f"{task:<26} {s['successes']:>4}/{s['episodes']:<3} " + " ".join(f"{t[c]:>9.3f}" for c in COLUMNS))
+    mean = {c: float(np.mean([r[c] for r in rows])) for c in COLUMNS}
+    print(f"{'mean':<26} {result['summary']['mean_success']:>8.2f} " + " ".join(f"{mean[c]:>9.3f}" for c in COLUMNS))
+    if args.json:
+        write_json_atomic(args.json, {"policy": result["policy"], "settings": result["settings"], "rows": rows,
+                                      "mean": mean, "provenance": result["provenance"]})
+
+
+if __name__ == "__main__":
+    main()

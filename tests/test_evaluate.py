@@ -1,0 +1,259 @@
+"""Closed-loop evaluation: result schema, oracle success, resume, crash handling, bad input, report."""
+
+from __future__ import annotations
+
+import copy
+import json
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+import pytest
+import torch
+from conftest import TASK_IDS
+
+import maniskill_dda.evaluate as ev
+from maniskill_dda.actions import Keypose
+from maniskill_dda.cli import main as cli_main
+from maniskill_dda.data.stats import DatasetStats
+from maniskill_dda.evaluate import evaluate, make_policy, validate_result, wilson_interval
+from maniskill_dda.policies.base import Policy, PolicyConfig, register_policy
+from maniskill_dda.policies.oracle import OraclePolicy
+from maniskill_dda.report import report
+from maniskill_dda.seeds import EVAL_SEED_START
+
+CHEAP_TASK = "RLB-SlideBlock-v1"
+
+
+# ---------------------------------------------------------------- Wilson interval
+@pytest.mark.parametrize(("k", "n", "lo", "hi"), [
+    (0, 25, 0.0, 0.1332), (25, 25, 0.8668, 1.0), (20, 25, 0.6087, 0.9114), (1, 10, 0.0179, 0.4042),
+    (50, 100, 0.4038, 0.5962)])
+def test_wilson_interval_known_values(k, n, lo, hi):
+    got = wilson_interval(k, n)
+    assert got == pytest.approx((lo, hi), abs=1e-4)
+
+
+def test_wilson_interval_edge_cases():
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+    with pytest.raises(ValueError):
+        wilson_interval(3, 2)
+
+
+# ---------------------------------------------------------------- oracle smoke
+@pytest.fixture(scope="module")
+def oracle_result(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval") / "oracle.json"
+    result = evaluate(make_policy("oracle"), TASK_IDS, episodes=2, seed=0, out_json=out)
+    return out, result
+
+
+def test_oracle_eval_writes_a_valid_result_and_succeeds(oracle_result):
+    out, result = oracle_result
+    data = validate_result(out)
+    assert data["policy"]["name"] == "oracle" and data["policy"]["config"]["policy"] == "oracle"
+    assert data["provenance"]["maniskill_dda"] and "git_commit" in data["provenance"]
+    assert set(data["summary"]["tasks"]) == set(TASK_IDS)
+    for task in TASK_IDS:
+        s = data["summary"]["tasks"][task]
+        assert s["seeds"] == [EVAL_SEED_START, EVAL_SEED_START + 1]
+        assert s["successes"] == 2, [e for e in data["episodes"] if e["task"] == task and not e["success"]]
+        assert s["ci95"] == pytest.approx(list(wilson_interval(2, 2)))
+    for ep in data["episodes"]:
+        assert ep["ended_by"] == "success" and ep["num_predictions"] == len(ep["steps"]) >= 1
+        assert ep["instruction"] and ep["variation"] is not None
+        t = ep["timings"]
+        assert t["total_s"] >= t["reset_s"] + t["physics_s"] > 0
+        assert t["render_s"] < 0.05  # the oracle asks for no cameras
+    assert data["summary"]["mean_success"] == 1.0
+
+
+def test_validate_result_catches_inconsistency(oracle_result, tmp_path):
+    _, result = oracle_result
+    bad = copy.deepcopy(result)
+    bad["summary"]["tasks"][TASK_IDS[0]]["successes"] = 0
+    with pytest.raises(ValueError, match="does not match the episodes"):
+        validate_result(bad)
+    bad = copy.deepcopy(result)
+    del bad["episodes"][0]["seed"]
+    with pytest.raises(ValueError, match="missing required key 'seed'"):
+        validate_result(bad)
+    bad = copy.deepcopy(result)
+    bad["episodes"][0]["success"] = "yes"
+    with pytest.raises(ValueError, match="expected boolean"):
+        validate_result(bad)
+
+
+def test_report_table_from_results(oracle_result, tmp_path):
+    out, _ = oracle_result
+    table = report([out.parent], tmp_path / "table.md")
+    assert (tmp_path / "table.md").read_text() == table
+    lines = table.splitlines()
+    assert lines[0].startswith("| policy | task | success %")
+    for task in TASK_IDS:
+        row = next(line for line in lines if f"| {task} |" in line)
+        assert "| 100.0 |" in row and "| 2 |" in row
+    assert "| **mean** | 100.0 |" in table
+    with pytest.raises(SystemExit):
+        cli_main(["report", "--results", str(tmp_path / "missing.json")])
+
+
+# ---------------------------------------------------------------- resume
+class _CountingOracle(OraclePolicy):
+    """The oracle, counting episodes; raises KeyboardInterrupt in episode `interrupt_at` (a killed run)."""
+
+    def __init__(self, interrupt_at: int | None = None):
+        super().__init__()
+        self.episodes, self.interrupt_at = 0, interrupt_at
+
+    def attach_env(self, env, executor):
+        super().attach_env(env, executor)
+        self.episodes += 1
+        if self.episodes == self.interrupt_at:
+            raise KeyboardInterrupt
+
+
+def test_resume_skips_finished_episodes(tmp_path):
+    out = tmp_path / "r.json"
+    with pytest.raises(KeyboardInterrupt):
+        evaluate(_CountingOracle(interrupt_at=2), [CHEAP_TASK], episodes=3, seed=5, out_json=out)
+    first = validate_result(out)
+    assert [e["seed"] for e in first["episodes"]] == [EVAL_SEED_START + 5]
+    policy = _CountingOracle()
+    second = evaluate(policy, [CHEAP_TASK], episodes=3, seed=5, out_json=out)
+    assert [e["seed"] for e in second["episodes"]] == [EVAL_SEED_START + 5 + i for i in range(3)]
+    assert second["episodes"][0] == first["episodes"][0]  # kept, not rerun
+    assert policy.episodes == 2  # only the two missing episodes ran
+    assert second["summary"]["tasks"][CHEAP_TASK]["episodes"] == 3
+    again = _CountingOracle()
+    evaluate(again, [CHEAP_TASK], episodes=3, seed=5, out_json=out)
+    assert again.episodes == 0
+    with pytest.raises(ValueError, match="different evaluation.*depth_noise"):
+        evaluate(make_policy("oracle"), [CHEAP_TASK], episodes=3, seed=5, out_json=out, depth_noise=0.01)
+    with pytest.raises(ValueError, match="different evaluation.*policy config.*action_mode"):
+        evaluate(make_policy("oracle", "trajectory"), [CHEAP_TASK], episodes=3, seed=5, out_json=out)
+
+
+# ---------------------------------------------------------------- crashes inside episodes
+@dataclass
+class _ProbeConfig(PolicyConfig):
+    name: ClassVar[str] = "test-probe"
+    cameras: tuple[str, ...] = ("front",)
+    image_size: int = 32
+    nhist: int = 2
+    mode: str = "nan"
+
+
+class _ProbePolicy(Policy):
+    """Needs cameras; 'nan' returns a keypose with NaN, 'look' records what it saw and stops."""
+
+    def __init__(self, config=None, stats=None):
+        super().__init__()
+        self.config = config or _ProbeConfig()
+        self.stats = stats
+        self.seen = []
+        self.layer = torch.nn.Linear(1, 1)
+
+    def act(self, obs):
+        self.seen.append(obs)
+        if self.config.mode == "nan":
+            return Keypose(np.array([np.nan, 0.0, 0.2]), np.array([0.0, 1.0, 0.0, 0.0]), True)
+        return None
+
+
+register_policy(_ProbeConfig)(_ProbePolicy)
+
+
+def test_nan_action_is_recorded_and_the_run_goes_on(tmp_path):
+    out = tmp_path / "nan.json"
+    result = evaluate(_ProbePolicy(), [CHEAP_TASK], episodes=2, seed=0, out_json=out)
+    validate_result(out)
+    assert len(result["episodes"]) == 2
+    for ep in result["episodes"]:
+        assert not ep["success"] and ep["ended_by"] == "exception"
+        assert "non-finite" in ep["error"] and ep["failures"][-1]["reason"] == "exception"
+
+
+def test_nan_observation_is_recorded_and_the_run_goes_on(tmp_path, monkeypatch):
+    real = ev._render_observation
+
+    def poisoned(base, proprio, with_cameras):
+        obs = real(base, proprio, with_cameras)
+        obs.cameras["front"].xyz[0, 0, 0] = np.nan
+        return obs
+
+    monkeypatch.setattr(ev, "_render_observation", poisoned)
+    policy = _ProbePolicy(_ProbeConfig(mode="look"))
+    result = evaluate(policy, [CHEAP_TASK], episodes=2, seed=0, out_json=tmp_path / "nanobs.json")
+    assert len(result["episodes"]) == 2 and not policy.seen
+    for ep in result["episodes"]:
+        assert ep["ended_by"] == "exception" and "non-finite values in 'xyz'" in ep["error"]
+
+
+def test_camera_policy_gets_cameras_history_and_noisy_depth(tmp_path):
+    clean = _ProbePolicy(_ProbeConfig(mode="look"))
+    evaluate(clean, [CHEAP_TASK], episodes=1, seed=0, out_json=tmp_path / "clean.json")
+    noisy = _ProbePolicy(_ProbeConfig(mode="look"))
+    result = evaluate(noisy, [CHEAP_TASK], episodes=1, seed=0, out_json=tmp_path / "noisy.json", depth_noise=0.01)
+    a, b = clean.seen[0], noisy.seen[0]
+    assert a.cameras["front"].xyz.shape == (32, 32, 3) and a.proprio.shape == (2, 8)
+    diff = b.cameras["front"].xyz - a.cameras["front"].xyz
+    assert 0.007 < diff.std() < 0.013 and abs(diff.mean()) < 0.002
+    assert result["episodes"][0]["ended_by"] == "policy_done"
+    assert result["settings"]["depth_noise"] == 0.01
+
+
+# ---------------------------------------------------------------- bad input
+def test_missing_checkpoint_is_a_clear_error(tmp_path, capsys):
+    with pytest.raises(ValueError, match="checkpoint folder not found"):
+        evaluate(tmp_path / "no-such-run", [CHEAP_TASK], episodes=1, seed=0, out_json=tmp_path / "x.json")
+    with pytest.raises(SystemExit) as e:
+        cli_main(["eval", "--checkpoint", str(tmp_path / "no-such-run"), "--task", CHEAP_TASK,
+                  "--out", str(tmp_path / "x.json")])
+    assert e.value.code == 2 and "checkpoint folder not found" in capsys.readouterr().err
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_checkpoint_for_other_tasks_or_cameras_is_a_clear_error(tmp_path):
+    from maniskill_dda.policies.checkpoint import save_checkpoint
+
+    stats = DatasetStats([-1, -1, 0], [1, 1, 1], cameras=["front"], image_size=32, tasks=["RLB-OpenDrawer-v1"])
+    save_checkpoint(tmp_path / "run" / "best", _ProbePolicy(), stats)
+    with pytest.raises(ValueError, match=r"not trained on \['RLB-SlideBlock-v1'\]"):
+        evaluate(tmp_path / "run", [CHEAP_TASK], episodes=1, seed=0, out_json=tmp_path / "x.json")
+    save_checkpoint(tmp_path / "run2" / "best", _ProbePolicy(_ProbeConfig(cameras=("front", "wrist"))),
+                    DatasetStats([-1, -1, 0], [1, 1, 1], cameras=["front"], tasks=[CHEAP_TASK]))
+    with pytest.raises(ValueError, match=r"camera\(s\) \['wrist'\] that its training data lacks"):
+        evaluate(tmp_path / "run2", [CHEAP_TASK], episodes=1, seed=0, out_json=tmp_path / "x.json")
+
+
+def test_bad_arguments_are_clear_errors(tmp_path):
+    out = tmp_path / "x.json"
+    with pytest.raises(ValueError, match="unknown task"):
+        evaluate(make_policy("oracle"), ["RLB-Nope-v1"], 1, 0, out)
+    with pytest.raises(ValueError, match="no diffusion sampler"):
+        evaluate(make_policy("oracle"), [CHEAP_TASK], 1, 0, out, sampler="ddim", steps=10)
+    with pytest.raises(ValueError, match="--seed must be >= 0"):
+        evaluate(make_policy("oracle"), [CHEAP_TASK], 1, -1, out)
+    with pytest.raises(ValueError, match="exactly one of --checkpoint"):
+        from maniskill_dda.cli import eval_
+
+        eval_(task=(CHEAP_TASK,), out=out)
+    assert not out.exists()
+
+
+# ---------------------------------------------------------------- CLI + video
+def test_cli_eval_with_video(tmp_path, capsys):
+    import imageio.v2 as imageio
+
+    out, videos = tmp_path / "cli.json", tmp_path / "videos"
+    cli_main(["eval", "--policy", "oracle", "--task", "RLB-TurnTap-v1", "--episodes", "1", "--seed", "3",
+              "--out", str(out), "--video", str(videos)])
+    assert "RLB-TurnTap-v1" in capsys.readouterr().out
+    data = validate_result(out)
+    ep = data["episodes"][0]
+    assert ep["seed"] == EVAL_SEED_START + 3 and ep["success"]
+    frames = imageio.mimread(ep["video"])
+    assert len(frames) > 10 and frames[0].shape == (384, 384, 3)
+    assert ep["timings"]["video_s"] > 0
+    assert json.loads(out.read_text())["settings"]["video_dir"] == str(videos)

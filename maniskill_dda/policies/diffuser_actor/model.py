@@ -61,7 +61,7 @@ from maniskill_dda.policies.base import Policy, register_policy
 from maniskill_dda.policies.diffuser_actor.config import PRESETS, DiffuserActorConfig
 
 if TYPE_CHECKING:
-    from maniskill_dda.nn.schedules import PoseDiffusion
+    pass
 
 __all__ = ["DiffuserActor", "SceneContext", "TextEncoderLike"]
 
@@ -168,10 +168,12 @@ class DiffuserActor(Policy):
         steps = int(steps if steps is not None else self.config.ddim_steps)
         if sampler == "ddim" and not 1 <= steps <= self.config.diffusion_steps:
             raise ValueError(f"DDIM steps must be in [1, {self.config.diffusion_steps}], got {steps}")
+        from maniskill_dda.nn.schedules import DiffusionConfig, PoseDiffusion  # imports diffusers (slow)
+
         self.config.sampler = sampler
         if sampler == "ddim":
             self.config.ddim_steps = steps
-        self.diffusion: PoseDiffusion = PoseDiffusion(DiffusionConfig(
+        self.diffusion = PoseDiffusion(DiffusionConfig(
             num_train_timesteps=self.config.diffusion_steps,
             sampler=sampler,
             num_inference_steps=steps if sampler == "ddim" else None,

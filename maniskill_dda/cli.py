@@ -150,9 +150,72 @@ def report(results: tuple[Path, ...], out: Path | None = None) -> None:
         print(f"written to {out}")
 
 
+def build_dataset(
+    demos: tuple[Path, ...],
+    out: Path,
+    cameras: tuple[str, ...] | None = None,
+    image_size: int | None = None,
+    nhist: int = 3,
+    traj_len: int = 20,
+    val_fraction: float = 0.1,
+    seed: int = 0,
+) -> None:
+    """Build a keypose training set (HDF5) at OUT from `mdda collect` demo folders."""
+    from maniskill_dda.data.dataset import build_dataset_cli
+
+    build_dataset_cli(list(demos), out, cameras=cameras, image_size=image_size, nhist=nhist, traj_len=traj_len,
+                      val_fraction=val_fraction, seed=seed)
+
+
+def _parse_overrides(items: tuple[str, ...]) -> dict:
+    overrides = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--set expects KEY=VALUE, got '{item}'")
+        key, value = item.split("=", 1)
+        try:
+            overrides[key] = json.loads(value)
+        except json.JSONDecodeError:
+            overrides[key] = value
+    return overrides
+
+
+def train(
+    policy: str,
+    data: tuple[Path, ...],
+    out: Path,
+    preset: str | None = "cpu",
+    steps: int | None = None,
+    attention: Literal["relative", "absolute"] | None = None,
+    resume: bool = False,
+    seed: int = 0,
+    set: tuple[str, ...] = (),  # noqa: A002  (the flag is --set)
+) -> None:
+    """Train --policy on --data (training sets from `mdda build-dataset`, or demo folders) into --out RUN.
+
+    Demo folders are turned into RUN/dataset.h5 first (reused on --resume). Checkpoints go
+    to RUN/last and RUN/best, TensorBoard scalars to RUN/tb. --attention switches the 3D
+    attention (the "w/o relative attention" ablation); --set KEY=VALUE overrides any config
+    field (values parsed as JSON). --resume continues RUN exactly where it stopped.
+    """
+    from maniskill_dda.train import resolve_training_data
+    from maniskill_dda.train import train as run_training
+
+    overrides = _parse_overrides(set)
+    if attention is not None:
+        overrides["attention"] = attention
+    paths = resolve_training_data(list(data), out)
+    result = run_training(policy, paths, out, preset=preset, steps=steps, resume=resume, seed=seed,
+                          overrides=overrides)
+    best = f"{result.best_val_position_cm:.2f} cm" if result.best_val_position_cm is not None else "n/a"
+    print(f"trained to step {result.step}; last loss {result.losses[-1]:.4f}; best val position error {best}")
+    print(f"checkpoints: {out / 'last'}, {out / 'best'}")
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the `mdda` console script."""
-    commands = {"tasks": tasks, "collect": collect, "demo": demo, "eval": eval_, "report": report}
+    commands = {"tasks": tasks, "collect": collect, "build-dataset": build_dataset, "train": train, "eval": eval_,
+                "report": report, "demo": demo}
     try:
         tyro.extras.subcommand_cli_from_dict(commands, args=argv)
     except (ValueError, KeyError, OSError, RuntimeError) as e:

@@ -119,6 +119,23 @@ def validate(policy: Policy, dataset, max_samples: int = 64) -> dict[str, float]
             "val/gripper_accuracy": float(np.mean(grip_ok))}
 
 
+def resolve_training_data(paths: list[Path], run_dir: Path) -> list[Path]:
+    """Training-set files for `paths`: .h5 files as given; demo folders built once into RUN/dataset.h5."""
+    files = [Path(p) for p in paths if Path(p).is_file()]
+    folders = [Path(p) for p in paths if Path(p).is_dir()]
+    missing = [str(p) for p in paths if not Path(p).exists()]
+    if missing:
+        raise ValueError(f"--data path(s) not found: {missing}")
+    if folders:
+        from maniskill_dda.data.dataset import build_training_set
+
+        built = Path(run_dir) / "dataset.h5"
+        if not built.is_file():
+            build_training_set(folders, built, progress=True)
+        files.append(built)
+    return files
+
+
 def train(
     policy: str,
     data: list[Path],

@@ -66,7 +66,7 @@ def load_datasets(paths: list[Path], split: str, config: Any, augment: bool):
     """A concatenated KeyposeDataset over `paths` for `split`, and the merged statistics."""
     from torch.utils.data import ConcatDataset
 
-    from maniskill_dda.data.dataset import KeyposeDataset
+    from maniskill_dda.data.dataset import KeyposeDataset, collate
 
     if not paths:
         raise ValueError("no training data given: pass --data DIR (a dataset built from demos)")
@@ -80,7 +80,7 @@ def load_datasets(paths: list[Path], split: str, config: Any, augment: bool):
     dataset = ConcatDataset(parts)
     if len(dataset) == 0:
         raise ValueError(f"the {split} split of {[str(p) for p in paths]} is empty; collect more demos")
-    return dataset, stats, parts[0].collate
+    return dataset, stats, collate
 
 
 def _sample_observation(sample: dict[str, Any], cameras: tuple[str, ...]) -> PosedObservation:

@@ -1,32 +1,65 @@
-"""Training throughput and `act` latency of 3D Diffuser Actor on this machine (synthetic inputs).
+"""Training throughput, `act` latency and peak memory of 3D Diffuser Actor on this machine (synthetic inputs).
 
-Prints training samples/s (forward + backward + AdamW step on a batch of the preset's
-`batch_size`) and ms per `act()` with DDIM-10 and with full DDPM (all diffusion steps).
+For each camera count (default: 4 and 1) at the preset's image size (128 x 128 for ``cpu``)
+this prints training samples/s (forward + backward + AdamW step on a batch of the preset's
+``batch_size``), ms per keypose from ``act()`` with full DDPM (all ``diffusion_steps``,
+100) and with DDIM-10, and the peak resident memory. Every configuration runs in its own
+subprocess, so each peak RSS (``resource.getrusage(...).ru_maxrss``) is that
+configuration's alone: ``rss_base_mb`` after the imports and the (real, offline) MiniLM text
+encoder are loaded, ``peak_rss_act_mb`` after the `act` timings (the model, eval, no grad),
+``peak_rss_train_mb`` after the training steps (model + activations + gradients + AdamW
+state). The `act` timings run first, on the freshly initialised model: the cost does not
+depend on the weights.
+
+Times are medians over a few repetitions after a warm-up. On the CPU the default is ONE torch
+thread: on a 2-core machine busy with other work, torch's default (2 threads) was measured
+25x slower for training (0.7 vs 17.4 samples/s, 4 cameras) because its threads wait on each
+other; ``--threads 0`` keeps torch's default, ``--threads N`` sets N. The printed load
+average says how busy the machine was.
+
 Usage:
-    python benchmarks/model_speed.py [--preset cpu] [--iters 5] [--batch-size N] [--device cpu] [--threads N]
+    python benchmarks/model_speed.py [--preset cpu] [--cameras 4,1] [--image-size N] [--iters 5]
+        [--act-iters 3] [--batch-size N] [--device cpu] [--threads N]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
+import subprocess
+import sys
 import time
 
 import numpy as np
-import torch
 
-from maniskill_dda.data.stats import DatasetStats
-from maniskill_dda.observation import CameraView, PosedObservation
-from maniskill_dda.policies.base import make_config
-from maniskill_dda.policies.diffuser_actor import DiffuserActor
+CAMERA_NAMES = ("front", "left_shoulder", "right_shoulder", "wrist", "overhead", "back")
+WORKSPACE_MIN, WORKSPACE_MAX = [-0.5, -0.6, 0.0], [0.5, 0.6, 0.8]
+INSTRUCTION = "open the top drawer"
 
-STATS = DatasetStats(workspace_min=[-0.5, -0.6, 0.0], workspace_max=[0.5, 0.6, 0.8])
+
+def _rss_mb() -> float:
+    """Current resident set size (MiB), from /proc (Linux); NaN elsewhere."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError):
+        return float("nan")
+
+
+def _peak_rss_mb() -> float:
+    """Peak resident set size of this process so far (MiB); ru_maxrss is KiB on Linux, bytes on macOS."""
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / 2**20 if sys.platform == "darwin" else peak / 2**10
 
 
 def synthetic_batch(config, batch_size: int, seed: int = 0) -> dict:
+    import torch
+
     gen = torch.Generator().manual_seed(seed)
     b, v, s, t, h = batch_size, len(config.cameras), config.image_size, config.traj_len, config.nhist
-    lo, hi = torch.tensor(STATS.workspace_min), torch.tensor(STATS.workspace_max)
+    lo, hi = torch.tensor(WORKSPACE_MIN), torch.tensor(WORKSPACE_MAX)
     xyz = lo.view(1, 1, 3, 1, 1) + torch.rand(b, v, 3, s, s, generator=gen) * (hi - lo).view(1, 1, 3, 1, 1)
 
     def poses(n: int) -> torch.Tensor:
@@ -35,42 +68,73 @@ def synthetic_batch(config, batch_size: int, seed: int = 0) -> dict:
                           torch.ones(b, n, 1)], -1)
 
     return {"rgb": torch.rand(b, v, 3, s, s, generator=gen), "xyz": xyz, "proprio": poses(h), "action": poses(t),
-            "instruction": ["open the top drawer"] * b}
+            "instruction": [INSTRUCTION] * b}
 
 
-def observation(batch: dict, cameras) -> PosedObservation:
+def observation(batch: dict, cameras):
+    from maniskill_dda.observation import CameraView, PosedObservation
+
     views = {c: CameraView(rgb=(batch["rgb"][0, i].permute(1, 2, 0).numpy() * 255).astype(np.uint8),
                            xyz=batch["xyz"][0, i].permute(1, 2, 0).numpy(), intrinsic=np.eye(3), cam2world=np.eye(4))
              for i, c in enumerate(cameras)}
     return PosedObservation(views, batch["proprio"][0].numpy(), batch["instruction"][0])
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--preset", default="cpu")
-    ap.add_argument("--iters", type=int, default=5, help="timed training steps (after 2 warm-up steps)")
-    ap.add_argument("--act-iters", type=int, default=3)
-    ap.add_argument("--batch-size", type=int, help="default: the preset's batch_size")
-    ap.add_argument("--device", default="cpu")
-    ap.add_argument("--threads", type=int, help="torch.set_num_threads")
-    args = ap.parse_args()
-    if args.threads:
-        torch.set_num_threads(args.threads)
+def run_one(args: argparse.Namespace, num_cameras: int) -> dict:
+    """Benchmark one configuration in this process; returns the result row."""
+    import torch
+
+    from maniskill_dda.data.stats import DatasetStats
+    from maniskill_dda.nn.text import TextEncoder
+    from maniskill_dda.policies.base import make_config
+    from maniskill_dda.policies.diffuser_actor import DiffuserActor
+
+    threads = args.threads if args.threads is not None else (1 if args.device == "cpu" else 0)
+    if threads > 0:
+        torch.set_num_threads(threads)
     dev = torch.device(args.device)
 
     def sync() -> None:
         if dev.type == "cuda":
             torch.cuda.synchronize()
 
-    config = make_config("3dda", args.preset)
+    overrides = {"cameras": list(CAMERA_NAMES[:num_cameras])}
+    if args.image_size:
+        overrides["image_size"] = args.image_size
+    config = make_config("3dda", args.preset, **overrides)
     bs = args.batch_size or config.batch_size
-    torch.manual_seed(0)
-    model = DiffuserActor(config, STATS).to(dev).train()
-    params = sum(p.numel() for p in model.parameters())
-    opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    stats = DatasetStats(workspace_min=WORKSPACE_MIN, workspace_max=WORKSPACE_MAX)
+    text = TextEncoder(max_length=config.text_max_length)
+    text.encode_batch([INSTRUCTION])  # load MiniLM and cache the instruction before the baseline
     batch = synthetic_batch(config, bs)
+    obs = observation(batch, config.cameras)
+    result: dict = {"preset": args.preset, "cameras": num_cameras, "image_size": config.image_size,
+                    "device": str(dev), "threads": torch.get_num_threads(), "batch_size": bs,
+                    "rss_base_mb": round(_rss_mb(), 1)}
+
+    torch.manual_seed(0)
+    model = DiffuserActor(config, stats, text_encoder=text).to(dev)
+    result["parameters"] = sum(p.numel() for p in model.parameters())
+
+    model.eval()
+    for label, sampler, steps in (("ddpm", "ddpm", None), ("ddim10", "ddim", 10)):
+        model.set_sampler(sampler, steps)
+        model.act(obs)  # warm-up
+        ts = []
+        for _ in range(args.act_iters):
+            sync()
+            t0 = time.perf_counter()
+            model.act(obs)
+            sync()
+            ts.append(time.perf_counter() - t0)
+        result[f"act_ms_{label}"] = round(1000 * float(np.median(ts)), 1)
+        result[f"act_calls_{label}"] = model.last_num_denoiser_calls
+    result["peak_rss_act_mb"] = round(_peak_rss_mb(), 1)
+
+    model.train()
+    opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     times = []
-    for i in range(2 + args.iters):
+    for i in range(1 + args.iters):  # one warm-up step (also allocates the AdamW state)
         sync()
         t0 = time.perf_counter()
         loss, _ = model.compute_loss(batch)
@@ -78,27 +142,63 @@ def main() -> None:
         loss.backward()
         opt.step()
         sync()
-        if i >= 2:
+        if i >= 1:
             times.append(time.perf_counter() - t0)
     step_s = float(np.median(times))
-    result = {"preset": args.preset, "device": str(dev), "threads": torch.get_num_threads(), "parameters": params,
-              "batch_size": bs, "train_step_s": round(step_s, 4), "train_samples_per_s": round(bs / step_s, 2)}
+    result.update(train_step_s=round(step_s, 3), train_samples_per_s=round(bs / step_s, 2),
+                  peak_rss_train_mb=round(_peak_rss_mb(), 1))
+    if dev.type == "cuda":
+        result["cuda_peak_allocated_mb"] = round(torch.cuda.max_memory_allocated() / 2**20, 1)
+    return result
 
-    obs = observation(batch, config.cameras)
-    for label, overrides in (("ddim10", dict(sampler="ddim", ddim_steps=10)), ("ddpm_all", dict(sampler="ddpm"))):
-        acting = DiffuserActor(make_config("3dda", args.preset, **overrides), STATS).to(dev).eval()
-        acting.load_state_dict(model.state_dict())
-        acting.act(obs)  # warm-up
-        ts = []
-        for _ in range(args.act_iters):
-            sync()
-            t0 = time.perf_counter()
-            acting.act(obs)
-            sync()
-            ts.append(time.perf_counter() - t0)
-        result[f"act_ms_{label}"] = round(1000 * float(np.median(ts)), 1)
-        result[f"act_calls_{label}"] = acting.last_num_denoiser_calls
-    print(json.dumps(result))
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--preset", default="cpu")
+    ap.add_argument("--cameras", default="4,1", help="comma-separated camera counts, one subprocess each")
+    ap.add_argument("--image-size", type=int, help="default: the preset's image_size (128 for cpu)")
+    ap.add_argument("--iters", type=int, default=5, help="timed training steps (after 1 warm-up step)")
+    ap.add_argument("--act-iters", type=int, default=3, help="timed act() calls per sampler (after 1 warm-up)")
+    ap.add_argument("--batch-size", type=int, help="default: the preset's batch_size")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--threads", type=int, help="torch threads; default 1 on the CPU, 0 = torch's default")
+    ap.add_argument("--worker", type=int, help=argparse.SUPPRESS)  # internal: run one configuration, print JSON
+    args = ap.parse_args()
+
+    if args.worker is not None:
+        print(json.dumps(run_one(args, args.worker)), flush=True)
+        return
+
+    counts = [int(c) for c in args.cameras.split(",") if c.strip()]
+    if not counts or min(counts) < 1 or max(counts) > len(CAMERA_NAMES):
+        ap.error(f"--cameras must be counts in 1..{len(CAMERA_NAMES)}, got {args.cameras!r}")
+    forwarded = list(sys.argv[1:])
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+    print(f"# 3dda preset={args.preset}, one subprocess per configuration; load average "
+          f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} CPUs", flush=True)
+    rows = []
+    for n in counts:
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, os.path.abspath(__file__), *forwarded, "--worker", str(n)],
+                              capture_output=True, text=True, check=False)
+        if proc.returncode != 0:
+            sys.stderr.write(proc.stderr)
+            raise SystemExit(f"configuration with {n} camera(s) failed (exit {proc.returncode})")
+        row = json.loads(proc.stdout.strip().splitlines()[-1])
+        row["wall_s"] = round(time.perf_counter() - t0, 1)
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+
+    print()
+    head = (f"{'cameras':>7} {'size':>4} {'params':>8} {'train samples/s':>15} {'act ms DDPM':>11} "
+            f"{'act ms DDIM-10':>14} {'RSS base MB':>11} {'peak act MB':>11} {'peak train MB':>13}")
+    print(head)
+    for r in rows:
+        print(f"{r['cameras']:>7} {r['image_size']:>4} {r['parameters']:>8} {r['train_samples_per_s']:>15.2f} "
+              f"{r['act_ms_ddpm']:>11.1f} {r['act_ms_ddim10']:>14.1f} {r['rss_base_mb']:>11.1f} "
+              f"{r['peak_rss_act_mb']:>11.1f} {r['peak_rss_train_mb']:>13.1f}")
+    print(f"(DDPM = {rows[0]['act_calls_ddpm']} denoiser calls, DDIM-10 = {rows[0]['act_calls_ddim10']}; "
+          f"batch {rows[0]['batch_size']}; {rows[0]['threads']} torch thread(s); device {rows[0]['device']})")
 
 
 if __name__ == "__main__":

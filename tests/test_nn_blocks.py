@@ -300,3 +300,41 @@ def test_text_encoder_embeddings_and_caches(text_cache, monkeypatch: pytest.Monk
     again = fresh.encode("open the top drawer")
     assert len(calls) == 3 and fresh.num_model_calls == 0
     assert torch.equal(again.features, a.features) and torch.equal(again.mask, a.mask)
+
+
+@pytest.mark.parametrize(("sampler", "steps"), [("ddim", 10), ("ddim", 100), ("ddim", 7), ("ddpm", None)])
+def test_sampler_with_oracle_noise_recovers_x0(sampler: str, steps: int | None) -> None:
+    """A DDIM / DDPM sample from a model that returns the true noise recovers x_0.
+
+    The oracle returns eps = (x_t - sqrt(abar_t) x_0) / sqrt(1 - abar_t), the only noise
+    consistent with x_0 at the current x_t, so every step's predicted x_0 is x_0 itself.
+    DDIM (eta = 0): x_prev = sqrt(abar_prev) x_0 + sqrt(1 - abar_prev) eps, and the last
+    step's abar_prev is 1 (``set_alpha_to_one``; with "trailing" spacing the last step goes
+    to t = -1), so the output is x_0. DDPM: diffusers adds variance noise at every t > 0
+    (the oracle absorbs it, since it recomputes eps from the noisy x_t), and at t = 0 the
+    posterior-mean coefficients are exactly (1, 0) on (x_0, x_t) with no noise, so again
+    the output is x_0. ``clip_sample`` only clamps the predicted x_0 to [-1, 1], which is a
+    no-op here because x_0 lies inside it.
+    """
+    diff = PoseDiffusion(DiffusionConfig(num_train_timesteps=100, sampler=sampler, num_inference_steps=steps))
+    gen = torch.Generator().manual_seed(11)
+    x0_pos = torch.rand(6, 3, generator=gen) * 1.9 - 0.95
+    x0_rot = torch.rand(6, 6, generator=gen) * 1.9 - 0.95
+    abar_pos, abar_rot = diff.position.alphas_cumprod, diff.rotation.alphas_cumprod
+    seen: list[int] = []
+
+    def oracle(pos: torch.Tensor, rot: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        seen.append(int(t[0]))
+        a_p, a_r = abar_pos[t][:, None], abar_rot[t][:, None]
+        return (pos - a_p.sqrt() * x0_pos) / (1 - a_p).sqrt(), (rot - a_r.sqrt() * x0_rot) / (1 - a_r).sqrt()
+
+    sample_gen = torch.Generator().manual_seed(12)
+    x_t_pos = torch.randn(6, 3, generator=sample_gen)  # what sample() draws first from the same seed
+    out = diff.sample(oracle, (6, 3), (6, 6), generator=torch.Generator().manual_seed(12))
+    assert len(seen) == (steps or 100) and seen[0] == 99
+    assert (x_t_pos - x0_pos).abs().max() > 0.5  # started far from x_0
+    torch.testing.assert_close(out.position, x0_pos, atol=1e-5, rtol=0)
+    torch.testing.assert_close(out.rotation, x0_rot, atol=1e-5, rtol=0)
+    if sampler == "ddim":  # deterministic: the initial noise does not matter either
+        again = diff.sample(oracle, (6, 3), (6, 6), generator=torch.Generator().manual_seed(99))
+        torch.testing.assert_close(again.position, x0_pos, atol=1e-5, rtol=0)

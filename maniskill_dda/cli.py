@@ -150,23 +150,6 @@ def report(results: tuple[Path, ...], out: Path | None = None) -> None:
         print(f"written to {out}")
 
 
-def build_dataset(
-    demos: tuple[Path, ...],
-    out: Path,
-    cameras: tuple[str, ...] | None = None,
-    image_size: int | None = None,
-    nhist: int = 3,
-    traj_len: int = 20,
-    val_fraction: float = 0.1,
-    seed: int = 0,
-) -> None:
-    """Build a keypose training set (HDF5) at OUT from `mdda collect` demo folders."""
-    from maniskill_dda.data.dataset import build_dataset_cli
-
-    build_dataset_cli(list(demos), out, cameras=cameras, image_size=image_size, nhist=nhist, traj_len=traj_len,
-                      val_fraction=val_fraction, seed=seed)
-
-
 def _parse_overrides(items: tuple[str, ...]) -> dict:
     overrides = {}
     for item in items:
@@ -214,7 +197,9 @@ def train(
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the `mdda` console script."""
-    commands = {"tasks": tasks, "collect": collect, "build-dataset": build_dataset, "train": train, "eval": eval_,
+    from maniskill_dda.data.dataset import build_dataset_cli
+
+    commands = {"tasks": tasks, "collect": collect, "build-dataset": build_dataset_cli, "train": train, "eval": eval_,
                 "report": report, "demo": demo}
     try:
         tyro.extras.subcommand_cli_from_dict(commands, args=argv)

@@ -197,14 +197,14 @@ class _Layer(nn.Module):
         self,
         dim: int,
         num_heads: int,
-        attention: AttentionKind,
-        ffn: bool,
-        ffn_dim: int | None,
-        adaln: bool,
-        cond_dim: int | None,
-        dropout: float,
-        position_scale: float,
-        absolute_kind: AbsolutePositionKind,
+        attention: AttentionKind = "relative",
+        ffn: bool = True,
+        ffn_dim: int | None = None,
+        adaln: bool = False,
+        cond_dim: int | None = None,
+        dropout: float = 0.0,
+        position_scale: float = DEFAULT_POSITION_SCALE,
+        absolute_kind: AbsolutePositionKind = "sinusoidal",
     ) -> None:
         super().__init__()
         if attention not in ("relative", "absolute"):
@@ -257,23 +257,6 @@ class SelfAttentionLayer(_Layer):
         absolute_kind: ``"sinusoidal"`` or ``"learned"`` embedding for the absolute variant.
     """
 
-    def __init__(
-        self,
-        dim: int,
-        num_heads: int,
-        attention: AttentionKind = "relative",
-        ffn: bool = True,
-        ffn_dim: int | None = None,
-        adaln: bool = False,
-        cond_dim: int | None = None,
-        dropout: float = 0.0,
-        position_scale: float = DEFAULT_POSITION_SCALE,
-        absolute_kind: AbsolutePositionKind = "sinusoidal",
-    ) -> None:
-        super().__init__(
-            dim, num_heads, attention, ffn, ffn_dim, adaln, cond_dim, dropout, position_scale, absolute_kind
-        )
-
     def forward(
         self,
         x: torch.Tensor,
@@ -295,22 +278,8 @@ class CrossAttentionLayer(_Layer):
     modulation) before the key/value projections.
     """
 
-    def __init__(
-        self,
-        dim: int,
-        num_heads: int,
-        attention: AttentionKind = "relative",
-        ffn: bool = True,
-        ffn_dim: int | None = None,
-        adaln: bool = False,
-        cond_dim: int | None = None,
-        dropout: float = 0.0,
-        position_scale: float = DEFAULT_POSITION_SCALE,
-        absolute_kind: AbsolutePositionKind = "sinusoidal",
-    ) -> None:
-        super().__init__(
-            dim, num_heads, attention, ffn, ffn_dim, adaln, cond_dim, dropout, position_scale, absolute_kind
-        )
+    def __init__(self, dim: int, num_heads: int, *args, **kwargs) -> None:
+        super().__init__(dim, num_heads, *args, **kwargs)
         self.norm_context = nn.LayerNorm(dim)
 
     def forward(

@@ -15,6 +15,7 @@ from maniskill_dda.tasks.common.builders import (
     set_color,
     yaw_quat,
 )
+from maniskill_dda.tasks.common.motion import straight_hops
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
 from maniskill_dda.tasks.common.registry import register_task
 
@@ -47,7 +48,6 @@ GRASP_BELOW_KNOB_TOP = 0.012  # TCP depth below the knob top at the grasp
 CARRY_Z = 0.21  # TCP height while carrying the lid between the objects
 RELEASE_GAP = 0.004  # lid disc bottom above the jar top when the gripper opens
 DOWN = REST_DOWN
-MAX_HOP = 0.24  # the executor plans straight lines (screw motions) for moves up to 0.25 m
 
 
 def sample_reachable_xy(rng: np.random.RandomState, n: int, max_tries: int = 1000) -> np.ndarray:
@@ -58,17 +58,6 @@ def sample_reachable_xy(rng: np.random.RandomState, n: int, max_tries: int = 100
         if np.all(np.linalg.norm(xy - base, axis=1) <= MAX_REACH):
             return xy
     raise RuntimeError(f"could not place {n} objects within {MAX_REACH} m of the robot base")
-
-
-def straight_line_hops(start: np.ndarray, goal: np.ndarray, gripper_open: bool) -> Iterator[Keypose]:
-    """Top-down keyposes from `start` to `goal` in equal hops short enough for straight-line planning.
-
-    The planner's RRT knows nothing of the table or the objects, so long moves are split.
-    """
-    start, goal = np.asarray(start, float), np.asarray(goal, float)
-    n = max(1, int(np.ceil(np.linalg.norm(goal - start) / MAX_HOP)))
-    for k in range(1, n + 1):
-        yield Keypose(start + (goal - start) * k / n, DOWN, gripper_open)
 
 
 def build_jar(scene, name: str):
@@ -187,7 +176,8 @@ class CloseJarEnv(RLBenchMirrorEnv):
         lid_pos, _ = self.pose_of(self.lid)
         knob_top = lid_pos[2] + LID_HALF_THICKNESS + 2 * KNOB_HALF_HEIGHT
         grasp = np.array([lid_pos[0], lid_pos[1], knob_top - GRASP_BELOW_KNOB_TOP])
-        yield from straight_line_hops(self.tcp_position(), grasp + [0, 0, 0.08], True)  # pre-grasp above the knob
+        # pre-grasp above the knob
+        yield from straight_hops(self.tcp_position(), grasp + [0, 0, 0.08], DOWN, gripper_open=True)
         yield Keypose(grasp, DOWN, True)
         yield Keypose(grasp, DOWN, False)  # close on the knob
         yield Keypose([grasp[0], grasp[1], CARRY_Z], DOWN, False)  # lift
@@ -197,7 +187,7 @@ class CloseJarEnv(RLBenchMirrorEnv):
         seat = np.array([jar_pos[0], jar_pos[1], jar_pos[2] + JAR_HEIGHT + LID_HALF_THICKNESS + RELEASE_GAP])
         release = seat - offset
         above = np.array([release[0], release[1], CARRY_Z])
-        yield from straight_line_hops(self.tcp_position(), above, False)  # above the target jar
+        yield from straight_hops(self.tcp_position(), above, DOWN, gripper_open=False)  # above the target jar
         yield Keypose(release, DOWN, False)  # lower onto the jar
         yield Keypose(release, DOWN, True)  # let go
         yield Keypose(release + [0, 0, 0.08], DOWN, True)  # retreat

@@ -9,6 +9,7 @@ import sapien
 import torch
 from maniskill_dda.tasks.common.base import REST_DOWN, ROBOT_BASE, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import add_box, build_box_actor, build_zone, set_color, yaw_quat
+from maniskill_dda.tasks.common.motion import MAX_HOP
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
 from maniskill_dda.tasks.common.registry import register_task
 
@@ -35,7 +36,6 @@ DRAG_CLEARANCE = 0.004  # lowest point of the held stick above the table while d
 BACK_GAP = 0.015  # gap between the block and the stick when the stick is lowered behind it
 OVERSHOOT = 0.003  # how far past the zone centre the block is aimed
 CONTACT_ARMS = (0.10, 0.12, 0.14, 0.16, 0.18)  # candidate grasp-to-block distances along the stick
-MAX_HOP = 0.24  # the executor plans straight lines (screw motions) for moves up to 0.25 m
 # Where a low top-down TCP reliably has IK solutions.
 REACH_X = (-0.17, 0.13)
 REACH_Y = 0.26

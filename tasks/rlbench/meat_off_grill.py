@@ -9,6 +9,7 @@ import sapien
 import torch
 from maniskill_dda.tasks.common.base import REST_DOWN, ROBOT_BASE, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import add_box, material, yaw_quat
+from maniskill_dda.tasks.common.motion import straight_hops
 from maniskill_dda.tasks.common.registry import register_task
 
 from maniskill_dda.actions import Keypose
@@ -64,7 +65,6 @@ PREGRASP_HEIGHT = 0.08
 CARRY_Z = 0.20
 RELEASE_GAP = 0.008
 RETREAT_HEIGHT = 0.10
-MAX_HOP = 0.24  # the executor plans straight lines (screw motions) for moves up to 0.25 m
 
 
 def build_grill(scene, name: str = "grill"):
@@ -237,7 +237,8 @@ class MeatOffGrillEnv(RLBenchMirrorEnv):
         q = min((quat_multiply(yaw_quat(yaw + j * np.pi), REST_DOWN) for j in (0, 1)),
                 key=lambda c: float(quat_angle(c, current)))
         grasp = pos + [0.0, 0.0, GRASP_ABOVE_ORIGIN[k]]
-        yield from self._hops(self.tcp_position(), grasp + [0, 0, PREGRASP_HEIGHT], q, True)  # above the meat
+        # above the meat
+        yield from straight_hops(self.tcp_position(), grasp + [0, 0, PREGRASP_HEIGHT], q, gripper_open=True)
         yield Keypose(grasp, q, True)
         yield Keypose(grasp, q, False)  # close on the meat
         yield Keypose([grasp[0], grasp[1], CARRY_Z], q, False)  # lift off the bars
@@ -245,18 +246,11 @@ class MeatOffGrillEnv(RLBenchMirrorEnv):
         offset = self.pose_of(self.target_meat)[0] - self.tcp_position()
         drop = self.drop_point(k)
         release = np.array([drop[0], drop[1], MEAT_BOTTOM[k] + RELEASE_GAP]) - offset
-        yield from self._hops(self.tcp_position(), np.array([release[0], release[1], CARRY_Z]), q, False)
+        yield from straight_hops(self.tcp_position(), np.array([release[0], release[1], CARRY_Z]), q,
+                                  gripper_open=False)
         yield Keypose(release, q, False)  # lower onto the table beside the grill
         yield Keypose(release, q, True)  # let go
         yield Keypose(release + [0, 0, RETREAT_HEIGHT], q, True)  # retreat
-
-    @staticmethod
-    def _hops(start: np.ndarray, goal: np.ndarray, q: np.ndarray, gripper_open: bool) -> Iterator[Keypose]:
-        """Keyposes from `start` to `goal` in equal hops short enough for straight-line planning."""
-        start, goal = np.asarray(start, float), np.asarray(goal, float)
-        n = max(1, int(np.ceil(np.linalg.norm(goal - start) / MAX_HOP)))
-        for j in range(1, n + 1):
-            yield Keypose(start + (goal - start) * j / n, q, gripper_open)
 
 
 def wrong_outcome(env) -> None:

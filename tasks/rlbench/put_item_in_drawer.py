@@ -24,6 +24,7 @@ from maniskill_dda.tasks.common.cabinet import (
     tray_interior,
     world_to_drawer,
 )
+from maniskill_dda.tasks.common.motion import straight_hops
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, rgba
 from maniskill_dda.tasks.common.registry import register_task
 
@@ -56,7 +57,6 @@ PLACE_X = 0.08  # block centre in the drawer frame (from the front panel) when p
 PLACE_Y = 0.06  # at most this far off the tray's centre line
 DROP = 0.008  # gap between the block's lowest corner and the tray floor when released
 RETREAT_UP = 0.08
-MAX_HOP = 0.24  # the executor plans straight lines (screw motions) for moves up to 0.25 m
 SCREW_MAX_DISTANCE = 0.25
 IK_STEP = 0.03
 # Bounding boxes (low, high corners in the link frame) of the collision meshes of ManiSkill's Panda, and a
@@ -89,14 +89,6 @@ def approach_of(quat: np.ndarray) -> np.ndarray:
     """The approach direction (TCP z axis) of a TCP orientation."""
     return quat_to_matrix(quat)[:, 2]
 
-
-def hops(start: np.ndarray, goal: np.ndarray, q_start: np.ndarray, q_goal: np.ndarray,
-         gripper_open: bool) -> list[Keypose]:
-    """Keyposes from `start` to `goal` in equal hops short enough for straight-line planning."""
-    start, goal = np.asarray(start, float), np.asarray(goal, float)
-    n = max(1, int(np.ceil(np.linalg.norm(goal - start) / MAX_HOP)))
-    quats = quat_slerp(q_start, q_goal, np.arange(1, n + 1) / n)
-    return [Keypose(start + (goal - start) * k / n, quats[k - 1], gripper_open) for k in range(1, n + 1)]
 
 
 def boxes_overlap(ca, ra, ha, cb, rb, hb) -> np.ndarray:
@@ -308,7 +300,7 @@ class PutItemInDrawerEnv(RLBenchMirrorEnv):
         """From `start` (position, orientation) in front of the cabinet: over its top to the pre-grasp, the grasp."""
         grasp = block_pos + np.array([0.0, 0.0, GRASP_ABOVE_CENTRE])
         pre = grasp - PRE_GRASP * approach_of(quat)
-        return [*hops(start[0], pre, start[1], quat, True), Keypose(grasp, quat, False)]
+        return [*straight_hops(start[0], pre, start[1], quat, True), Keypose(grasp, quat, False)]
 
     @staticmethod
     def _home_candidates(tcp: tuple, inward: np.ndarray) -> list[Keypose]:
@@ -333,8 +325,8 @@ class PutItemInDrawerEnv(RLBenchMirrorEnv):
         release = centre - rot @ offset_tcp
         above = np.array([release[0], release[1], grasp[0][2] + LIFT])
         # Turn the hand on the way down: at the carrying height the place orientation is out of reach.
-        path = hops(grasp[0], above, grasp[1], grasp[1], False)
-        path += hops(above, release, grasp[1], quat, False)
+        path = straight_hops(grasp[0], above, grasp[1], grasp[1], False)
+        path += straight_hops(above, release, grasp[1], quat, False)
         path[-1].gripper_open = True
         path.append(Keypose(release + np.array([0.0, 0.0, RETREAT_UP]), quat, True))
         return path
@@ -390,7 +382,7 @@ class PutItemInDrawerEnv(RLBenchMirrorEnv):
         hops or, from the retreat, in one long move).
         """
         picks = self._pick_candidates(block_pos, block_quat)
-        up = hops(tcp[0], clear, tcp[1], picks[0], True)
+        up = straight_hops(tcp[0], clear, tcp[1], picks[0], True)
         first = up + self._grasp_path(block_pos, picks[0], (clear, picks[0]))
         if self.kinematics is None:
             return first, self._place_candidates(inward, picks[0])[0]
@@ -405,7 +397,7 @@ class PutItemInDrawerEnv(RLBenchMirrorEnv):
 
         for prefix, q_start, start in starts():
             for pick_quat in picks:
-                ways = [[], hops(start[0], clear, start[1], pick_quat, True)]
+                ways = [[], straight_hops(start[0], clear, start[1], pick_quat, True)]
                 if not prefix:
                     ways.append([Keypose(clear, pick_quat, True)])
                 for way in ways:

@@ -9,6 +9,7 @@ import sapien
 import torch
 from maniskill_dda.tasks.common.base import REST_DOWN, ROBOT_BASE, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import build_box_actor, set_color, yaw_quat
+from maniskill_dda.tasks.common.motion import straight_hops
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
 from maniskill_dda.tasks.common.registry import register_task
 
@@ -42,7 +43,7 @@ ABOVE_Z = 0.12  # TCP height above a block before descending onto it
 CARRY_CLEARANCE = 0.03  # held block bottom above the stack top (and the other blocks) while carrying
 RELEASE_GAP = 0.004  # held block bottom above its level when the gripper opens
 RETREAT = 0.08
-MAX_HOP = 0.245  # the executor plans straight lines (screw motions) for moves up to 0.25 m
+STACK_HOP = 0.245  # just under the executor's 0.25 m straight-line limit
 
 
 def decode_variation(variation: int) -> tuple[int, int]:
@@ -70,16 +71,6 @@ def down_quat(yaw: float) -> np.ndarray:
     """A top-down TCP turned by `yaw` about z from the rest orientation (TCP x along (cos yaw, sin yaw))."""
     return quat_multiply(yaw_quat(yaw), REST_DOWN)
 
-
-def straight_hops(start: np.ndarray, goal: np.ndarray, quat: np.ndarray, gripper_open: bool) -> Iterator[Keypose]:
-    """Keyposes from `start` to `goal` at a fixed orientation in equal hops the executor plans as straight lines.
-
-    The long-move planner (RRT) knows nothing of the table or the blocks, so long moves are split.
-    """
-    start, goal = np.asarray(start, float), np.asarray(goal, float)
-    n = max(1, int(np.ceil(np.linalg.norm(goal - start) / MAX_HOP)))
-    for k in range(1, n + 1):
-        yield Keypose(start + (goal - start) * k / n, quat, gripper_open)
 
 
 def sample_layout(rng: np.random.RandomState, n_blocks: int, max_tries: int = 500) -> tuple[np.ndarray, np.ndarray]:
@@ -253,7 +244,8 @@ class StackBlocksEnv(RLBenchMirrorEnv):
             tcp = self.tcp_position()
             # Pure translation (no turn): the open fingers leave the block just stacked along the hand's
             # x axis, which the previous carry pointed at this block.
-            yield from straight_hops(tcp, [pos[0], pos[1], max(ABOVE_Z, tcp[2] + 0.02)], quat, True)
+            yield from straight_hops(tcp, [pos[0], pos[1], max(ABOVE_Z, tcp[2] + 0.02)], quat, gripper_open=True,
+                                     max_hop=STACK_HOP)
             yield Keypose(grasp, grasp_q, False)  # descend (turning about the vertical) and close
             # Turn the hand while lifting so that its x axis points from the stack to the next block: the
             # move there after release then slides the open fingers past the block's faces.
@@ -270,7 +262,8 @@ class StackBlocksEnv(RLBenchMirrorEnv):
             offset = self.pose_of(block)[0] - self.tcp_position()
             level = np.array([stack_xy[0], stack_xy[1], stack_top + BLOCK_HALF + RELEASE_GAP])
             release = level - offset
-            yield from straight_hops(self.tcp_position(), [release[0], release[1], lift_z], quat, False)
+            yield from straight_hops(self.tcp_position(), [release[0], release[1], lift_z], quat, gripper_open=False,
+                                     max_hop=STACK_HOP)
             yield Keypose(release, quat, True)  # lower onto the stack and let go
             # The next block goes on the one just placed (the column may sit a little off the centre).
             stack_xy = self.pose_of(block)[0][:2]

@@ -10,10 +10,11 @@ import sapien
 import torch
 from maniskill_dda.tasks.common.base import REST_DOWN, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import add_box, material, sample_separated_xy, yaw_quat
+from maniskill_dda.tasks.common.motion import straight_hops
 from maniskill_dda.tasks.common.registry import register_task
 
 from maniskill_dda.actions import Keypose
-from maniskill_dda.geometry import quat_angle, quat_multiply, quat_slerp, quat_to_matrix
+from maniskill_dda.geometry import quat_angle, quat_multiply, quat_to_matrix
 
 DUSTPAN_NAMES = ("short", "tall")
 N_DIRT = 5
@@ -29,7 +30,6 @@ HOVER_CLEARANCE = 0.04  # broom head bottom above the table while carrying it
 SWEEP_CLEARANCE = 0.004  # broom head bottom above the table while sweeping: no drag on the table
 BEHIND_PILE = 0.02  # gap between the head and the nearest dirt before a sweep
 INSIDE_DEPTH = 0.06  # how far past the dustpan mouth the head's front face goes
-MAX_HOP = 0.24  # the executor plans straight lines (screw motions) for moves up to 0.25 m
 GRASP_BELOW_TOP = 0.015  # TCP depth below the top of the broom handle
 MAX_PASSES = 2
 
@@ -211,7 +211,7 @@ class SweepToDustpanEnv(RLBenchMirrorEnv):
         candidates = [quat_multiply(yaw_quat(broom_yaw + k * np.pi / 2), REST_DOWN) for k in range(4)]
         grasp_q = min(candidates, key=lambda q: float(quat_angle(q, REST_DOWN)))
         grasp = np.array([broom_pos[0], broom_pos[1], g.handle_top - GRASP_BELOW_TOP])
-        yield from self._hops(self.tcp_position(), grasp + [0, 0, 0.08], tcp_quat, grasp_q, True)
+        yield from straight_hops(self.tcp_position(), grasp + [0, 0, 0.08], tcp_quat, grasp_q, True)
         yield Keypose(grasp, grasp_q, True)
         yield Keypose(grasp, grasp_q, False)  # pinch the handle
         yield Keypose(grasp + [0, 0, HOVER_CLEARANCE], grasp_q, False)  # lift the broom
@@ -241,11 +241,11 @@ class SweepToDustpanEnv(RLBenchMirrorEnv):
                 yield Keypose([tcp[0], tcp[1], HOVER_CLEARANCE - offset[2]], self.pose_of(self.agent.tcp)[1], False)
                 tcp = self.tcp_position()
             above = np.array([*(start_head - offset[:2]), HOVER_CLEARANCE - offset[2]])
-            yield from self._hops(tcp, above, self.pose_of(self.agent.tcp)[1], hand_q, False)
+            yield from straight_hops(tcp, above, self.pose_of(self.agent.tcp)[1], hand_q, False)
             low = np.array([above[0], above[1], SWEEP_CLEARANCE - offset[2]])
             yield Keypose(low, hand_q, False)  # head down behind the pile
             end = np.array([*(goal_head - offset[:2]), low[2]])
-            yield from self._hops(low, end, hand_q, hand_q, False)  # sweep into the dustpan
+            yield from straight_hops(low, end, hand_q, hand_q, False)  # sweep into the dustpan
         tcp = self.tcp_position()
         yield Keypose([tcp[0], tcp[1], tcp[2] + 0.06], self.pose_of(self.agent.tcp)[1], False)  # lift out
 
@@ -261,19 +261,6 @@ class SweepToDustpanEnv(RLBenchMirrorEnv):
         offset = quat_to_matrix(yaw_quat(turn)) @ (broom_pos - tcp_pos)
         return hand_q, offset
 
-    @staticmethod
-    def _hops(start: np.ndarray, goal: np.ndarray, q_start: np.ndarray, q_goal: np.ndarray,
-              gripper_open: bool) -> Iterator[Keypose]:
-        """Keyposes from `start` to `goal` in equal straight hops short enough for straight-line planning."""
-        start, goal = np.asarray(start, float), np.asarray(goal, float)
-        n = max(1, int(np.ceil(np.linalg.norm(goal - start) / MAX_HOP)))
-        for i in range(1, n + 1):
-            q = q_goal if i == n or quat_angle(q_start, q_goal) < 1e-3 else _slerp(q_start, q_goal, i / n)
-            yield Keypose(start + (goal - start) * i / n, q, gripper_open)
-
-
-def _slerp(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
-    return quat_slerp(a, b, np.array([t]))[0]
 
 
 def wrong_outcome(env) -> None:

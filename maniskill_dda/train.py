@@ -8,6 +8,7 @@ uninterrupted run. The model, the optimiser and the step are restored from `RUN/
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +44,19 @@ class TrainResult:
 
 def _step_seed(seed: int, step: int) -> int:
     return (seed * 1_000_003 + step * 7_919) % (2**31 - 1)
+
+
+def learning_rate(base_lr: float, schedule: str, step: int, total_steps: int) -> float:
+    """The learning rate at `step`: constant, or a half-cosine from `base_lr` to 0 over `total_steps`.
+
+    A pure function of the step (no scheduler state), so a resumed run uses exactly the
+    rates of an uninterrupted one.
+    """
+    if schedule == "constant":
+        return base_lr
+    if schedule == "cosine":
+        return 0.5 * base_lr * (1.0 + math.cos(math.pi * min(step, total_steps) / max(total_steps, 1)))
+    raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {schedule!r}")
 
 
 def merge_stats(stats: list[DatasetStats]) -> DatasetStats:
@@ -150,6 +164,9 @@ def train(
     """Train (or resume) a policy; checkpoints go to `out/last` and `out/best`."""
     out = Path(out)
     overrides = dict(overrides or {})
+    if steps is not None:
+        # the step count is part of the config so a resume (and a cosine LR horizon) needs no flag
+        overrides["train_steps"] = int(steps)
     if resume:
         if not (out / "last" / CONFIG_FILE).is_file():
             raise ValueError(f"nothing to resume in {out} (no last/ checkpoint); drop --resume to start")
@@ -162,7 +179,8 @@ def train(
         if (out / "last").exists():
             raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
         config = make_config(policy, preset, **overrides)
-    total_steps = int(steps if steps is not None else getattr(config, "train_steps", 1000))
+    total_steps = int(getattr(config, "train_steps", 1000))
+    base_lr, lr_schedule = float(getattr(config, "lr", 1e-4)), str(getattr(config, "lr_schedule", "constant"))
     train_set, stats, collate = load_datasets(list(data), "train", config, augment=getattr(config, "augment", True))
     val_set, _, _ = load_datasets(list(data), "val", config, augment=False)
 
@@ -170,7 +188,7 @@ def train(
     model = get_policy_entry(policy).policy_cls(config, stats)
     optimizer = torch.optim.AdamW(model.parameters(), lr=getattr(config, "lr", 1e-4),
                                   weight_decay=getattr(config, "weight_decay", 5e-4))
-    start, losses, best = 0, [], None
+    start, losses, best, seconds_before = 0, [], None, 0.0
     if resume:
         from safetensors.torch import load_file
 
@@ -178,6 +196,7 @@ def train(
         state = load_train_state(out / "last")
         optimizer.load_state_dict(state["optimizer"])
         start, losses, best = int(state["step"]), list(state["losses"]), state.get("best")
+        seconds_before = float(state.get("seconds", 0.0))
         set_rng_state(state["rng"])
     if start >= total_steps:
         return TrainResult(start, losses, best, out)
@@ -201,17 +220,22 @@ def train(
         loss, metrics = model.compute_loss(batch)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"non-finite loss {loss.item()} at step {step}; lower lr or check the data")
+        lr = learning_rate(base_lr, lr_schedule, step, total_steps)
+        for group in optimizer.param_groups:
+            group["lr"] = lr
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
         losses.append(float(loss.item()))
         bar.set_postfix(loss=f"{losses[-1]:.4f}")
         writer.add_scalar("train/loss", losses[-1], step)
+        writer.add_scalar("train/lr", lr, step)
         for k, v in metrics.items():
             writer.add_scalar(f"train/{k}", float(v), step)
         done = step + 1
         if done % val_every == 0 or done == total_steps:
             val = validate(model, val_set)
+            val["time/train_seconds"] = seconds_before + time.perf_counter() - t0
             for k, v in val.items():
                 writer.add_scalar(k, v, done)
             improved = best is None or val["val/position_error_cm"] < best
@@ -220,7 +244,7 @@ def train(
                 save_checkpoint(out / "best", model, stats)
             save_checkpoint(out / "last", model, stats, {
                 "optimizer": optimizer.state_dict(), "step": done, "losses": losses, "best": best,
-                "rng": rng_state(), "seconds": time.perf_counter() - t0})
+                "rng": rng_state(), "seconds": val["time/train_seconds"]})
             writer.flush()
     writer.close()
     return TrainResult(total_steps, losses, best, out)

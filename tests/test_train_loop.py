@@ -27,6 +27,7 @@ class ToyConfig(PolicyConfig):
     name = "_toy"
     hidden: int = 16
     lr: float = 1e-2
+    lr_schedule: str = "constant"
     weight_decay: float = 0.0
     batch_size: int = 4
     val_every: int = 3
@@ -116,6 +117,28 @@ def test_resume_gives_the_same_losses_as_an_uninterrupted_run(tmp_path, syntheti
     a = load_policy(tmp_path / "a" / "run", which="last").state_dict()
     b = load_policy(tmp_path / "b" / "run", which="last").state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_interrupted_cosine_run_resumes_exactly(tmp_path, synthetic, monkeypatch):
+    overrides = {"cameras": ("front",), "image_size": 16, "lr_schedule": "cosine"}
+    full = _train(tmp_path / "a", steps=6, overrides=overrides)
+    calls = {"n": 0}
+    original = ToyPolicy.compute_loss
+
+    def crash_on_fifth(self, batch):
+        calls["n"] += 1
+        if calls["n"] == 5:
+            raise KeyboardInterrupt
+        return original(self, batch)
+
+    monkeypatch.setattr(ToyPolicy, "compute_loss", crash_on_fifth)
+    with pytest.raises(KeyboardInterrupt):
+        _train(tmp_path / "b", steps=6, overrides=overrides)
+    monkeypatch.setattr(ToyPolicy, "compute_loss", original)
+    resumed = _train(tmp_path / "b", resume=True, overrides={})  # the horizon comes from the checkpoint
+    assert resumed.losses == full.losses
+    assert train_mod.learning_rate(1.0, "cosine", 0, 6) == 1.0 and train_mod.learning_rate(1.0, "cosine", 6, 6) < 1e-12
+    assert 0.49 < train_mod.learning_rate(1.0, "cosine", 3, 6) < 0.51
 
 
 def test_checkpoint_folders_and_loading(tmp_path, synthetic):

@@ -36,6 +36,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "mode": ("keypose", "trajectory"),
     "action_space": ("absolute", "relative"),
     "sampler": ("ddpm", "ddim"),
+    "lr_schedule": ("constant", "cosine"),
 }
 
 
@@ -81,7 +82,8 @@ class DiffuserActorConfig(PolicyConfig):
         sampler: ``"ddpm"`` (all steps, the paper) or ``"ddim"`` with ``ddim_steps`` steps.
     Loss: ``loss_weight_position * L1(eps_pos) + loss_weight_rotation * L1(eps_rot) +
         loss_weight_gripper * BCE(open)`` (30, 10, 1).
-    Training (read by the shared loop): lr, weight_decay (AdamW), batch_size, train_steps,
+    Training (read by the shared loop): lr, lr_schedule (``"constant"`` as in the paper, or
+        ``"cosine"`` decay to 0 over ``train_steps``), weight_decay (AdamW), batch_size, train_steps,
         val_every (steps between validations/checkpoints), augment (the dataset's random
         rescale-and-crop of RGB and XYZ), seed.
     """
@@ -124,6 +126,7 @@ class DiffuserActorConfig(PolicyConfig):
     loss_weight_gripper: float = 1.0
     # training
     lr: float = 1e-4
+    lr_schedule: str = "constant"
     weight_decay: float = 5e-4
     batch_size: int = 8
     train_steps: int = 100_000
@@ -253,7 +256,8 @@ PAPER_PRESET: dict[str, Any] = {
 }
 
 #: Sized for 2 CPU cores: 2 cameras at 128 px (16 x 16 tokens each), C = 72 (3 heads of 24),
-#: 1-2 layers per stack, 100 training steps and DDIM-10 sampling, batch 8.
+#: 1-2 layers per stack, 100 training steps and DDIM-10 sampling, batch 8. A short budget
+#: (15k steps, ~1 hour on 2 cores) gains precision from a cosine LR decay the paper does not use.
 CPU_PRESET: dict[str, Any] = {
     "cameras": ["front", "wrist"],
     "image_size": 128,
@@ -279,9 +283,10 @@ CPU_PRESET: dict[str, Any] = {
     "sampler": "ddim",
     "ddim_steps": 10,
     "lr": 3e-4,
+    "lr_schedule": "cosine",
     "weight_decay": 5e-4,
     "batch_size": 8,
-    "train_steps": 20_000,
+    "train_steps": 15_000,
     "val_every": 1000,
     "augment": True,
 }

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from maniskill_dda.tasks import TASKS
 
-from maniskill_dda.evaluate import evaluate, make_policy
+from maniskill_dda.evaluate import evaluate, load_checkpoint_policy, make_policy
 from maniskill_dda.io import write_json_atomic
 
 COLUMNS = ("reset_s", "render_s", "inference_s", "planning_s", "physics_s", "total_s")
@@ -36,7 +36,9 @@ def main() -> None:
     ap.add_argument("--json")
     args = ap.parse_args()
     target = args.checkpoint if args.checkpoint else make_policy(args.policy, args.preset)
-    tasks = args.tasks or sorted(TASKS)
+    # a checkpoint runs on the tasks it was trained on unless told otherwise
+    tasks = args.tasks or (list(load_checkpoint_policy(args.checkpoint).stats.tasks) if args.checkpoint
+                           else sorted(TASKS))
     with tempfile.TemporaryDirectory() as tmp:
         result = evaluate(target, tasks, args.episodes, args.seed, Path(tmp) / "result.json",
                           sampler=args.sampler, steps=args.steps)

@@ -94,15 +94,40 @@ def print_summary(summaries: list[dict]) -> None:
         print(f"{s['task']:<26} {s['succeeded']:>9} {s['attempted']:>9} {spd:>7}")
 
 
-def demo(episodes: int = 3, out: Path = Path("runs/demo")) -> None:
-    """The main job: collect a few demos of every task and print the summary table."""
-    from maniskill_dda.data.collect import CollectRequest, collect_task
-    from maniskill_dda.tasks import TASKS
+DEMO_CHECKPOINT = Path("leaderboard/checkpoints/3dda_cpu_foundation")
+DEMO_RESULT = Path("leaderboard/results/3dda_cpu_foundation.json")
 
-    summaries = []
-    for uid in sorted(TASKS):
-        summaries.append(collect_task(CollectRequest(task=uid, episodes=episodes), out))
-    print_summary(summaries)
+
+def demo(episodes: int = 3, checkpoint: Path = DEMO_CHECKPOINT, reference: Path = DEMO_RESULT,
+         out: Path = Path("runs/demo")) -> None:
+    """The main job: evaluate the committed 3D Diffuser Actor checkpoint and the oracle on every task it
+    was trained on, --episodes held-out episodes each, and print the success table.
+
+    The episodes are the first ones of the committed leaderboard run (same seeds), so the
+    demo also reports whether it reproduced that run's outcome on each of them.
+    """
+    from maniskill_dda.evaluate import evaluate, load_checkpoint_policy, make_policy
+    from maniskill_dda.io import read_json
+    from maniskill_dda.report import markdown_table, table_rows
+
+    if not (Path(checkpoint) / "best").is_dir() and not (Path(checkpoint) / "last").is_dir():
+        raise ValueError(f"no committed checkpoint at {checkpoint}; run from the repository root or pass --checkpoint")
+    policy = load_checkpoint_policy(checkpoint)
+    tasks = list(policy.stats.tasks)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    for name, target in (("3dda", checkpoint), ("oracle", make_policy("oracle"))):
+        path = out / f"{name}.json"
+        path.unlink(missing_ok=True)  # a demo re-evaluates rather than resuming an older run
+        results.append(evaluate(target, tasks, episodes, 0, path, progress=True))
+    print(markdown_table(table_rows(results)), end="")
+    if Path(reference).is_file():
+        committed = {(e["task"], e["seed"]): e["success"] for e in read_json(reference, "result")["episodes"]}
+        mine = [(e["task"], e["seed"], e["success"]) for e in results[0]["episodes"]]
+        same = [committed.get((t, s)) == ok for t, s, ok in mine if (t, s) in committed]
+        print(f"reproduced {sum(same)}/{len(same)} episode outcomes of the committed result {reference}")
+    print(f"results: {out}")
 
 
 def eval_(
@@ -140,14 +165,18 @@ def eval_(
     print(f"results: {out}")
 
 
-def report(results: tuple[Path, ...], out: Path | None = None) -> None:
-    """Markdown table (success %, 95% interval, episodes per task and policy) from result JSONs or folders of them."""
+def report(results: tuple[Path, ...], out: Path | None = None, readme: Path | None = None) -> None:
+    """Markdown table (success %, 95% interval, episodes per task and policy) from result JSONs or folders of them.
+
+    --out FILE writes the table; --readme README.md replaces the README's leaderboard block.
+    """
     from maniskill_dda.report import report as make_report
 
-    text = make_report(results, out)
+    text = make_report(results, out, readme)
     print(text, end="")
-    if out is not None:
-        print(f"written to {out}")
+    for target in (out, readme):
+        if target is not None:
+            print(f"written to {target}")
 
 
 def _parse_overrides(items: tuple[str, ...]) -> dict:

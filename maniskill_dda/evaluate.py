@@ -486,6 +486,9 @@ class _TaskRunner:
             history = ProprioHistory(policy.config.nhist)
             history.push(base.proprio_state())
             rng = np.random.default_rng(seed)
+            # a stochastic policy (diffusion noise) draws from torch's global RNG: seeding it per
+            # episode makes an episode's outcome independent of the episodes run before it
+            torch.manual_seed(seed)
             for k in range(base.max_keyposes):
                 t0 = time.perf_counter()
                 obs = _render_observation(base, history.array(), self.with_cameras)

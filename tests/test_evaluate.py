@@ -154,8 +154,17 @@ class _ProbePolicy(Policy):
         self.seen = []
         self.layer = torch.nn.Linear(1, 1)
 
+    def reset(self):
+        self.calls = 0
+
     def act(self, obs):
         self.seen.append(obs)
+        if self.config.mode == "random":  # a stochastic policy drawing from torch's global RNG
+            self.calls = getattr(self, "calls", 0) + 1
+            if self.calls > 3:
+                return None
+            offset = 0.05 * torch.randn(3).numpy()
+            return Keypose(np.array([0.1, 0.0, 0.25]) + offset, np.array([0.0, 1.0, 0.0, 0.0]), True)
         if self.config.mode == "nan":
             return Keypose(np.array([np.nan, 0.0, 0.2]), np.array([0.0, 1.0, 0.0, 0.0]), True)
         return None
@@ -172,6 +181,20 @@ def test_nan_action_is_recorded_and_the_run_goes_on(tmp_path):
     for ep in result["episodes"]:
         assert not ep["success"] and ep["ended_by"] == "exception"
         assert "non-finite" in ep["error"] and ep["failures"][-1]["reason"] == "exception"
+
+
+def test_stochastic_policy_episodes_depend_on_their_seed_only(tmp_path):
+    def final_errors(result):
+        return {e["seed"]: [s["position_error"] for s in e["steps"]] for e in result["episodes"]}
+
+    cfg = _ProbeConfig(mode="random")
+    torch.manual_seed(123)
+    both = evaluate(_ProbePolicy(cfg), [CHEAP_TASK], episodes=2, seed=0, out_json=tmp_path / "a.json")
+    torch.randn(1000)  # a different global RNG state, and the second episode run on its own
+    second = evaluate(_ProbePolicy(cfg), [CHEAP_TASK], episodes=1, seed=1, out_json=tmp_path / "b.json")
+    a, b = final_errors(both), final_errors(second)
+    assert b[EVAL_SEED_START + 1] == a[EVAL_SEED_START + 1]
+    assert a[EVAL_SEED_START] != a[EVAL_SEED_START + 1]  # the noise really differs between seeds
 
 
 def test_nan_observation_is_recorded_and_the_run_goes_on(tmp_path, monkeypatch):

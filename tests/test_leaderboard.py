@@ -1,0 +1,73 @@
+"""The committed leaderboard: results validate, their checkpoints load, and the README table is generated."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from maniskill_dda.evaluate import evaluate, make_policy, validate_result
+from maniskill_dda.report import (
+    README_END,
+    README_START,
+    find_results,
+    markdown_table,
+    readme_table,
+    report,
+    splice_readme,
+    table_rows,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "leaderboard" / "results"
+
+
+def _committed() -> list[dict]:
+    if not RESULTS.is_dir() or not any(RESULTS.glob("*.json")):
+        return []
+    return [validate_result(f) for f in find_results([RESULTS])]
+
+
+def test_splice_replaces_only_the_block(tmp_path):
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# title\n\nbefore\n{README_START}\nold table\n{README_END}\nafter\n")
+    spliced = splice_readme(readme.read_text(), "| a |\n")
+    assert readme_table(spliced) == "| a |\n"
+    assert spliced.startswith("# title\n\nbefore\n") and spliced.endswith(f"{README_END}\nafter\n")
+    assert splice_readme(spliced, "| a |\n") == spliced  # idempotent
+    with pytest.raises(ValueError, match="no leaderboard block"):
+        splice_readme("# no markers\n", "| a |\n")
+
+
+def test_report_writes_the_readme_block(tmp_path):
+    result = tmp_path / "oracle.json"
+    evaluate(make_policy("oracle"), ["RLB-SlideBlock-v1"], episodes=1, seed=0, out_json=result)
+    readme = tmp_path / "README.md"
+    readme.write_text(f"intro\n{README_START}\n{README_END}\n")
+    text = report([result], readme=readme)
+    assert readme_table(readme.read_text()) == text and readme.read_text().startswith("intro\n")
+
+
+def test_readme_table_is_generated_from_the_committed_results():
+    results = _committed()
+    if not results:
+        pytest.skip("no committed results")
+    expected = markdown_table(table_rows([r for r in results if r["episodes"]]))
+    assert readme_table((ROOT / "README.md").read_text()) == expected, \
+        "README's leaderboard table is stale: run `mdda report --results leaderboard/results --readme README.md`"
+
+
+def test_committed_results_point_at_committed_checkpoints():
+    results = _committed()
+    if not results:
+        pytest.skip("no committed results")
+    for res in results:
+        ckpt = res["policy"]["checkpoint"]
+        if not ckpt:
+            continue  # a weight-free policy such as the oracle
+        folder = ROOT / ckpt
+        assert folder.is_dir(), f"result references {ckpt}, which is not committed"
+        assert any((folder / w / "model.safetensors").is_file() for w in ("best", "last"))
+        sizes = [p.stat().st_size for p in folder.rglob("*") if p.is_file()]
+        assert sum(sizes) <= 50 * 2**20
+        assert res["provenance"]["git_commit"], "a result must record its commit"

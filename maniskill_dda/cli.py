@@ -165,16 +165,18 @@ def eval_(
     print(f"results: {out}")
 
 
-def report(results: tuple[Path, ...], out: Path | None = None, readme: Path | None = None) -> None:
+def report(results: tuple[Path, ...], out: Path | None = None, readme: Path | None = None,
+           plot: Path | None = None) -> None:
     """Markdown table (success %, 95% interval, episodes per task and policy) from result JSONs or folders of them.
 
-    --out FILE writes the table; --readme README.md replaces the README's leaderboard block.
+    --out FILE writes the table; --readme README.md replaces the README's leaderboard block;
+    --plot FILE.png (or .svg, .pdf) draws success per task with the intervals.
     """
     from maniskill_dda.report import report as make_report
 
-    text = make_report(results, out, readme)
+    text = make_report(results, out, readme, plot)
     print(text, end="")
-    for target in (out, readme):
+    for target in (out, readme, plot):
         if target is not None:
             print(f"written to {target}")
 

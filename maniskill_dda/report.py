@@ -126,17 +126,60 @@ def readme_table(readme_text: str) -> str:
     return readme_text[start + len(README_START): end].strip("\n") + "\n"
 
 
-def report(paths: Iterable[str | os.PathLike], out: str | os.PathLike | None = None,
-           readme: str | os.PathLike | None = None) -> str:
-    """Validate every result and build the table; optionally write it to `out` and into `readme`.
+def plot_success(rows: Sequence[dict], out: str | os.PathLike) -> Path:
+    """A grouped bar chart of success per task (and the mean) for every policy, with 95% Wilson
+    intervals as error bars; written atomically to `out` (the format follows its suffix)."""
+    import matplotlib
 
-    Returns the markdown. Both writes are atomic; the README keeps everything outside its
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out)
+    policies = list(dict.fromkeys(r["policy"] for r in rows))
+    tasks = sorted({r["task"] for r in rows if r["task"] != "mean"}) + ["mean"]
+    by_key = {(r["policy"], r["task"]): r for r in rows}
+    width = 0.8 / len(policies)
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.1 * len(tasks) + 2), 4.0))
+    for i, pol in enumerate(policies):
+        xs, ys, errs = [], [], [[], []]
+        for j, task in enumerate(tasks):
+            r = by_key.get((pol, task))
+            if r is None:
+                continue
+            xs.append(j - 0.4 + width * (i + 0.5))
+            ys.append(100 * r["success"])
+            errs[0].append(100 * max(r["success"] - r["ci95"][0], 0.0))
+            errs[1].append(100 * max(r["ci95"][1] - r["success"], 0.0))
+        ax.bar(xs, ys, width, yerr=errs, capsize=3, label=pol)
+    ax.set_xticks(range(len(tasks)), [t.removeprefix("RLB-").removesuffix("-v1") for t in tasks],
+                  rotation=30, ha="right")
+    ax.set_ylabel("success % (95% Wilson interval)")
+    ax.set_ylim(0, 105)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
+    fig.savefig(tmp, dpi=120, metadata={"Software": None} if out.suffix == ".png" else None)
+    plt.close(fig)
+    os.replace(tmp, out)
+    return out
+
+
+def report(paths: Iterable[str | os.PathLike], out: str | os.PathLike | None = None,
+           readme: str | os.PathLike | None = None, plot: str | os.PathLike | None = None) -> str:
+    """Validate every result and build the table; optionally write it to `out`, into `readme`,
+    and as a bar chart to `plot`.
+
+    Returns the markdown. Every write is atomic; the README keeps everything outside its
     leaderboard markers.
     """
     results = [validate_result(f) for f in find_results(paths)]
     if not any(r["episodes"] for r in results):
         raise ValueError("the result files hold no episodes yet")
-    text = markdown_table(table_rows([r for r in results if r["episodes"]]))
+    rows = table_rows([r for r in results if r["episodes"]])
+    text = markdown_table(rows)
+    if plot is not None:
+        plot_success(rows, plot)
     if out is not None:
         _write_text_atomic(Path(out), text)
     if readme is not None:

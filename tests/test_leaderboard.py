@@ -44,8 +44,11 @@ def test_report_writes_the_readme_block(tmp_path):
     evaluate(make_policy("oracle"), ["RLB-SlideBlock-v1"], episodes=1, seed=0, out_json=result)
     readme = tmp_path / "README.md"
     readme.write_text(f"intro\n{README_START}\n{README_END}\n")
-    text = report([result], readme=readme)
+    text = report([result], readme=readme, plot=tmp_path / "plots" / "success.png")
     assert readme_table(readme.read_text()) == text and readme.read_text().startswith("intro\n")
+    png = (tmp_path / "plots" / "success.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 2000
+    assert not list((tmp_path / "plots").glob(".*tmp*"))
 
 
 def test_readme_table_is_generated_from_the_committed_results():

@@ -189,6 +189,7 @@ def train(
     optimizer = torch.optim.AdamW(model.parameters(), lr=getattr(config, "lr", 1e-4),
                                   weight_decay=getattr(config, "weight_decay", 5e-4))
     start, losses, best, seconds_before = 0, [], None, 0.0
+    history: list[dict[str, float]] = []
     if resume:
         from safetensors.torch import load_file
 
@@ -197,6 +198,7 @@ def train(
         optimizer.load_state_dict(state["optimizer"])
         start, losses, best = int(state["step"]), list(state["losses"]), state.get("best")
         seconds_before = float(state.get("seconds", 0.0))
+        history = list(state.get("validation", []))
         set_rng_state(state["rng"])
     if start >= total_steps:
         return TrainResult(start, losses, best, out)
@@ -238,13 +240,15 @@ def train(
             val["time/train_seconds"] = seconds_before + time.perf_counter() - t0
             for k, v in val.items():
                 writer.add_scalar(k, v, done)
+            history.append({"step": done, **val})
+            write_json_atomic(out / "validation.json", history)
             improved = best is None or val["val/position_error_cm"] < best
             if improved:
                 best = val["val/position_error_cm"]
                 save_checkpoint(out / "best", model, stats)
             save_checkpoint(out / "last", model, stats, {
                 "optimizer": optimizer.state_dict(), "step": done, "losses": losses, "best": best,
-                "rng": rng_state(), "seconds": val["time/train_seconds"]})
+                "rng": rng_state(), "seconds": val["time/train_seconds"], "validation": history})
             writer.flush()
     writer.close()
     return TrainResult(total_steps, losses, best, out)

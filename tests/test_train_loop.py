@@ -137,6 +137,10 @@ def test_interrupted_cosine_run_resumes_exactly(tmp_path, synthetic, monkeypatch
     monkeypatch.setattr(ToyPolicy, "compute_loss", original)
     resumed = _train(tmp_path / "b", resume=True, overrides={})  # the horizon comes from the checkpoint
     assert resumed.losses == full.losses
+    history = json.loads((tmp_path / "b" / "run" / "validation.json").read_text())
+    assert [h["step"] for h in history] == [3, 6]  # the pre-interruption validation is kept
+    reference = json.loads((tmp_path / "a" / "run" / "validation.json").read_text())
+    assert [h["val/position_error_cm"] for h in history] == [h["val/position_error_cm"] for h in reference]
     assert train_mod.learning_rate(1.0, "cosine", 0, 6) == 1.0 and train_mod.learning_rate(1.0, "cosine", 6, 6) < 1e-12
     assert 0.49 < train_mod.learning_rate(1.0, "cosine", 3, 6) < 0.51
 

@@ -56,6 +56,8 @@ class RLBenchMirrorEnv(BaseEnv):
     SUPPORTED_ROBOTS = ["panda"]
     agent: Panda
     num_variations: int = 1
+    #: predictions allowed per evaluation episode (and the expert's keypose budget): the
+    #: RLBench protocol's 25 for every RLBench-mirror task
     max_keyposes: int = 25
 
     def __init__(

@@ -119,7 +119,6 @@ class CloseJarEnv(RLBenchMirrorEnv):
     """
 
     num_variations = len(PALETTE)
-    max_keyposes = 12
 
     @classmethod
     def instructions(cls, variation: int) -> list[str]:

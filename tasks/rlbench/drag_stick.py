@@ -158,7 +158,6 @@ class DragStickEnv(RLBenchMirrorEnv):
     """
 
     num_variations = len(PALETTE)
-    max_keyposes = 14
 
     @classmethod
     def instructions(cls, variation: int) -> list[str]:

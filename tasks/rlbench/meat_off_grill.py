@@ -159,7 +159,6 @@ class MeatOffGrillEnv(RLBenchMirrorEnv):
     """
 
     num_variations = len(MEAT_NAMES)
-    max_keyposes = 11
 
     @classmethod
     def instructions(cls, variation: int) -> list[str]:

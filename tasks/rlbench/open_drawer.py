@@ -39,7 +39,6 @@ class OpenDrawerEnv(RLBenchMirrorEnv):
     """
 
     num_variations = 3
-    max_keyposes = 8
 
     @classmethod
     def instructions(cls, variation: int) -> list[str]:

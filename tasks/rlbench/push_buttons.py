@@ -117,7 +117,6 @@ class PushButtonsEnv(RLBenchMirrorEnv):
     """
 
     num_variations = sum(_count(k) for k in range(1, MAX_SEQUENCE + 1))
-    max_keyposes = 12
 
     @classmethod
     def instructions(cls, variation: int) -> list[str]:

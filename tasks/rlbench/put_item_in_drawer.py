@@ -234,7 +234,6 @@ class PutItemInDrawerEnv(RLBenchMirrorEnv):
     """
 
     num_variations = 3
-    max_keyposes = 18
 
     @classmethod
     def instructions(cls, variation: int) -> list[str]:

@@ -62,7 +62,6 @@ class SlideBlockEnv(RLBenchMirrorEnv):
     """
 
     num_variations = 4
-    max_keyposes = 8
 
     @classmethod
     def instructions(cls, variation: int) -> list[str]:

@@ -135,7 +135,6 @@ class StackBlocksEnv(RLBenchMirrorEnv):
     num_variations = len(PALETTE) * len(STACK_SIZES)
     # Five keyposes a block and a final retreat, plus a hop or so for the first move (N = 4: ~22);
     # RLBench allows 25 predictions per episode.
-    max_keyposes = 25
 
     @classmethod
     def instructions(cls, variation: int) -> list[str]:

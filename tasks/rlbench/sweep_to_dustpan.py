@@ -144,7 +144,6 @@ class SweepToDustpanEnv(RLBenchMirrorEnv):
     """
 
     num_variations = 2
-    max_keyposes = 16
 
     @classmethod
     def instructions(cls, variation: int) -> list[str]:

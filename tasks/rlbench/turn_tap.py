@@ -140,7 +140,6 @@ class TurnTapEnv(RLBenchMirrorEnv):
     """
 
     num_variations = 2
-    max_keyposes = 8
 
     @classmethod
     def instructions(cls, variation: int) -> list[str]:

@@ -97,7 +97,7 @@ def load_datasets(paths: list[Path], split: str, config: Any, augment: bool):
     return dataset, stats, collate
 
 
-def _sample_observation(sample: dict[str, Any], cameras: tuple[str, ...]) -> PosedObservation:
+def sample_observation(sample: dict[str, Any], cameras: tuple[str, ...]) -> PosedObservation:
     """Turn one dataset sample back into the observation contract (for validation through `act`)."""
     views = {}
     for i, cam in enumerate(cameras):
@@ -118,7 +118,7 @@ def validate(policy: Policy, dataset, max_samples: int = 64) -> dict[str, float]
     n = min(len(dataset), max_samples)
     for i in np.linspace(0, len(dataset) - 1, n).round().astype(int):
         sample = dataset[int(i)]
-        pred = policy.act(_sample_observation(sample, tuple(policy.config.cameras)))
+        pred = policy.act(sample_observation(sample, tuple(policy.config.cameras)))
         target = sample["action"][-1].numpy()
         if isinstance(pred, Keypose):
             p, q, g = pred.position, pred.quat, pred.gripper_open

@@ -1,0 +1,66 @@
+"""Open-loop position error of a checkpoint, broken down by keypose index and task.
+
+Usage:
+    python benchmarks/keypose_errors.py --checkpoint RUN --data data/train.h5 [--split val] [--max-samples 200]
+
+The training loop's validation reports one median over all samples; that median is
+dominated by the easy predictions (keyposes close to the current gripper). This prints the
+median and mean error per keypose index (0 = the first prediction of an episode, which has
+to find the object in the images) and per task, with DDIM/DDPM sampling as configured in the
+checkpoint and torch seeded per sample.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import defaultdict
+
+import h5py
+import numpy as np
+import torch
+
+from maniskill_dda.policies.checkpoint import load_policy
+from maniskill_dda.train import load_datasets, sample_observation
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--checkpoint", required=True)
+    ap.add_argument("--which", default="best", choices=("best", "last"))
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--split", default="val", choices=("train", "val"))
+    ap.add_argument("--max-samples", type=int, default=200)
+    args = ap.parse_args()
+    policy = load_policy(args.checkpoint, which=args.which)
+    dataset, _, _ = load_datasets([args.data], args.split, policy.config, augment=False)
+    with h5py.File(args.data, "r") as f:
+        ids = f["splits"][args.split][:]
+        keypose_index = f["samples"]["keypose_index"][:][ids]
+        episode = f["samples"]["episode"][:][ids]
+        folders = [x.decode() if isinstance(x, bytes) else str(x) for x in f["episodes"]["folder"][:]]
+    by_index, by_task = defaultdict(list), defaultdict(list)
+    picks = np.unique(np.linspace(0, len(dataset) - 1, min(args.max_samples, len(dataset))).round().astype(int))
+    for j in picks:
+        sample = dataset[int(j)]
+        torch.manual_seed(int(j))
+        pred = policy.act(sample_observation(sample, tuple(policy.config.cameras)))
+        position = pred.position if hasattr(pred, "position") else pred.positions[-1]
+        err = 100 * float(np.linalg.norm(position - sample["action"][-1, :3].numpy()))
+        by_index[min(int(keypose_index[j]), 4)].append(err)
+        task = folders[episode[j]].rstrip("/").split("/")[-1]
+        by_task[(task, "first" if keypose_index[j] == 0 else "later")].append(err)
+    print(f"{args.checkpoint} ({args.which}), {args.split} split, {len(picks)} samples; position error in cm")
+    print(f"{'keypose index':<30} {'n':>4} {'median':>8} {'mean':>8}")
+    for k in sorted(by_index):
+        e = by_index[k]
+        print(f"{(str(k) if k < 4 else '4+'):<30} {len(e):>4} {np.median(e):>8.2f} {np.mean(e):>8.2f}")
+    print(f"{'task / keypose':<30} {'n':>4} {'median':>8} {'mean':>8}")
+    for key in sorted(by_task):
+        e = by_task[key]
+        print(f"{key[0] + ' ' + key[1]:<30} {len(e):>4} {np.median(e):>8.2f} {np.mean(e):>8.2f}")
+    every = [x for e in by_index.values() for x in e]
+    print(f"{'all':<30} {len(every):>4} {np.median(every):>8.2f} {np.mean(every):>8.2f}")
+
+
+if __name__ == "__main__":
+    main()

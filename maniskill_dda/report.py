@@ -47,8 +47,13 @@ def policy_label(result: dict) -> str:
     label = pol["name"] + (f" [{pol['preset']}]" if pol["preset"] not in ("custom", "") else "")
     if pol["checkpoint"]:
         label += f" {Path(pol['checkpoint']).name}"
-    if st.get("sampler") or st.get("steps"):
-        label += f" {st.get('sampler') or 'default'}/{st.get('steps') or 'default'}"
+    # the sampler actually used: the evaluation's override, else the checkpoint config's own
+    cfg = pol.get("config") or {}
+    sampler = st.get("sampler") or cfg.get("sampler")
+    steps = st.get("steps") or ((cfg.get("ddim_steps") if sampler == "ddim" else cfg.get("diffusion_steps"))
+                                if sampler else None)
+    if sampler or steps:
+        label += f" {sampler or 'default'}/{steps or 'default'}"
     if st.get("depth_noise"):
         label += f" depth-noise {st['depth_noise']:g} m"
     return label

@@ -212,17 +212,22 @@ def train(
     attention (the "w/o relative attention" ablation); --set KEY=VALUE overrides any config
     field (values parsed as JSON). --resume continues RUN exactly where it stopped.
     """
+    from maniskill_dda.policies.base import make_config
     from maniskill_dda.train import resolve_training_data
     from maniskill_dda.train import train as run_training
 
     overrides = _parse_overrides(set)
     if attention is not None:
         overrides["attention"] = attention
+    if not resume:
+        # An unknown policy, preset or key fails here, before demo folders are built into a dataset.
+        make_config(policy, preset, **overrides)
     paths = resolve_training_data(list(data), out)
     result = run_training(policy, paths, out, preset=preset, steps=steps, resume=resume, seed=seed,
                           overrides=overrides)
     best = f"{result.best_val_position_cm:.2f} cm" if result.best_val_position_cm is not None else "n/a"
-    print(f"trained to step {result.step}; last loss {result.losses[-1]:.4f}; best val position error {best}")
+    print(f"trained to step {result.step}; last loss {result.losses[-1]:.4f}; best val position error "
+          f"(worse of first and later keyposes) {best}")
     print(f"checkpoints: {out / 'last'}, {out / 'best'}")
 
 

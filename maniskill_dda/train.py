@@ -108,29 +108,64 @@ def sample_observation(sample: dict[str, Any], cameras: tuple[str, ...]) -> Pose
     return PosedObservation(cameras=views, proprio=sample["proprio"].numpy(), instruction=sample["instruction"])
 
 
+def _keypose_indices(dataset) -> np.ndarray:
+    """Per-sample keypose index (0 = an episode's first prediction) of a KeyposeDataset or a ConcatDataset of them."""
+    parts = getattr(dataset, "datasets", [dataset])
+    return np.concatenate([np.asarray(p.keypose_index) for p in parts])
+
+
 @torch.no_grad()
-def validate(policy: Policy, dataset, max_samples: int = 64) -> dict[str, float]:
-    """Full sampling on (up to `max_samples` of) the val split: position, rotation and gripper errors."""
+def validate(policy: Policy, dataset, max_samples: int = 64, max_first: int = 64) -> dict[str, float]:
+    """Full sampling on the val split: position, rotation and gripper errors, the first keypose apart.
+
+    The first keypose of an episode is where the policy has to find the object in the images;
+    later ones are mostly moves near the current gripper and are easy. The two are reported
+    separately (``val/first_position_error_cm``, ``val/later_position_error_cm``), on up to
+    `max_first` first-keypose samples and up to `max_samples` later ones, evenly spaced;
+    ``val/position_error_cm`` is the median over both sets. Each sample's noise is seeded by
+    its index, so a validation is reproducible.
+    """
     from maniskill_dda.actions import Keypose
 
     policy.eval()
-    pos_err, rot_err, grip_ok = [], [], []
-    n = min(len(dataset), max_samples)
-    for i in np.linspace(0, len(dataset) - 1, n).round().astype(int):
-        sample = dataset[int(i)]
-        pred = policy.act(sample_observation(sample, tuple(policy.config.cameras)))
-        target = sample["action"][-1].numpy()
-        if isinstance(pred, Keypose):
-            p, q, g = pred.position, pred.quat, pred.gripper_open
-        else:
-            p, q, g = pred.positions[-1], pred.quats[-1], bool(pred.gripper_open[-1])
-        pos_err.append(float(np.linalg.norm(p - target[:3])))
-        rot_err.append(float(np.degrees(quat_angle(q, target[3:7]))))
-        grip_ok.append(float(g == (target[7] > 0.5)))
+    index = _keypose_indices(dataset)
+    first, later = np.flatnonzero(index == 0), np.flatnonzero(index > 0)
+
+    def spaced(ids: np.ndarray, n: int) -> np.ndarray:
+        if len(ids) <= n:
+            return ids
+        return ids[np.unique(np.linspace(0, len(ids) - 1, n).round().astype(int))]
+
+    errors: dict[str, list[float]] = {"first": [], "later": []}
+    rot_err, grip_ok = [], []
+    for kind, ids in (("first", spaced(first, max_first)), ("later", spaced(later, max_samples))):
+        for i in ids:
+            sample = dataset[int(i)]
+            torch.manual_seed(int(i))
+            pred = policy.act(sample_observation(sample, tuple(policy.config.cameras)))
+            target = sample["action"][-1].numpy()
+            if isinstance(pred, Keypose):
+                p, q, g = pred.position, pred.quat, pred.gripper_open
+            else:
+                p, q, g = pred.positions[-1], pred.quats[-1], bool(pred.gripper_open[-1])
+            errors[kind].append(float(np.linalg.norm(p - target[:3])))
+            rot_err.append(float(np.degrees(quat_angle(q, target[3:7]))))
+            grip_ok.append(float(g == (target[7] > 0.5)))
     policy.train()
-    return {"val/position_error_cm": float(np.median(pos_err) * 100),
-            "val/rotation_error_deg": float(np.median(rot_err)),
-            "val/gripper_accuracy": float(np.mean(grip_ok))}
+    every = errors["first"] + errors["later"]
+    out = {"val/position_error_cm": float(np.median(every) * 100),
+           "val/rotation_error_deg": float(np.median(rot_err)),
+           "val/gripper_accuracy": float(np.mean(grip_ok))}
+    for kind, errs in errors.items():
+        if errs:
+            out[f"val/{kind}_position_error_cm"] = float(np.median(errs) * 100)
+    return out
+
+
+def selection_error(val: dict[str, float]) -> float:
+    """What picks the best checkpoint: the worse of the first- and later-keypose median errors (cm)."""
+    parts = [val[k] for k in ("val/first_position_error_cm", "val/later_position_error_cm") if k in val]
+    return max(parts) if parts else val["val/position_error_cm"]
 
 
 def resolve_training_data(paths: list[Path], run_dir: Path) -> list[Path]:
@@ -242,9 +277,9 @@ def train(
                 writer.add_scalar(k, v, done)
             history.append({"step": done, **val})
             write_json_atomic(out / "validation.json", history)
-            improved = best is None or val["val/position_error_cm"] < best
+            improved = best is None or selection_error(val) < best
             if improved:
-                best = val["val/position_error_cm"]
+                best = selection_error(val)
                 save_checkpoint(out / "best", model, stats)
             save_checkpoint(out / "last", model, stats, {
                 "optimizer": optimizer.state_dict(), "step": done, "losses": losses, "best": best,

@@ -37,7 +37,8 @@ class HashText:
 
 
 def tiny(**overrides) -> DiffuserActorConfig:
-    values = dict(cameras=("front", "wrist"), image_size=32, nhist=2, backbone_width=8, embedding_dim=24, num_heads=2,
+    values = dict(cameras=("front", "wrist"), image_size=32, nhist=2, backbone="resnet", backbone_width=8,
+                  embedding_dim=24, num_heads=2,
                   num_lang_layers=1, num_proprio_layers=1, num_cross_layers=1, num_self_layers=1, num_branch_layers=1,
                   fps_ratio=0.25, diffusion_steps=10, text_max_length=TEXT_LEN)
     values.update(overrides)
@@ -53,7 +54,7 @@ def randomise_adaln(model: torch.nn.Module, scale: float = 0.1) -> None:
     """AdaLN is zero-initialised (identity); give it weights so that the conditioning path matters."""
     gen = torch.Generator().manual_seed(1)
     for name, p in model.named_parameters():
-        if ".ada_" in name:
+        if ".ada_" in name or ".position_proj." in name:
             with torch.no_grad():
                 p.copy_(scale * torch.randn(p.shape, generator=gen, dtype=p.dtype))
 
@@ -90,8 +91,10 @@ def make_obs(batch: dict, i: int = 0) -> PosedObservation:
 
 
 @pytest.mark.parametrize("attention", ["relative", "absolute"])
-@pytest.mark.parametrize("variant", [dict(), dict(mode="trajectory", traj_len=3, action_space="relative")],
-                         ids=["keypose-absolute", "trajectory-relative"])
+@pytest.mark.parametrize("variant", [dict(), dict(mode="trajectory", traj_len=3, action_space="relative"),
+                                     dict(position_prediction="epsilon", position_values=False,
+                                          num_traj_lang_layers=0, target_loss_weight=0.0)],
+                         ids=["keypose-absolute", "trajectory-relative", "keypose-epsilon-plain"])
 def test_denoiser_translation_invariance(attention: str, variant: dict) -> None:
     model = build(attention=attention, **variant).double().eval()
     randomise_adaln(model)
@@ -111,7 +114,12 @@ def test_denoiser_translation_invariance(attention: str, variant: dict) -> None:
     def run(shift: torch.Tensor):
         ctx = model.condition(tokens, scene_pos + shift, text, padding, proprio_pos + shift)
         # A displacement (relative action space) does not move with the scene; an absolute position does.
-        return model.denoise(noisy_pos if relative_space else noisy_pos + shift, noisy_rot, timesteps, ctx)
+        noisy_in = noisy_pos if relative_space else noisy_pos + shift
+        position, rotation, grip = model.denoise(noisy_in, noisy_rot, timesteps, ctx)
+        if model.config.position_prediction == "displacement":
+            # The predicted clean position moves with the scene: its offset from the input is invariant.
+            position = position - noisy_in
+        return position, rotation, grip
 
     base = run(torch.zeros(3, dtype=torch.float64))
     shifted = run(torch.tensor([0.23, -0.31, 0.12], dtype=torch.float64))

@@ -589,7 +589,12 @@ class KeyposeDataset(Dataset):
             raise ValueError(f"training set not found: {self.path} (build it with build_training_set)")
         if split not in SPLITS:
             raise ValueError(f"unknown split '{split}'; choose from {list(SPLITS)}")
-        with h5py.File(self.path, "r") as f:
+        try:
+            f = h5py.File(self.path, "r")
+        except OSError as e:
+            raise ValueError(f"cannot read training set {self.path}: it is not a readable HDF5 file ({e}); rebuild it "
+                             "with `mdda build-dataset`") from e
+        with f:
             if f.attrs.get("format") != FORMAT:
                 raise ValueError(f"{self.path} is not a maniskill-dda keypose training set")
             if int(f.attrs.get("version", 0)) != VERSION:
@@ -615,6 +620,7 @@ class KeyposeDataset(Dataset):
             self._action = torch.from_numpy(action if traj_mode else action[:, None])
             self._task_id = torch.from_numpy(s["task_id"][:][self.indices])
             self._variation = torch.from_numpy(s["variation"][:][self.indices])
+            self.keypose_index = s["keypose_index"][:][self.indices]
             self._instruction = [str(x) for x in s["instruction"].asstr()[:][self.indices]]
             self.episodes = s["episode"][:][self.indices]
             self._intrinsic = np.stack([s[f"cameras/{c}/intrinsic"][:][self.indices] for c in self.cameras], 1)
@@ -674,6 +680,7 @@ class KeyposeDataset(Dataset):
             "instruction": self._instruction[i],
             "task_id": self._task_id[i],
             "variation": self._variation[i],
+            "keypose_index": int(self.keypose_index[i]),
         }
 
 
@@ -685,6 +692,8 @@ def collate(samples: list[dict[str, Any]]) -> dict[str, Any]:
     for k in samples[0]:
         if k == "instruction":
             batch[k] = [s[k] for s in samples]
+        elif k == "keypose_index":
+            batch[k] = torch.tensor([s[k] for s in samples], dtype=torch.long)
         else:
             batch[k] = torch.stack([s[k] for s in samples])
     return batch

@@ -8,6 +8,14 @@ attention weights depend only on relative positions ``p_q - p_k`` (translation i
 ``attention="absolute"``: no rotary; a 3D absolute position embedding (sinusoidal or
 learned) is added to the tokens that feed the query and key projections (values stay
 content only), the "w/o relative attention" ablation of 3D Diffuser Actor.
+
+``position_values=True`` (either kind) adds where each head looks to the attention output:
+``Linear(concat_h(sum_k a_hk p_k - p_q))``, the linear case of Point Transformer's
+``v_k + phi(p_k - p_q)``. Rotary attention puts positions into the weights only, so without
+this term a query learns *that* it matches a key but not *where* the key is relative to it;
+with it, a head that attends to one object hands over the displacement to that object. The
+term depends on positions only through ``p_k - p_q`` (translation invariant) and costs three
+extra value channels per head.
 Token sets without positions (language) pass ``None`` and get plain content attention in
 either mode.
 
@@ -129,6 +137,8 @@ class MultiheadAttention3D(nn.Module):
             dimension must split into 3 even per-axis blocks (``(dim // num_heads) % 6 == 0``).
         dropout: attention-weight dropout (training only).
         position_scale: rotary position scale (see :mod:`maniskill_dda.nn.rotary`).
+        position_values: add ``Linear(concat_h(sum_k a_hk p_k - p_q))`` to the output when
+            positions are given (see the module docstring); zero-initialised.
     """
 
     def __init__(
@@ -138,6 +148,7 @@ class MultiheadAttention3D(nn.Module):
         rotary: bool = True,
         dropout: float = 0.0,
         position_scale: float = DEFAULT_POSITION_SCALE,
+        position_values: bool = False,
     ) -> None:
         super().__init__()
         if dim % num_heads != 0:
@@ -154,6 +165,11 @@ class MultiheadAttention3D(nn.Module):
         self.k_proj = nn.Linear(dim, dim)
         self.v_proj = nn.Linear(dim, dim)
         self.out_proj = nn.Linear(dim, dim)
+        self.position_proj: nn.Linear | None = None
+        if position_values:
+            self.position_proj = nn.Linear(3 * num_heads, dim)
+            nn.init.zeros_(self.position_proj.weight)
+            nn.init.zeros_(self.position_proj.bias)
 
     def _heads(self, x: torch.Tensor) -> torch.Tensor:
         return x.unflatten(-1, (self.num_heads, self.head_dim)).transpose(1, 2)  # (B, H, N, dh)
@@ -174,8 +190,14 @@ class MultiheadAttention3D(nn.Module):
         """
         value = key if value is None else value
         q, k, v = self._heads(self.q_proj(query)), self._heads(self.k_proj(key)), self._heads(self.v_proj(value))
-        if self.rope is not None and (query_pos is None) != (key_pos is None):
+        if (query_pos is None) != (key_pos is None) and (self.rope is not None or self.position_proj is not None):
             raise ValueError("relative attention needs positions for both queries and keys, or for neither")
+        with_positions = self.position_proj is not None and key_pos is not None
+        if with_positions:
+            # The attention-weighted key position of every head comes out of the same softmax as
+            # the values: append p_k to each head's values (SDPA allows a wider value dim).
+            kp = key_pos.to(v.dtype)[:, None].expand(-1, self.num_heads, -1, -1)
+            v = torch.cat([v, kp], dim=-1)
         if self.rope is not None and query_pos is not None:
             cos_q, sin_q = self.rope(query_pos)
             cos_k, sin_k = self.rope(key_pos)
@@ -187,7 +209,11 @@ class MultiheadAttention3D(nn.Module):
         out = F.scaled_dot_product_attention(
             q, k, v, attn_mask=attn_mask, dropout_p=self.dropout if self.training else 0.0
         )
-        return self.out_proj(out.transpose(1, 2).flatten(-2))
+        if not with_positions:
+            return self.out_proj(out.transpose(1, 2).flatten(-2))
+        seen = out[..., -3:] - query_pos.to(out.dtype)[:, None]  # (B, H, Nq, 3): where each head looks
+        content = self.out_proj(out[..., :-3].transpose(1, 2).flatten(-2))
+        return content + self.position_proj(seen.transpose(1, 2).flatten(-2))
 
 
 class _Layer(nn.Module):
@@ -205,13 +231,15 @@ class _Layer(nn.Module):
         dropout: float = 0.0,
         position_scale: float = DEFAULT_POSITION_SCALE,
         absolute_kind: AbsolutePositionKind = "sinusoidal",
+        position_values: bool = False,
     ) -> None:
         super().__init__()
         if attention not in ("relative", "absolute"):
             raise ValueError(f"attention must be 'relative' or 'absolute', got {attention!r}")
         self.attention = attention
         self.attn = MultiheadAttention3D(
-            dim, num_heads, rotary=attention == "relative", dropout=dropout, position_scale=position_scale
+            dim, num_heads, rotary=attention == "relative", dropout=dropout, position_scale=position_scale,
+            position_values=position_values,
         )
         self.abs_pos = (
             AbsolutePositionEmbedding3D(dim, kind=absolute_kind, position_scale=position_scale)
@@ -255,6 +283,7 @@ class SelfAttentionLayer(_Layer):
         dropout: dropout on attention weights and residual branches.
         position_scale: coordinate multiplier for rotary or sinusoidal encodings.
         absolute_kind: ``"sinusoidal"`` or ``"learned"`` embedding for the absolute variant.
+        position_values: add the attention-weighted relative key position to the output.
     """
 
     def forward(

@@ -5,6 +5,11 @@ vectors* (its reference does so); sampling on the xyz positions is offered as an
 The first sample is index ``start_index`` (0 by default) of every batch item; each next
 sample is the point whose squared Euclidean distance to the already chosen set is largest
 (ties go to the lowest index), so the result is fully deterministic.
+
+An optional ``valid`` mask (B, N) keeps invalid points (e.g. pixels without depth, or points
+outside the workspace) out of the sample: the first sample is then the first valid point,
+and invalid points are chosen only once every valid point has been (when fewer than K are
+valid), so a caller can mask them downstream.
 """
 
 from __future__ import annotations
@@ -17,12 +22,14 @@ __all__ = ["farthest_point_sampling", "sample_tokens", "gather_tokens"]
 
 
 @torch.no_grad()
-def farthest_point_sampling(points: torch.Tensor, num_samples: int, start_index: int = 0) -> torch.Tensor:
+def farthest_point_sampling(
+    points: torch.Tensor, num_samples: int, start_index: int = 0, valid: torch.Tensor | None = None
+) -> torch.Tensor:
     """Indices (B, K) of ``num_samples`` farthest-point samples of ``points`` (B, N, D), any D.
 
     The indices of one batch item are distinct as long as ``K <= N`` (required); the first
-    one is ``start_index``. Distances are computed in float32 at least (float64 inputs stay
-    float64).
+    one is ``start_index``, or the first valid point when ``valid`` (B, N) is given.
+    Distances are computed in float32 at least (float64 inputs stay float64).
     """
     if points.dim() != 3:
         raise ValueError(f"points must be (B, N, D), got shape {tuple(points.shape)}")
@@ -36,6 +43,13 @@ def farthest_point_sampling(points: torch.Tensor, num_samples: int, start_index:
     rows = torch.arange(b, device=points.device)
     current = torch.full((b,), start_index, dtype=torch.long, device=points.device)
     min_dist = torch.full((b, n), float("inf"), dtype=pts.dtype, device=points.device)
+    if valid is not None:
+        if valid.shape != (b, n):
+            raise ValueError(f"valid must be (B, N) = {(b, n)}, got {tuple(valid.shape)}")
+        valid = valid.to(device=points.device, dtype=torch.bool)
+        current = torch.where(valid.any(-1), valid.to(torch.uint8).argmax(-1), current)
+        # Below every distance, above the chosen points' -1: picked only after all valid points.
+        min_dist = min_dist.masked_fill(~valid, -0.5)
     for k in range(num_samples):
         idx[:, k] = current
         chosen = pts[rows, current]  # (B, D)
@@ -59,13 +73,15 @@ def sample_tokens(
     num_samples: int,
     space: Literal["features", "xyz"] = "features",
     start_index: int = 0,
+    valid: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """FPS-subsample scene tokens: returns ``(features (B, K, C), positions (B, K, 3), indices (B, K))``.
 
     ``space="features"`` (the 3D Diffuser Actor default) measures distances between feature
-    vectors; ``space="xyz"`` between positions.
+    vectors; ``space="xyz"`` between positions. ``valid`` (B, N) keeps invalid tokens out
+    (see :func:`farthest_point_sampling`).
     """
     if space not in ("features", "xyz"):
         raise ValueError(f"space must be 'features' or 'xyz', got {space!r}")
-    idx = farthest_point_sampling(features if space == "features" else positions, num_samples, start_index)
+    idx = farthest_point_sampling(features if space == "features" else positions, num_samples, start_index, valid)
     return gather_tokens(features, idx), gather_tokens(positions, idx), idx

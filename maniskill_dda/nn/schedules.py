@@ -6,6 +6,11 @@ position, ``squaredcos_cap_v2`` for the rotation, beta 1e-4 .. 0.02, epsilon pre
 predicted clean samples clipped to [-1, 1]. (``squaredcos_cap_v2`` is the cosine schedule;
 diffusers ignores ``beta_start``/``beta_end`` for it and caps betas at 0.999.)
 
+The position can instead use a schedule that reaches noise (``squaredcos_cap_v2``: the paper's
+``scaled_linear`` ends at alpha-bar_T = 0.485, so its last training step is still half signal
+while sampling starts from N(0, I)) and ``"sample"`` prediction (the denoiser outputs the clean
+position; the 3D Diffuser Actor policy predicts it as a displacement from the noisy one).
+
 Training uses :meth:`PoseDiffusion.add_noise` (``diffusers.DDPMScheduler.add_noise``).
 Sampling runs either full DDPM ancestral sampling with every training step (the paper's
 choice) or DDIM with K steps, chosen by :class:`DiffusionConfig`. No scheduler arithmetic
@@ -34,6 +39,8 @@ class DiffusionConfig:
         num_train_timesteps: diffusion steps (100 RLBench, 25 CALVIN in the paper).
         beta_start, beta_end: beta range of the linear-family schedules.
         position_beta_schedule, rotation_beta_schedule: diffusers ``beta_schedule`` names.
+        position_prediction_type, rotation_prediction_type: diffusers ``prediction_type``
+            (``"epsilon"``: the model predicts the noise; ``"sample"``: the clean value).
         clip_sample, clip_sample_range: clip the predicted clean sample to [-range, range].
         sampler: ``"ddpm"`` (ancestral) or ``"ddim"`` (deterministic for ``ddim_eta=0``).
         num_inference_steps: sampling steps; ``None`` means all ``num_train_timesteps``
@@ -48,6 +55,8 @@ class DiffusionConfig:
     beta_end: float = 0.02
     position_beta_schedule: str = "scaled_linear"
     rotation_beta_schedule: str = "squaredcos_cap_v2"
+    position_prediction_type: str = "epsilon"
+    rotation_prediction_type: str = "epsilon"
     clip_sample: bool = True
     clip_sample_range: float = 1.0
     sampler: SamplerKind = "ddpm"
@@ -64,7 +73,9 @@ class DiffusionConfig:
 class NoiseSchedule:
     """One component's schedule: a DDPM scheduler for training and a DDPM/DDIM one for sampling."""
 
-    def __init__(self, beta_schedule: str, config: DiffusionConfig) -> None:
+    def __init__(self, beta_schedule: str, config: DiffusionConfig, prediction_type: str = "epsilon") -> None:
+        if prediction_type not in ("epsilon", "sample"):
+            raise ValueError(f"prediction_type must be 'epsilon' or 'sample', got {prediction_type!r}")
         if config.sampler not in ("ddpm", "ddim"):
             raise ValueError(f"sampler must be 'ddpm' or 'ddim', got {config.sampler!r}")
         if not 0 < config.inference_steps <= config.num_train_timesteps:
@@ -75,7 +86,7 @@ class NoiseSchedule:
             beta_start=config.beta_start,
             beta_end=config.beta_end,
             beta_schedule=beta_schedule,
-            prediction_type="epsilon",
+            prediction_type=prediction_type,
             clip_sample=config.clip_sample,
             clip_sample_range=config.clip_sample_range,
         )
@@ -107,7 +118,7 @@ class NoiseSchedule:
     def step(
         self, model_output: torch.Tensor, timestep: int, sample: torch.Tensor, generator: torch.Generator | None = None
     ) -> torch.Tensor:
-        """One denoising update x_t -> x_{t-1} from the predicted noise ``model_output``."""
+        """One denoising update x_t -> x_{t-1} from ``model_output`` (noise or clean sample, per prediction type)."""
         if isinstance(self.sampler, DDIMScheduler):
             out = self.sampler.step(model_output, timestep, sample, eta=self.config.ddim_eta, generator=generator)
         else:
@@ -137,12 +148,14 @@ Denoiser = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], tuple]
 
 
 class PoseDiffusion:
-    """Position (``scaled_linear``) and rotation (``squaredcos_cap_v2``) schedules used together."""
+    """Position (``scaled_linear`` by default) and rotation (``squaredcos_cap_v2``) schedules used together."""
 
     def __init__(self, config: DiffusionConfig | None = None) -> None:
         self.config = config or DiffusionConfig()
-        self.position = NoiseSchedule(self.config.position_beta_schedule, self.config)
-        self.rotation = NoiseSchedule(self.config.rotation_beta_schedule, self.config)
+        self.position = NoiseSchedule(self.config.position_beta_schedule, self.config,
+                                      self.config.position_prediction_type)
+        self.rotation = NoiseSchedule(self.config.rotation_beta_schedule, self.config,
+                                      self.config.rotation_prediction_type)
 
     def sample_timesteps(
         self, batch_size: int, device: torch.device | str | None = None, generator: torch.Generator | None = None
@@ -186,7 +199,8 @@ class PoseDiffusion:
 
         ``denoiser(noisy_position, noisy_rotation, timesteps)`` is called once per step with
         ``timesteps`` a (B,) long tensor (B = ``position_shape[0]``) and must return a tuple
-        whose first two items are the predicted position and rotation noises. ``generator``
+        whose first two items are the position and rotation model outputs (noise, or the clean
+        sample for a ``"sample"`` prediction type). ``generator``
         (a CPU generator) makes the initial noise and the DDPM noise reproducible.
         """
         pos = torch.randn(position_shape, generator=generator, dtype=dtype).to(device)

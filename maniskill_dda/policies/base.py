@@ -13,6 +13,7 @@ V cameras in the config's order, T target poses:
                 next keypose), T > 1 in trajectory mode (the path to it, resampled to T points)
 - `instruction` list[str] of length B
 - `task_id`, `variation` (B,) int64
+- `keypose_index` (B,) int64: the target keypose's index in its episode (0 = the first)
 """
 
 from __future__ import annotations

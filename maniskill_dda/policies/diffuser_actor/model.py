@@ -53,7 +53,8 @@ from maniskill_dda.actions import Keypose, Trajectory
 from maniskill_dda.data.stats import DatasetStats
 from maniskill_dda.nn.attention import AttentionStack, sinusoidal_embedding
 from maniskill_dda.nn.backbone import ImageBackbone, WorkspaceNormalizer, lift_features
-from maniskill_dda.nn.fps import sample_tokens
+from maniskill_dda.nn.fps import gather_tokens, sample_tokens
+from maniskill_dda.nn.lifting import lift_valid_features
 from maniskill_dda.nn.rotations import quat_to_6d, sixd_to_quat
 from maniskill_dda.nn.text import TextEncoder, TextTokens
 from maniskill_dda.observation import PROPRIO_DIM, PosedObservation
@@ -87,6 +88,11 @@ class SceneContext:
         fps_positions: (B, K, 3) their positions.
         proprio: (B, C) proprioception embedding (added to the diffusion-step embedding).
         anchor: (B, 3) normalised current gripper position (last proprio row).
+        valid: (B, N) True at scene tokens with depth inside the workspace (all True unmasked).
+        fps_valid: (B, K) the same for the FPS tokens.
+        language: (B, L, C) projected instruction tokens.
+        language_padding: (B, L) True at padding.
+        target_logits: (B, N) the auxiliary per-token target scores (None when the loss is off).
     """
 
     tokens: torch.Tensor
@@ -95,6 +101,19 @@ class SceneContext:
     fps_positions: torch.Tensor
     proprio: torch.Tensor
     anchor: torch.Tensor
+    valid: torch.Tensor
+    fps_valid: torch.Tensor
+    language: torch.Tensor
+    language_padding: torch.Tensor | None
+    target_logits: torch.Tensor | None = None
+
+    def repeat(self, k: int) -> SceneContext:
+        """Each batch item repeated ``k`` times in a row (B*k items), to share one encoding among k noise draws."""
+        if k == 1:
+            return self
+        fields = {name: getattr(self, name) for name in self.__dataclass_fields__}
+        return SceneContext(**{name: None if v is None else v.repeat_interleave(k, dim=0)
+                               for name, v in fields.items()})
 
 
 def _mlp(dim: int, out: int) -> nn.Sequential:
@@ -132,14 +151,17 @@ class DiffuserActor(Policy):
         )
         self.normalizer = WorkspaceNormalizer(stats.workspace_min, stats.workspace_max)
         layer = dict(attention=config.attention, dropout=config.dropout, position_scale=config.position_scale,
-                     absolute_kind=config.absolute_embedding)
+                     absolute_kind=config.absolute_embedding, position_values=config.position_values)
 
         # Observation encoder.
         self.backbone = ImageBackbone(c, kind=config.backbone, width=config.backbone_width,
                                       blocks=config.backbone_blocks, feature_stride=config.feature_stride,
                                       clip_weights=config.clip_weights or None)
         self.text_proj = nn.Linear(self.text_encoder.feature_dim, c)
-        self.scene_language = AttentionStack(config.num_lang_layers, c, heads, kind="cross", **layer)
+        # Language tokens have no positions: their stacks get no position-aware values.
+        no_pos = dict(layer, position_values=False)
+        self.scene_language = AttentionStack(config.num_lang_layers, c, heads, kind="cross", **no_pos)
+        self.target_head = nn.Linear(c, 1) if config.target_loss_weight > 0 else None
         self.proprio_queries = nn.Parameter(torch.randn(config.nhist, c) * 0.02)
         self.proprio_scene = AttentionStack(config.num_proprio_layers, c, heads, kind="cross", **layer)
         self.proprio_mlp = nn.Sequential(nn.Linear(config.nhist * c, c), nn.ReLU(), nn.Linear(c, c))
@@ -150,6 +172,9 @@ class DiffuserActor(Policy):
         self.register_buffer("traj_index", sinusoidal_embedding(torch.arange(config.traj_len), c), persistent=False)
         cond = dict(layer, adaln=True)
         self.traj_scene = AttentionStack(config.num_cross_layers, c, heads, kind="cross", **cond)
+        self.traj_language = (AttentionStack(config.num_traj_lang_layers, c, heads, kind="cross",
+                                             **dict(cond, position_values=False))
+                              if config.num_traj_lang_layers else None)
         self.joint = AttentionStack(config.num_self_layers, c, heads, kind="self", **cond)
         self.position_branch = AttentionStack(config.num_branch_layers, c, heads, kind="self", **cond)
         self.rotation_branch = AttentionStack(config.num_branch_layers, c, heads, kind="self", **cond)
@@ -175,6 +200,8 @@ class DiffuserActor(Policy):
             self.config.ddim_steps = steps
         self.diffusion = PoseDiffusion(DiffusionConfig(
             num_train_timesteps=self.config.diffusion_steps,
+            position_beta_schedule=self.config.position_schedule,
+            position_prediction_type="sample" if self.config.position_prediction == "displacement" else "epsilon",
             sampler=sampler,
             num_inference_steps=steps if sampler == "ddim" else None,
         ))
@@ -201,8 +228,11 @@ class DiffuserActor(Policy):
         tokens = self.text_encoder.encode_batch(list(instructions))
         return tokens.features.to(self._device, self._dtype), (~tokens.mask.bool()).to(self._device)
 
-    def encode_images(self, rgb: torch.Tensor, xyz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Scene tokens (B, V*h*w, C) and normalised positions (B, V*h*w, 3) from rgb/xyz (B, V, 3, H, W)."""
+    def encode_images(self, rgb: torch.Tensor, xyz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Scene tokens (B, V*h*w, C), normalised positions (B, V*h*w, 3) and validity (B, V*h*w) from rgb/xyz.
+
+        ``rgb`` and ``xyz`` are (B, V, 3, H, W). Without ``config.workspace_mask`` every token is valid.
+        """
         if rgb.dim() != 5 or xyz.shape != rgb.shape or rgb.shape[2] != 3:
             raise ValueError(f"rgb and xyz must both be (B, V, 3, H, W); got {tuple(rgb.shape)} and {tuple(xyz.shape)}")
         b, v = rgb.shape[:2]
@@ -211,7 +241,11 @@ class DiffuserActor(Policy):
                              f"{list(self.config.cameras)}")
         rgb = self._resize(rgb.flatten(0, 1))
         xyz = self._resize(xyz.flatten(0, 1))
-        return lift_features(self.backbone(rgb), xyz, v, self.normalizer)
+        features = self.backbone(rgb)
+        if self.config.workspace_mask:
+            return lift_valid_features(features, xyz, v, self.normalizer)
+        tokens, positions = lift_features(features, xyz, v, self.normalizer)
+        return tokens, positions, torch.ones(tokens.shape[:2], dtype=torch.bool, device=tokens.device)
 
     def condition(
         self,
@@ -220,30 +254,40 @@ class DiffuserActor(Policy):
         text_features: torch.Tensor,
         text_padding: torch.Tensor | None,
         proprio_positions: torch.Tensor,
+        valid: torch.Tensor | None = None,
     ) -> SceneContext:
         """Language fusion, FPS and proprioception: the observation-dependent part of the model.
 
-        ``scene_tokens`` (B, N, C) at normalised ``scene_positions`` (B, N, 3); raw
-        ``text_features`` (B, L, D_text) with ``text_padding`` (B, L) True at padding;
-        ``proprio_positions`` (B, nhist, 3) normalised gripper positions, oldest first.
+        ``scene_tokens`` (B, N, C) at normalised ``scene_positions`` (B, N, 3), ``valid`` (B, N)
+        True at usable tokens (default: all); raw ``text_features`` (B, L, D_text) with
+        ``text_padding`` (B, L) True at padding; ``proprio_positions`` (B, nhist, 3) normalised
+        gripper positions, oldest first.
         """
+        if valid is None:
+            valid = torch.ones(scene_tokens.shape[:2], dtype=torch.bool, device=scene_tokens.device)
         lang = self.text_proj(text_features)
         tokens = self.scene_language(scene_tokens, context=lang, padding_mask=text_padding)
         k = max(1, round(tokens.shape[1] * self.config.fps_ratio))
-        fps_tokens, fps_positions, _ = sample_tokens(tokens, scene_positions, k, space=self.config.fps_space)
+        fps_tokens, fps_positions, idx = sample_tokens(tokens, scene_positions, k, space=self.config.fps_space,
+                                                       valid=valid)
         queries = self.proprio_queries.to(tokens.dtype).expand(tokens.shape[0], -1, -1)
-        proprio = self.proprio_scene(queries, pos=proprio_positions, context=tokens, context_pos=scene_positions)
+        proprio = self.proprio_scene(queries, pos=proprio_positions, context=tokens, context_pos=scene_positions,
+                                     padding_mask=~valid)
+        target_logits = None
+        if self.target_head is not None:
+            target_logits = self.target_head(tokens)[..., 0].masked_fill(~valid, float("-inf"))
         return SceneContext(tokens=tokens, positions=scene_positions, fps_tokens=fps_tokens,
                             fps_positions=fps_positions, proprio=self.proprio_mlp(proprio.flatten(1)),
-                            anchor=proprio_positions[:, -1])
+                            anchor=proprio_positions[:, -1], valid=valid, fps_valid=gather_tokens(valid, idx),
+                            language=lang, language_padding=text_padding, target_logits=target_logits)
 
     def encode(
         self, rgb: torch.Tensor, xyz: torch.Tensor, proprio: torch.Tensor, instructions: list[str]
     ) -> SceneContext:
         """The full observation encoding from batch tensors (rgb/xyz (B, V, 3, H, W), proprio (B, nhist, 8))."""
-        tokens, positions = self.encode_images(rgb, xyz)
+        tokens, positions, valid = self.encode_images(rgb, xyz)
         text, padding = self.encode_text(instructions)
-        return self.condition(tokens, positions, text, padding, self.normalizer.normalize(proprio[..., :3]))
+        return self.condition(tokens, positions, text, padding, self.normalizer.normalize(proprio[..., :3]), valid)
 
     def trajectory_positions(self, noisy_position: torch.Tensor, context: SceneContext) -> torch.Tensor:
         """Normalised world positions (B, T, 3) of the trajectory tokens from the position diffusion variable."""
@@ -255,10 +299,12 @@ class DiffuserActor(Policy):
         self, noisy_position: torch.Tensor, noisy_rotation: torch.Tensor, timesteps: torch.Tensor,
         context: SceneContext,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """One denoiser call: ``(eps_position (B, T, 3), eps_rotation (B, T, 6), open_logit (B, T))``.
+        """One denoiser call: ``(position_output (B, T, 3), eps_rotation (B, T, 6), open_logit (B, T))``.
 
         ``noisy_position`` (B, T, 3) is the position diffusion variable, ``noisy_rotation``
-        (B, T, 6) the noisy 6D rotation, ``timesteps`` (B,) the diffusion steps.
+        (B, T, 6) the noisy 6D rotation, ``timesteps`` (B,) the diffusion steps. The position
+        output is the predicted noise (``position_prediction="epsilon"``) or the predicted clean
+        variable ``noisy_position + Delta`` (``"displacement"``).
         """
         t_len = noisy_position.shape[1]
         if t_len != self.config.traj_len:
@@ -269,13 +315,20 @@ class DiffuserActor(Policy):
         step = sinusoidal_embedding(timesteps, self.config.embedding_dim).to(noisy_position.dtype)
         cond = self.time_mlp(step) + context.proprio
 
-        x = self.traj_scene(x, pos=pos, cond=cond, context=context.tokens, context_pos=context.positions)
+        x = self.traj_scene(x, pos=pos, cond=cond, context=context.tokens, context_pos=context.positions,
+                            padding_mask=~context.valid)
+        if self.traj_language is not None:
+            x = self.traj_language(x, cond=cond, context=context.language, padding_mask=context.language_padding)
         joint = torch.cat([x, context.fps_tokens], 1)
         joint_pos = torch.cat([pos, context.fps_positions], 1)
-        joint = self.joint(joint, pos=joint_pos, cond=cond)
-        pos_feats = self.position_branch(joint, pos=joint_pos, cond=cond)[:, :t_len]
-        rot_feats = self.rotation_branch(joint, pos=joint_pos, cond=cond)[:, :t_len]
-        return self.position_head(pos_feats), self.rotation_head(rot_feats), self.open_head(pos_feats)[..., 0]
+        joint_pad = torch.cat([torch.zeros(x.shape[:2], dtype=torch.bool, device=x.device), ~context.fps_valid], 1)
+        joint = self.joint(joint, pos=joint_pos, cond=cond, padding_mask=joint_pad)
+        pos_feats = self.position_branch(joint, pos=joint_pos, cond=cond, padding_mask=joint_pad)[:, :t_len]
+        rot_feats = self.rotation_branch(joint, pos=joint_pos, cond=cond, padding_mask=joint_pad)[:, :t_len]
+        position = self.position_head(pos_feats)
+        if self.config.position_prediction == "displacement":
+            position = noisy_position + position
+        return position, self.rotation_head(rot_feats), self.open_head(pos_feats)[..., 0]
 
     # ------------------------------------------------------------------ targets
 
@@ -312,27 +365,49 @@ class DiffuserActor(Policy):
     def compute_loss(self, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
         """Diffusion training loss on a batch; metrics are the unweighted terms and the gripper accuracy.
 
-        Uses torch's global RNG for the timesteps and noises (the training loop reseeds it).
+        The scene is encoded once per sample and shared by ``config.noise_samples`` noise draws
+        and timesteps. Uses torch's global RNG for the timesteps and noises (the training loop
+        reseeds it).
         """
         rgb, xyz, proprio, action = self._batch_tensors(batch)
+        cfg = self.config
         context = self.encode(rgb, xyz, proprio, list(batch["instruction"]))
-        gripper = proprio[:, -1, :3]
-        pos0 = self.position_variable(action[..., :3], gripper)
-        rot0 = quat_to_6d(action[..., 3:7])
-        open_target = (action[..., 7] > 0.5).to(pos0.dtype)
-        t = self.diffusion.sample_timesteps(rgb.shape[0], device=self._device)
+        k = cfg.noise_samples
+        gripper = proprio[:, -1, :3].repeat_interleave(k, 0)
+        action_k = action.repeat_interleave(k, 0)
+        pos0 = self.position_variable(action_k[..., :3], gripper)
+        rot0 = quat_to_6d(action_k[..., 3:7])
+        open_target = (action_k[..., 7] > 0.5).to(pos0.dtype)
+        t = self.diffusion.sample_timesteps(pos0.shape[0], device=self._device)
         noisy_pos, noisy_rot, eps_pos, eps_rot = self.diffusion.add_noise(pos0, rot0, t)
-        pred_pos, pred_rot, open_logit = self.denoise(noisy_pos, noisy_rot, t, context)
-        l_pos = F.l1_loss(pred_pos, eps_pos)
+        pred_pos, pred_rot, open_logit = self.denoise(noisy_pos, noisy_rot, t, context.repeat(k))
+        l_pos = F.l1_loss(pred_pos, pos0 if cfg.position_prediction == "displacement" else eps_pos)
         l_rot = F.l1_loss(pred_rot, eps_rot)
         l_open = F.binary_cross_entropy_with_logits(open_logit, open_target)
-        cfg = self.config
         loss = cfg.loss_weight_position * l_pos + cfg.loss_weight_rotation * l_rot + cfg.loss_weight_gripper * l_open
+        metrics = {"loss_position": float(l_pos.detach()), "loss_rotation": float(l_rot.detach()),
+                   "loss_gripper": float(l_open.detach())}
+        if context.target_logits is not None:
+            l_target = self.target_loss(context, action[:, -1, :3])
+            loss = loss + cfg.target_loss_weight * l_target
+            metrics["loss_target"] = float(l_target.detach())
         acc = ((open_logit > 0).to(pos0.dtype) == open_target).float().mean()
-        metrics = {"loss": float(loss.detach()), "loss_position": float(l_pos.detach()),
-                   "loss_rotation": float(l_rot.detach()), "loss_gripper": float(l_open.detach()),
-                   "gripper_accuracy": float(acc)}
+        metrics.update(loss=float(loss.detach()), gripper_accuracy=float(acc))
         return loss, metrics
+
+    def target_loss(self, context: SceneContext, target: torch.Tensor) -> torch.Tensor:
+        """Soft cross-entropy of the per-token target scores against ``softmax(-d / temperature)``.
+
+        ``d`` is the distance in metres from each valid scene token to ``target`` (B, 3), the
+        world position the gripper goes to next.
+        """
+        if context.target_logits is None:
+            raise ValueError("the auxiliary target loss is off (config.target_loss_weight == 0)")
+        world = self.normalizer.denormalize(context.positions)
+        dist = (world - target[:, None]).norm(dim=-1)
+        soft = (-dist / self.config.target_loss_temperature).masked_fill(~context.valid, float("-inf")).softmax(-1)
+        log_p = context.target_logits.log_softmax(-1).masked_fill(~context.valid, 0.0)
+        return -(soft * log_p).sum(-1).mean()
 
     def _observation_tensors(self, obs: PosedObservation) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Validate one observation; (rgb, xyz) (1, V, 3, S, S) and proprio (1, nhist, 8)."""

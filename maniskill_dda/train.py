@@ -26,6 +26,7 @@ from maniskill_dda.policies.base import Policy, get_policy_entry, make_config
 from maniskill_dda.policies.checkpoint import (
     CONFIG_FILE,
     load_train_state,
+    load_trained_state,
     rng_state,
     save_checkpoint,
     set_rng_state,
@@ -109,9 +110,9 @@ def sample_observation(sample: dict[str, Any], cameras: tuple[str, ...]) -> Pose
 
 
 def _keypose_indices(dataset) -> np.ndarray:
-    """Per-sample keypose index (0 = an episode's first prediction) of a KeyposeDataset or a ConcatDataset of them."""
+    """Per-sample keypose index (0 = an episode's first prediction; -1 = unknown) of a dataset or a ConcatDataset."""
     parts = getattr(dataset, "datasets", [dataset])
-    return np.concatenate([np.asarray(p.keypose_index) for p in parts])
+    return np.concatenate([np.asarray(getattr(p, "keypose_index", np.full(len(p), -1))) for p in parts])
 
 
 @torch.no_grad()
@@ -129,7 +130,7 @@ def validate(policy: Policy, dataset, max_samples: int = 64, max_first: int = 64
 
     policy.eval()
     index = _keypose_indices(dataset)
-    first, later = np.flatnonzero(index == 0), np.flatnonzero(index > 0)
+    first, later = np.flatnonzero(index == 0), np.flatnonzero(index != 0)
 
     def spaced(ids: np.ndarray, n: int) -> np.ndarray:
         if len(ids) <= n:
@@ -228,7 +229,7 @@ def train(
     if resume:
         from safetensors.torch import load_file
 
-        model.load_state_dict(load_file(str(out / "last" / "model.safetensors")))
+        load_trained_state(model, load_file(str(out / "last" / "model.safetensors")), out / "last")
         state = load_train_state(out / "last")
         optimizer.load_state_dict(state["optimizer"])
         start, losses, best = int(state["step"]), list(state["losses"]), state.get("best")

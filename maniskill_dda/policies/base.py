@@ -85,6 +85,14 @@ class Policy(nn.Module):
     def reset(self) -> None:
         """Forget any per-episode state (called at the start of every episode)."""
 
+    def pretrained_prefixes(self) -> tuple[str, ...]:
+        """State-dict prefixes of frozen pretrained weights the policy loads itself at construction.
+
+        Checkpoints leave them out (they come from an installed package or a local file, not
+        from training); loading checks that nothing else is missing.
+        """
+        return ()
+
 
 @dataclass(frozen=True)
 class PolicyEntry:

@@ -89,7 +89,7 @@ def save_checkpoint(folder: str | Path, policy: Policy, stats: DatasetStats,
 
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
-    save_file({k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}, str(tmp / MODEL_FILE))
+    save_file(trained_state(policy), str(tmp / MODEL_FILE))
     write_json_atomic(tmp / CONFIG_FILE, policy.config.to_dict())
     write_json_atomic(tmp / STATS_FILE, stats.to_dict())
     if train_state is not None:
@@ -99,6 +99,30 @@ def save_checkpoint(folder: str | Path, policy: Policy, stats: DatasetStats,
         write_json_atomic(tmp / STATE_JSON, structure)
     replace_dir(tmp, folder)
     return folder
+
+
+def trained_state(policy: Policy) -> dict[str, torch.Tensor]:
+    """The policy's state dict without its frozen pretrained weights (``Policy.pretrained_prefixes``)."""
+    skip = policy.pretrained_prefixes()
+    return {k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()
+            if not any(k.startswith(p) for p in skip)}
+
+
+def load_trained_state(policy: Policy, state: dict[str, torch.Tensor], source: str | Path) -> None:
+    """Load a checkpoint's tensors: every key must match, except the pretrained ones the policy already holds.
+
+    Raises ValueError naming `source` and the offending keys.
+    """
+    skip = policy.pretrained_prefixes()
+    try:
+        result = policy.load_state_dict(state, strict=False)
+    except RuntimeError as e:
+        raise ValueError(f"checkpoint {source} does not match the model built from its config: {e}") from e
+    missing = [k for k in result.missing_keys if not any(k.startswith(p) for p in skip)]
+    if missing or result.unexpected_keys:
+        raise ValueError(f"checkpoint {source} does not match the model built from its config: "
+                         f"{len(missing)} missing key(s) {missing[:5]}, {len(result.unexpected_keys)} unexpected "
+                         f"key(s) {result.unexpected_keys[:5]}")
 
 
 def resolve_checkpoint(path: str | Path, which: str = "best") -> Path:
@@ -133,11 +157,7 @@ def load_policy(path: str | Path, which: str = "best", device: str = "cpu") -> P
     config = entry.config_cls.from_dict(config_data)
     stats = DatasetStats.from_dict(read_json(folder / STATS_FILE, "checkpoint dataset statistics"))
     policy = entry.policy_cls(config, stats)
-    state = _load_tensors(folder / MODEL_FILE)
-    try:
-        policy.load_state_dict(state, strict=True)
-    except RuntimeError as e:
-        raise ValueError(f"checkpoint {folder} does not match the model built from its config: {e}") from e
+    load_trained_state(policy, _load_tensors(folder / MODEL_FILE), folder)
     policy.to(device).eval()
     policy.stats = stats
     return policy

@@ -315,19 +315,21 @@ PAPER_PRESET: dict[str, Any] = {
 }
 
 #: Sized for 2 CPU cores: 2 cameras at 128 px, the frozen pretrained Lite0 trunk with a trainable FPN at
-#: stride 4 (32 x 32 tokens per camera, as the paper's stride 8 at 256 px), C = 72 (3 heads of 24), 1-2
-#: layers per stack, DDIM-10 sampling. The localisation fixes are on: a position schedule that reaches
-#: noise, displacement prediction, position-aware attention values, trajectory -> language attention,
-#: the auxiliary target loss; several noise draws share one scene encoding, and a cosine LR decay suits
-#: the short budget.
+#: stride 8 (16 x 16 tokens per camera; the paper's 32 x 32 grid, stride 4 here, made a training step about
+#: 5x slower on 2 cores), FPS on xyz (FPS on the features cost more than the rest of the forward pass),
+#: C = 72 (3 heads of 24), 1-2 layers per stack, DDIM-10 sampling. The localisation fixes are on: a
+#: position schedule that reaches noise, displacement prediction, position-aware attention values,
+#: trajectory -> language attention, the auxiliary target loss; several noise draws share one scene
+#: encoding, and a cosine LR decay suits the short budget.
 CPU_PRESET: dict[str, Any] = {
     "cameras": ["front", "wrist"],
     "image_size": 128,
     "nhist": 3,
     "backbone": "efficientnet_lite0",
-    "feature_stride": 4,
+    "feature_stride": 8,
     "workspace_mask": True,
     "fps_ratio": 0.2,
+    "fps_space": "xyz",
     "text_max_length": 53,
     "attention": "relative",
     "embedding_dim": 72,

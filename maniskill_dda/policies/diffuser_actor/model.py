@@ -186,6 +186,10 @@ class DiffuserActor(Policy):
         #: denoiser calls of the last `act` (DDPM: diffusion_steps, DDIM: ddim_steps).
         self.last_num_denoiser_calls = 0
 
+    def pretrained_prefixes(self) -> tuple[str, ...]:
+        """The frozen pretrained trunk (Lite0 from its package, CLIP from its file) is not saved in checkpoints."""
+        return ("backbone.trunk.",) if self.backbone.frozen_trunk else ()
+
     def set_sampler(self, sampler: str, steps: int | None = None) -> None:
         """Switch inference between full DDPM ("ddpm", all steps) and DDIM with `steps` steps."""
         if sampler not in ("ddpm", "ddim"):

@@ -17,9 +17,20 @@ thread: on a 2-core machine busy with other work, torch's default (2 threads) wa
 other; ``--threads 0`` keeps torch's default, ``--threads N`` sets N. The printed load
 average says how busy the machine was.
 
+``--set KEY=VALUE`` (repeatable, JSON values) overrides config keys, e.g. to time the
+previous ``cpu`` preset against the current one in the same run. ``train samples/s`` counts
+encoded scenes; with ``noise_samples`` = k each scene also trains k noise draws
+(``noise samples/s``).
+
 Usage:
     python benchmarks/model_speed.py [--preset cpu] [--cameras 4,1] [--image-size N] [--iters 5]
-        [--act-iters 3] [--batch-size N] [--device cpu] [--threads N]
+        [--act-iters 3] [--batch-size N] [--device cpu] [--threads N] [--set KEY=VALUE ...]
+
+The localisation-fix comparison quoted in the project notes:
+    python benchmarks/model_speed.py --cameras 2 --set backbone='"resnet"' --set backbone_width=16 \
+        --set fps_space='"features"' --set num_cross_layers=1 --set num_traj_lang_layers=0 \
+        --set position_values=false --set target_loss_weight=0 --set noise_samples=1 --set workspace_mask=false
+    python benchmarks/model_speed.py --cameras 2
 """
 
 from __future__ import annotations
@@ -99,6 +110,9 @@ def run_one(args: argparse.Namespace, num_cameras: int) -> dict:
             torch.cuda.synchronize()
 
     overrides = {"cameras": list(CAMERA_NAMES[:num_cameras])}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        overrides[key.strip()] = json.loads(value)
     if args.image_size:
         overrides["image_size"] = args.image_size
     config = make_config("3dda", args.preset, **overrides)
@@ -146,6 +160,7 @@ def run_one(args: argparse.Namespace, num_cameras: int) -> dict:
             times.append(time.perf_counter() - t0)
     step_s = float(np.median(times))
     result.update(train_step_s=round(step_s, 3), train_samples_per_s=round(bs / step_s, 2),
+                  noise_samples_per_s=round(bs * getattr(config, "noise_samples", 1) / step_s, 2),
                   peak_rss_train_mb=round(_peak_rss_mb(), 1))
     if dev.type == "cuda":
         result["cuda_peak_allocated_mb"] = round(torch.cuda.max_memory_allocated() / 2**20, 1)
@@ -162,6 +177,8 @@ def main() -> None:
     ap.add_argument("--batch-size", type=int, help="default: the preset's batch_size")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, help="torch threads; default 1 on the CPU, 0 = torch's default")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="config override, JSON value (repeatable)")
     ap.add_argument("--worker", type=int, help=argparse.SUPPRESS)  # internal: run one configuration, print JSON
     args = ap.parse_args()
 
@@ -190,11 +207,13 @@ def main() -> None:
         print(json.dumps(row), flush=True)
 
     print()
-    head = (f"{'cameras':>7} {'size':>4} {'params':>8} {'train samples/s':>15} {'act ms DDPM':>11} "
+    head = (f"{'cameras':>7} {'size':>4} {'params':>8} {'train samples/s':>15} {'noise samples/s':>15} "
+            f"{'act ms DDPM':>11} "
             f"{'act ms DDIM-10':>14} {'RSS base MB':>11} {'peak act MB':>11} {'peak train MB':>13}")
     print(head)
     for r in rows:
         print(f"{r['cameras']:>7} {r['image_size']:>4} {r['parameters']:>8} {r['train_samples_per_s']:>15.2f} "
+              f"{r['noise_samples_per_s']:>15.2f} "
               f"{r['act_ms_ddpm']:>11.1f} {r['act_ms_ddim10']:>14.1f} {r['rss_base_mb']:>11.1f} "
               f"{r['peak_rss_act_mb']:>11.1f} {r['peak_rss_train_mb']:>13.1f}")
     print(f"(DDPM = {rows[0]['act_calls_ddpm']} denoiser calls, DDIM-10 = {rows[0]['act_calls_ddim10']}; "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -460,3 +461,98 @@ def test_overfit_eight_samples_act_within_1cm() -> None:
         assert np.median(per_obs) < 0.01, np.round(100 * per_obs, 2)
     finally:
         torch.set_num_threads(threads)
+
+
+# ---------------------------------------------------------------- localisation machinery
+
+
+def test_target_loss_rewards_scores_peaked_at_the_nearest_valid_token() -> None:
+    model = build(target_loss_weight=1.0).double()
+    gen = torch.Generator().manual_seed(6)
+    b, n = 2, 12
+    positions = torch.rand(b, n, 3, generator=gen, dtype=torch.float64) * 2 - 1
+    valid = torch.ones(b, n, dtype=torch.bool)
+    valid[:, -3:] = False
+    target = model.normalizer.denormalize(positions[:, 4])  # exactly at token 4
+    positions[:, -1] = positions[:, 4]  # an invalid token at the same place must get no credit
+    ctx_of = lambda logits: SimpleNamespace(positions=positions, valid=valid,  # noqa: E731
+                                            target_logits=logits.masked_fill(~valid, float("-inf")))
+    peaked = torch.full((b, n), -20.0, dtype=torch.float64)
+    peaked[:, 4] = 20.0
+    wrong = torch.full((b, n), -20.0, dtype=torch.float64)
+    wrong[:, 0] = 20.0
+    flat = torch.zeros(b, n, dtype=torch.float64)
+    losses = [float(model.target_loss(ctx_of(x), target)) for x in (peaked, flat, wrong)]
+    assert losses[0] < losses[1] < losses[2], losses
+    assert losses[0] < 0.1
+
+
+def test_noise_samples_share_one_scene_encoding(monkeypatch) -> None:
+    model = build(noise_samples=3)
+    calls: list[int] = []
+    original = model.encode
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(model, "encode", counting)
+    seen: list[int] = []
+    denoise = model.denoise
+    monkeypatch.setattr(model, "denoise", lambda p, r, t, c: seen.append(p.shape[0]) or denoise(p, r, t, c))
+    loss, _ = model.compute_loss(make_batch(b=2))
+    assert torch.isfinite(loss) and calls == [1] and seen == [6]
+
+
+def test_masked_tokens_do_not_change_the_prediction() -> None:
+    """Tokens marked invalid (no depth / outside the workspace) are invisible to FPS and every attention."""
+    model = build(fps_space="xyz").double().eval()
+    randomise_adaln(model)
+    gen = torch.Generator().manual_seed(7)
+    b, n, c = 1, 16, model.config.embedding_dim
+    tokens = torch.randn(b, n, c, generator=gen, dtype=torch.float64)
+    positions = torch.rand(b, n, 3, generator=gen, dtype=torch.float64) * 2 - 1
+    valid = torch.ones(b, n, dtype=torch.bool)
+    valid[:, 10:] = False
+    text, padding = torch.randn(b, TEXT_LEN, TEXT_DIM, generator=gen, dtype=torch.float64), None
+    proprio = torch.rand(b, 2, 3, generator=gen, dtype=torch.float64) - 0.5
+    noisy, rot, t = torch.randn(b, 1, 3, dtype=torch.float64), torch.randn(b, 1, 6, dtype=torch.float64), \
+        torch.tensor([5])
+
+    def run(tok, pos):
+        return model.denoise(noisy, rot, t, model.condition(tok, pos, text, padding, proprio, valid))
+
+    base = run(tokens, positions)
+    junk_tokens, junk_pos = tokens.clone(), positions.clone()
+    junk_tokens[:, 10:] = 100 * torch.randn(b, 6, c, generator=gen, dtype=torch.float64)
+    junk_pos[:, 10:] = 3.0
+    for x, y in zip(run(junk_tokens, junk_pos), base, strict=True):
+        torch.testing.assert_close(x, y, atol=1e-8, rtol=0)
+
+
+def test_lite0_checkpoint_leaves_out_the_pretrained_trunk(tmp_path) -> None:
+    from safetensors.torch import load_file
+
+    from maniskill_dda.policies.checkpoint import load_policy, save_checkpoint
+
+    torch.manual_seed(0)
+    model = DiffuserActor(tiny(backbone="efficientnet_lite0", feature_stride=8), STATS).eval()
+    assert model.pretrained_prefixes() == ("backbone.trunk.",)
+    save_checkpoint(tmp_path / "ckpt", model, STATS)
+    saved = load_file(str(tmp_path / "ckpt" / "model.safetensors"))
+    assert saved and not [k for k in saved if k.startswith("backbone.trunk.")]
+    assert any(k.startswith("backbone.fpn.") for k in saved)
+    batch = make_batch()
+    loaded = load_policy(tmp_path / "ckpt")
+    torch.manual_seed(1)
+    a = model.act(make_obs(batch))
+    torch.manual_seed(1)
+    b = loaded.act(make_obs(batch))
+    np.testing.assert_allclose(a.position, b.position, atol=1e-6)
+    # A checkpoint that lacks a trained tensor is still an error.
+    del saved["backbone.fpn.output.weight"]
+    from safetensors.torch import save_file
+
+    save_file(saved, str(tmp_path / "ckpt" / "model.safetensors"))
+    with pytest.raises(ValueError, match=r"missing key.*backbone\.fpn\.output\.weight"):
+        load_policy(tmp_path / "ckpt")

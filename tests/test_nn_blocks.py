@@ -338,3 +338,82 @@ def test_sampler_with_oracle_noise_recovers_x0(sampler: str, steps: int | None) 
     if sampler == "ddim":  # deterministic: the initial noise does not matter either
         again = diff.sample(oracle, (6, 3), (6, 6), generator=torch.Generator().manual_seed(99))
         torch.testing.assert_close(again.position, x0_pos, atol=1e-5, rtol=0)
+
+
+# ---------------------------------------------------------------- position-aware values, masked FPS, masked lifting
+
+
+def test_position_values_are_translation_invariant_and_report_where_heads_look() -> None:
+    gen = torch.Generator().manual_seed(3)
+    torch.manual_seed(3)
+    layer = CrossAttentionLayer(DIM, HEADS, attention="relative", adaln=True, position_values=True).double().eval()
+    _randomise_adaln(layer, gen)
+    with torch.no_grad():
+        layer.attn.position_proj.weight.copy_(torch.randn(layer.attn.position_proj.weight.shape, generator=gen))
+    x, pos = _tokens(gen, 2, 5)
+    ctx, ctx_pos = _tokens(gen, 2, 9)
+    cond = torch.randn(2, DIM, generator=gen, dtype=torch.float64)
+    shift = torch.tensor([0.4, -0.2, 0.3], dtype=torch.float64)
+    base = layer(x, ctx, pos, ctx_pos, cond=cond)
+    torch.testing.assert_close(layer(x, ctx, pos + shift, ctx_pos + shift, cond=cond), base, atol=1e-6, rtol=0)
+    # Without the term, moving every key far away along one axis changes nothing once attention is uniform;
+    # with it the output reads the displacement: a single key (weight 1) at p_k gives W (p_k - p_q).
+    attn = layer.attn
+    q = torch.zeros(1, 1, DIM, dtype=torch.float64)
+    key = torch.randn(1, 1, DIM, generator=gen, dtype=torch.float64)
+    p_q = torch.tensor([[[0.1, 0.2, -0.3]]], dtype=torch.float64)
+    p_k = torch.tensor([[[0.5, -0.1, 0.2]]], dtype=torch.float64)
+    plain = attn.out_proj(attn.v_proj(key))
+    expected = plain + attn.position_proj((p_k - p_q).repeat(1, 1, HEADS))
+    torch.testing.assert_close(attn(q, key, query_pos=p_q, key_pos=p_k), expected, atol=1e-9, rtol=0)
+
+
+def test_fps_keeps_invalid_points_out() -> None:
+    gen = torch.Generator().manual_seed(4)
+    pts = torch.randn(2, 40, 3, generator=gen)
+    valid = torch.rand(2, 40, generator=gen) > 0.4
+    valid[0, 0] = False  # the default start must move to the first valid point
+    pts[~valid] *= 50  # invalid points are the farthest of all: unmasked FPS would take them first
+    n_valid = int(valid.sum(-1).min())
+    idx = farthest_point_sampling(pts, n_valid, valid=valid)
+    for b in range(2):
+        assert valid[b, idx[b]].all()
+        assert int(idx[b, 0]) == int(valid[b].nonzero()[0])
+    # Asking for more than the valid points takes every valid one first, then invalid ones, all distinct.
+    idx_all = farthest_point_sampling(pts, 40, valid=valid)
+    for b in range(2):
+        k = int(valid[b].sum())
+        assert valid[b, idx_all[b, :k]].all() and not valid[b, idx_all[b, k:]].any()
+        assert len(set(idx_all[b].tolist())) == 40
+
+
+def test_masked_lifting_drops_pixels_without_depth() -> None:
+    from maniskill_dda.nn.backbone import WorkspaceNormalizer, lift_features
+    from maniskill_dda.nn.lifting import lift_valid_features
+
+    norm = WorkspaceNormalizer([-0.5, -0.5, 0.0], [0.5, 0.5, 1.0])
+    gen = torch.Generator().manual_seed(5)
+    xyz = torch.rand(2, 3, 16, 16, generator=gen) * 0.6 - 0.3 + torch.tensor([0.0, 0.0, 0.5])[:, None, None]
+    feats = torch.randn(2, 4, 4, 4, generator=gen)
+    # Fully valid maps: identical to plain bilinear lifting.
+    tokens, pos, valid = lift_valid_features(feats, xyz, 1, norm)
+    tokens_ref, pos_ref = lift_features(feats, xyz, 1, norm)
+    torch.testing.assert_close(pos, pos_ref)
+    torch.testing.assert_close(tokens, tokens_ref)
+    assert valid.all()
+    # Missing depth unprojects to the camera origin (outside the workspace): it must not pull a token
+    # towards the camera, and a patch with no valid pixel is invalid.
+    holed = xyz.clone()
+    camera = torch.tensor([0.0, -1.5, 1.4])[:, None]
+    holed[0, :, 5, 5] = camera[:, 0]  # one of the central pixels of token (1, 1)
+    holed[0, :, 8:12, 8:12] = camera[..., None]  # the whole patch of token (2, 2)
+    _, pos_h, valid_h = lift_valid_features(feats, holed, 1, norm)
+    world = norm.denormalize(pos_h[0]).reshape(4, 4, 3)
+    centre = xyz[0, :, 5:7, 5:7].reshape(3, 4)
+    kept = torch.ones(4, dtype=torch.bool)
+    kept[0] = False  # pixel (5, 5) is the first of the 2x2 centre
+    torch.testing.assert_close(world[1, 1], centre[:, kept].mean(-1), atol=1e-5, rtol=0)
+    assert not bool(valid_h[0].reshape(4, 4)[2, 2]) and int(valid_h[0].sum()) == 15 and valid_h[1].all()
+    _, pos_plain = lift_features(feats, holed, 1, norm)
+    plain_world = norm.denormalize(pos_plain[0]).reshape(4, 4, 3)
+    assert float((plain_world[1, 1] - centre.mean(-1)).norm()) > 0.3  # what the mask fixes

@@ -7,7 +7,7 @@ import toppra as ta
 import toppra.algorithm as algo
 import toppra.constraint as constraint
 
-# Franka Panda joint limits (REFERENCE.md).
+# Franka Panda joint limits (Franka's datasheet).
 PANDA_VELOCITY_LIMITS = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
 PANDA_ACCELERATION_LIMITS = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
 

@@ -266,7 +266,7 @@ class DiffuserActorConfig(PolicyConfig):
         return self.diffusion_steps if self.sampler == "ddpm" else self.ddim_steps
 
 
-#: RLBench multi-view hyper-parameters of the paper (its Table of hyper-parameters and REFERENCE.md),
+#: RLBench multi-view hyper-parameters of the paper (its table of hyper-parameters),
 #: with the paper's diffusion (scaled-linear position schedule, epsilon prediction, absolute xyz into the
 #: trajectory tokens as the reference code does) and no auxiliary loss. The trunk is the frozen pretrained
 #: EfficientNet-Lite0 because no CLIP weights install offline; pass ``backbone="clip_rn50",

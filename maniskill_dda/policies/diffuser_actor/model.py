@@ -3,46 +3,64 @@
 Pipeline (B samples, V cameras, T poses, C = ``embedding_dim``):
 
 1. Scene tokens: each camera image goes through :class:`~maniskill_dda.nn.backbone.ImageBackbone`
-   (trunk + FPN, stride-8 level); the xyz map is bilinearly resized to the feature grid and
-   normalised to [-1, 1] with the workspace bounds. N = V * h * w tokens with 3D positions.
+   (by default the frozen pretrained EfficientNet-Lite0 trunk + a trainable FPN; the level at
+   ``feature_stride``); the xyz map is resized to the feature grid and normalised to [-1, 1]
+   with the workspace bounds. With ``workspace_mask`` pixels outside the workspace box (which
+   includes pixels without depth) are left out of that resize and tokens without a valid pixel
+   are masked out of FPS and attention (:mod:`maniskill_dda.nn.lifting`).
 2. Language: MiniLM token features (:class:`~maniskill_dda.nn.text.TextEncoder`) -> Linear -> C.
    Scene tokens cross-attend to them (``num_lang_layers``, with FFN, no positions).
-3. FPS on the scene token features keeps ``fps_ratio`` of them.
+3. FPS on the scene token features (or xyz, ``fps_space``) keeps ``fps_ratio`` of them.
 4. Proprioception: ``nhist`` learnable tokens placed at the last gripper positions
    cross-attend to all N scene tokens (``num_proprio_layers``); flattened -> MLP -> C and
    added to the diffusion-step embedding (sinusoidal -> MLP). The sum conditions every
    denoiser layer through AdaLN.
 5. Denoiser: trajectory tokens = Linear(9 -> C) of the noisy [xyz, 6D rotation] + a
    sinusoidal index embedding, at the rotary position of their own noisy xyz. Cross-
-   attention to all N scene tokens, self-attention over [trajectory; FPS tokens], then
-   separate position and rotation branches (self-attention stacks) with MLP heads:
-   position noise (3), rotation noise (6), gripper-open logit (1, from the position branch).
+   attention to all N scene tokens, then to the language tokens (``num_traj_lang_layers``),
+   self-attention over [trajectory; FPS tokens], then separate position and rotation branches
+   (self-attention stacks) with MLP heads: position (3), rotation noise (6), gripper-open
+   logit (1, from the position branch). With ``position_values`` every position-aware
+   attention also returns where its heads look (:mod:`maniskill_dda.nn.attention`).
+6. Auxiliary (``target_loss_weight > 0``): a linear score per language-fused scene token,
+   trained towards the tokens nearest the next keypose (soft cross-entropy, as Act3D's
+   ghost-point loss), so that the scene tokens mark the target the denoiser has to find.
 
-Steps 1-4 depend on the observation only: :meth:`DiffuserActor.encode` runs them once per
-observation and :meth:`DiffuserActor.denoise` runs step 5 once per diffusion step.
+Steps 1-4 (and 6) depend on the observation only: :meth:`DiffuserActor.encode` runs them once
+per observation (and once per training sample for ``noise_samples`` noise draws) and
+:meth:`DiffuserActor.denoise` runs step 5 once per diffusion step.
 
 Diffusion variables (all in normalised units): position ``x = normalize(p)`` in the
 absolute action space, ``x = (p - p_gripper) / (max - min)`` in the relative one (a
 displacement, also inside [-1, 1]; its attention position is ``normalize(p_gripper) + 2 x``);
-the 6D rotation (first two matrix columns, decoded by Gram-Schmidt). Two schedules (position
-``scaled_linear``, rotation ``squaredcos_cap_v2``, epsilon prediction) from
-:mod:`maniskill_dda.nn.schedules`. Loss: ``30 L1(eps_pos) + 10 L1(eps_rot) + BCE(open)``.
+the 6D rotation (first two matrix columns, decoded by Gram-Schmidt). Position schedule
+``position_schedule`` (the paper's ``scaled_linear`` or ``squaredcos_cap_v2``, which reaches
+noise), rotation ``squaredcos_cap_v2`` with epsilon prediction, from
+:mod:`maniskill_dda.nn.schedules`. The position output is the noise (``"epsilon"``, the paper)
+or the clean variable predicted as ``x_t + Delta`` (``"displacement"``): a translation-invariant
+network can predict Delta, while the noise of a far-off target depends on absolute positions
+(see :mod:`.config`). Loss: ``30 L1(position output) + 10 L1(eps_rot) + BCE(open)``
+``+ target_loss_weight * CE``.
 
 Deviations from the reference code, on purpose: (a) by default the trajectory tokens'
 Linear sees the noisy xyz relative to the current gripper (``traj_feature_xyz=
-"gripper_offset"``), so the relative model is exactly translation invariant;
-``"world"`` restores the reference's absolute xyz input. (b) Per-head rotary encoding, hence
-5 heads at C = 120 (see :mod:`.config`). (c) The proprioception tokens condition the
-denoiser through AdaLN only; they are not among the self-attention tokens (REFERENCE.md).
+"gripper_offset"``), so the relative model is exactly translation invariant (its Delta
+output is invariant, its clean-position output moves with the scene); ``"world"`` restores
+the reference's absolute xyz input. (b) Per-head rotary encoding, hence 5 heads at C = 120
+(see :mod:`.config`). (c) The proprioception tokens condition the denoiser through AdaLN
+only; they are not among the self-attention tokens. (d) The ``cpu`` preset's
+localisation fixes (displacement prediction, the noise-reaching schedule, position-aware
+values, the auxiliary loss, masking) are not in the paper; the ``paper`` preset turns the
+ones that change the method off.
 Proprioception enters through the gripper positions only (the learnable tokens' rotary
-positions); its orientation and gripper state are not inputs, as in REFERENCE.md.
+positions); its orientation and gripper state are not inputs, as in the reference code.
 The random rescale augmentation is the dataset's job (``config.augment``), not the model's.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -60,9 +78,6 @@ from maniskill_dda.nn.text import TextEncoder, TextTokens
 from maniskill_dda.observation import PROPRIO_DIM, PosedObservation
 from maniskill_dda.policies.base import Policy, register_policy
 from maniskill_dda.policies.diffuser_actor.config import PRESETS, DiffuserActorConfig
-
-if TYPE_CHECKING:
-    pass
 
 __all__ = ["DiffuserActor", "SceneContext", "TextEncoderLike"]
 

@@ -163,6 +163,18 @@ def validate(policy: Policy, dataset, max_samples: int = 64, max_first: int = 64
     return out
 
 
+def sample_weights(dataset, first_keypose_weight: float) -> np.ndarray | None:
+    """Batch-drawing probabilities: first keyposes of episodes `first_keypose_weight` times as likely as others.
+
+    None (uniform draws, as ``randint``) for a weight of 1. The first keypose is the one that has
+    to find the object, and each episode has only one of them among 4-10 keyposes.
+    """
+    if first_keypose_weight == 1.0:
+        return None
+    w = np.where(_keypose_indices(dataset) == 0, first_keypose_weight, 1.0)
+    return w / w.sum()
+
+
 def selection_error(val: dict[str, float]) -> float:
     """What picks the best checkpoint: the worse of the first- and later-keypose median errors (cm)."""
     parts = [val[k] for k in ("val/first_position_error_cm", "val/later_position_error_cm") if k in val]
@@ -243,6 +255,7 @@ def train(
 
     writer = SummaryWriter(str(out / "tb"))
     batch_size = int(getattr(config, "batch_size", 8))
+    draw_p = sample_weights(train_set, float(getattr(config, "first_keypose_weight", 1.0)))
     val_every = int(getattr(config, "val_every", max(total_steps // 4, 1)))
     write_json_atomic(out / "run.json", {"policy": policy, "preset": config.preset, "data": [str(d) for d in data],
                                          "seed": seed, "steps": total_steps, "config": config.to_dict()})
@@ -252,7 +265,8 @@ def train(
     t0 = time.perf_counter()
     for step in bar:
         rng = np.random.RandomState(_step_seed(seed, step))
-        idx = rng.randint(0, len(train_set), size=batch_size)
+        idx = rng.randint(0, len(train_set), size=batch_size) if draw_p is None else \
+            rng.choice(len(train_set), size=batch_size, p=draw_p)
         torch.manual_seed(_step_seed(seed, step))
         batch = collate([train_set[int(i)] for i in idx])
         loss, metrics = model.compute_loss(batch)

@@ -8,7 +8,7 @@ import torch
 
 from maniskill_dda import geometry
 from maniskill_dda.nn import rotations as R
-from maniskill_dda.nn.attention import AttentionStack, CrossAttentionLayer, SelfAttentionLayer
+from maniskill_dda.nn.attention import AttentionStack, CrossAttentionLayer, MultiheadAttention3D, SelfAttentionLayer
 from maniskill_dda.nn.fps import farthest_point_sampling, gather_tokens, sample_tokens
 from maniskill_dda.nn.rotary import RotaryPositionEncoding3D, apply_rotary
 from maniskill_dda.nn.schedules import DiffusionConfig, PoseDiffusion
@@ -417,3 +417,21 @@ def test_masked_lifting_drops_pixels_without_depth() -> None:
     _, pos_plain = lift_features(feats, holed, 1, norm)
     plain_world = norm.denormalize(pos_plain[0]).reshape(4, 4, 3)
     assert float((plain_world[1, 1] - centre.mean(-1)).norm()) > 0.3  # what the mask fixes
+
+
+def test_float_key_mask_is_an_additive_bias() -> None:
+    gen = torch.Generator().manual_seed(9)
+    attn = MultiheadAttention3D(DIM, HEADS, rotary=True).double().eval()
+    q, _ = _tokens(gen, 1, 2)
+    k, k_pos = _tokens(gen, 1, 6)
+    q_pos = torch.zeros(1, 2, 3, dtype=torch.float64)
+    bias = torch.tensor([[0.0, 50.0, 0.0, 0.0, 0.0, float("-inf")]], dtype=torch.float64)
+    out = attn(q, k, query_pos=q_pos, key_pos=k_pos, key_padding_mask=bias)
+    # A +50 logit puts (nearly) all weight on key 1: the output is that key's value alone.
+    only = attn(q, k[:, 1:2], query_pos=q_pos, key_pos=k_pos[:, 1:2])
+    torch.testing.assert_close(out, only, atol=1e-9, rtol=0)
+    # -inf is the same as a True padding entry.
+    pad = torch.tensor([[False, False, False, False, False, True]])
+    zero_bias = torch.where(pad, float("-inf"), 0.0).double()
+    torch.testing.assert_close(attn(q, k, query_pos=q_pos, key_pos=k_pos, key_padding_mask=zero_bias),
+                               attn(q, k, query_pos=q_pos, key_pos=k_pos, key_padding_mask=pad))

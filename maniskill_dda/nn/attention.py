@@ -23,7 +23,8 @@ Layers are pre-norm residual blocks. Each can be conditioned through adaptive La
 (:class:`AdaLN`): ``x * (1 + scale) + shift`` with ``(scale, shift)`` from
 ``SiLU -> Linear(C, 2C)`` of the conditioning vector, zero-initialised so that a new layer
 starts unmodulated. Padding masks follow PyTorch's convention: ``True`` marks a padded key
-that must be ignored (a row with every key masked yields NaN, as in PyTorch).
+that must be ignored (a row with every key masked yields NaN, as in PyTorch); a float mask
+is an additive per-key bias on the attention logits.
 """
 
 from __future__ import annotations
@@ -186,7 +187,8 @@ class MultiheadAttention3D(nn.Module):
         """Attend from ``query`` (B, Nq, C) to ``key``/``value`` (B, Nk, C); returns (B, Nq, C).
 
         ``query_pos``/``key_pos`` (B, N, 3) are used by the rotary encoding (both or neither);
-        ``key_padding_mask`` (B, Nk) is True at keys to ignore.
+        ``key_padding_mask`` (B, Nk) is True at keys to ignore; a float tensor instead is added to
+        every head's attention logits (``-inf`` ignores a key), e.g. a learned per-key score.
         """
         value = key if value is None else value
         q, k, v = self._heads(self.q_proj(query)), self._heads(self.k_proj(key)), self._heads(self.v_proj(value))
@@ -204,8 +206,10 @@ class MultiheadAttention3D(nn.Module):
             q = apply_rotary(q, cos_q.unsqueeze(1).to(q.dtype), sin_q.unsqueeze(1).to(q.dtype))
             k = apply_rotary(k, cos_k.unsqueeze(1).to(k.dtype), sin_k.unsqueeze(1).to(k.dtype))
         attn_mask = None
-        if key_padding_mask is not None:
-            attn_mask = ~key_padding_mask.bool()[:, None, None, :]
+        if key_padding_mask is not None and key_padding_mask.dtype == torch.bool:
+            attn_mask = ~key_padding_mask[:, None, None, :]
+        elif key_padding_mask is not None:  # a float mask is an additive per-key bias (-inf = ignore)
+            attn_mask = key_padding_mask.to(q.dtype)[:, None, None, :]
         out = F.scaled_dot_product_attention(
             q, k, v, attn_mask=attn_mask, dropout_p=self.dropout if self.training else 0.0
         )

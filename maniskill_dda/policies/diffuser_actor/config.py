@@ -111,12 +111,18 @@ class DiffuserActorConfig(PolicyConfig):
         tokens and ``softmax(-distance(token, next keypose) / target_loss_temperature)``
         (metres), which teaches the scene tokens to mark where the gripper goes next (0 = off,
         as in the paper).
+        target_attention_bias: add the auxiliary per-token target scores to the logits of the
+            trajectory -> scene cross-attention (every head), so the denoiser looks first where the
+            scene tokens say the target is (needs ``target_loss_weight > 0``; translation
+            invariant: the scores depend on token content only). Not in the paper.
         noise_samples: noise draws and timesteps per encoded scene in one training step (the
             scene encoding is computed once and shared by them).
     Training (read by the shared loop): lr, lr_schedule (``"constant"`` as in the paper, or
         ``"cosine"`` decay to 0 over ``train_steps``), weight_decay (AdamW), batch_size, train_steps,
         val_every (steps between validations/checkpoints), augment (the dataset's random
-        rescale-and-crop of RGB and XYZ), seed.
+        rescale-and-crop of RGB and XYZ), seed, first_keypose_weight (how much likelier an
+        episode's first keypose is than any other sample when batches are drawn; 1 = uniform,
+        the paper).
     """
 
     name: ClassVar[str] = "3dda"
@@ -162,6 +168,7 @@ class DiffuserActorConfig(PolicyConfig):
     loss_weight_gripper: float = 1.0
     target_loss_weight: float = 1.0
     target_loss_temperature: float = 0.02
+    target_attention_bias: bool = False
     noise_samples: int = 1
     # training
     lr: float = 1e-4
@@ -170,6 +177,7 @@ class DiffuserActorConfig(PolicyConfig):
     batch_size: int = 8
     train_steps: int = 100_000
     val_every: int = 1000
+    first_keypose_weight: float = 1.0
     augment: bool = True
     seed: int = 0
 
@@ -229,6 +237,8 @@ class DiffuserActorConfig(PolicyConfig):
         if self.target_loss_temperature <= 0:
             raise ValueError(f"config.target_loss_temperature must be > 0 (metres), got "
                              f"{self.target_loss_temperature}")
+        if self.target_attention_bias and self.target_loss_weight <= 0:
+            raise ValueError("config.target_attention_bias needs the target scores: set target_loss_weight > 0")
         if self.noise_samples < 1:
             raise ValueError(f"config.noise_samples must be >= 1, got {self.noise_samples}")
         if not 0.0 <= self.dropout < 1.0:
@@ -251,6 +261,8 @@ class DiffuserActorConfig(PolicyConfig):
             raise ValueError(f"config.lr must be > 0, got {self.lr}")
         if self.weight_decay < 0:
             raise ValueError(f"config.weight_decay must be >= 0, got {self.weight_decay}")
+        if self.first_keypose_weight <= 0:
+            raise ValueError(f"config.first_keypose_weight must be > 0, got {self.first_keypose_weight}")
         for key in ("batch_size", "train_steps", "val_every"):
             if getattr(self, key) < 1:
                 raise ValueError(f"config.{key} must be >= 1, got {getattr(self, key)}")
@@ -319,8 +331,9 @@ PAPER_PRESET: dict[str, Any] = {
 #: 5x slower on 2 cores), FPS on xyz (FPS on the features cost more than the rest of the forward pass),
 #: C = 72 (3 heads of 24), 1-2 layers per stack, DDIM-10 sampling. The localisation fixes are on: a
 #: position schedule that reaches noise, displacement prediction, position-aware attention values,
-#: trajectory -> language attention, the auxiliary target loss; several noise draws share one scene
-#: encoding, and a cosine LR decay suits the short budget.
+#: trajectory -> language attention, the auxiliary target loss and its scores as an attention bias; several
+#: noise draws share one scene encoding, first keyposes are drawn 3x as often, and a cosine LR decay suits
+#: the short budget.
 CPU_PRESET: dict[str, Any] = {
     "cameras": ["front", "wrist"],
     "image_size": 128,
@@ -351,14 +364,16 @@ CPU_PRESET: dict[str, Any] = {
     "sampler": "ddim",
     "ddim_steps": 10,
     "target_loss_weight": 1.0,
-    "target_loss_temperature": 0.02,
+    "target_loss_temperature": 0.01,
+    "target_attention_bias": True,
     "noise_samples": 4,
     "lr": 3e-4,
     "lr_schedule": "cosine",
     "weight_decay": 5e-4,
     "batch_size": 8,
-    "train_steps": 8_000,
+    "train_steps": 5_000,
     "val_every": 1000,
+    "first_keypose_weight": 3.0,
     "augment": True,
 }
 

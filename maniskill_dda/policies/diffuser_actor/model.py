@@ -334,8 +334,11 @@ class DiffuserActor(Policy):
         step = sinusoidal_embedding(timesteps, self.config.embedding_dim).to(noisy_position.dtype)
         cond = self.time_mlp(step) + context.proprio
 
+        scene_mask = ~context.valid
+        if self.config.target_attention_bias and context.target_logits is not None:
+            scene_mask = context.target_logits  # -inf at invalid tokens, the learned target score elsewhere
         x = self.traj_scene(x, pos=pos, cond=cond, context=context.tokens, context_pos=context.positions,
-                            padding_mask=~context.valid)
+                            padding_mask=scene_mask)
         if self.traj_language is not None:
             x = self.traj_language(x, cond=cond, context=context.language, padding_mask=context.language_padding)
         joint = torch.cat([x, context.fps_tokens], 1)

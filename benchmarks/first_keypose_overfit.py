@@ -1,0 +1,92 @@
+"""Can a 3DDA config fit the first keyposes at all? Overfit a handful of them and print the error.
+
+The first keypose of an episode is where the policy must find the object in the images; a
+config that cannot fit ~20 of them on their own will not localise on held-out scenes either.
+This trains a fresh model of the given preset (plus ``--set`` overrides) on the first-keypose
+samples of the first ``--episodes`` training episodes only (no augmentation), and prints the
+median position error of ``act()`` on those same samples, and on first keyposes of
+validation episodes, every ``--eval-every`` steps. One torch thread.
+
+Usage:
+    python benchmarks/first_keypose_overfit.py --data data/foundation50.h5 [--episodes 24] [--steps 600]
+        [--set KEY=VALUE ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+
+from maniskill_dda.data.dataset import collate
+from maniskill_dda.policies.base import get_policy_entry, make_config
+from maniskill_dda.train import load_datasets, sample_observation
+
+
+def first_keypose_samples(dataset, limit: int) -> list[dict]:
+    """Up to `limit` first-keypose samples of `dataset`, spread over its tasks (round robin by task id)."""
+    idx = [i for i in range(len(dataset)) if int(dataset[i]["keypose_index"]) == 0] if limit else []
+    by_task: dict[int, list[int]] = {}
+    for i in idx:
+        by_task.setdefault(int(dataset[i]["task_id"]), []).append(i)
+    order = [i for group in zip(*by_task.values(), strict=False) for i in group]
+    return [dataset[i] for i in order[:limit]]
+
+
+@torch.no_grad()
+def median_error_cm(policy, samples: list[dict]) -> float:
+    """Median position error (cm) of `act` on `samples`, seeded per sample."""
+    policy.eval()
+    errs = []
+    for j, s in enumerate(samples):
+        torch.manual_seed(j)
+        pred = policy.act(sample_observation(s, tuple(policy.config.cameras)))
+        errs.append(float(np.linalg.norm(pred.position - s["action"][-1, :3].numpy())) * 100)
+    policy.train()
+    return float(np.median(errs))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--preset", default="cpu")
+    ap.add_argument("--episodes", type=int, default=24)
+    ap.add_argument("--val-episodes", type=int, default=15)
+    ap.add_argument("--steps", type=int, default=600)
+    ap.add_argument("--eval-every", type=int, default=200)
+    ap.add_argument("--lr", type=float, default=3e-4)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    overrides = {k.strip(): json.loads(v) for k, _, v in (s.partition("=") for s in args.set)}
+    config = make_config("3dda", args.preset, augment=False, **overrides)
+    train_set, stats, _ = load_datasets([args.data], "train", config, augment=False)
+    val_set, _, _ = load_datasets([args.data], "val", config, augment=False)
+    train = first_keypose_samples(train_set, args.episodes)
+    val = first_keypose_samples(val_set, args.val_episodes)
+    torch.manual_seed(args.seed)
+    policy = get_policy_entry("3dda").policy_cls(config, stats)
+    opt = torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=args.lr,
+                            weight_decay=config.weight_decay)
+    rng = np.random.RandomState(args.seed)
+    print(f"# {len(train)} first-keypose train samples, {len(val)} val; overrides {overrides}", flush=True)
+    t0 = time.perf_counter()
+    for step in range(1, args.steps + 1):
+        batch = collate([train[i] for i in rng.randint(0, len(train), config.batch_size)])
+        loss, metrics = policy.compute_loss(batch)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if step % args.eval_every == 0 or step == args.steps:
+            print(json.dumps({"step": step, "s": round(time.perf_counter() - t0, 1),
+                              **{k: round(v, 4) for k, v in metrics.items()},
+                              "train_first_cm": round(median_error_cm(policy, train), 2),
+                              "val_first_cm": round(median_error_cm(policy, val), 2)}), flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -319,3 +319,29 @@ def test_write_is_atomic(demos, tmp_path, monkeypatch, capsys):
         build_training_set([demos], tmp_path / "fresh.h5")
     assert path.read_bytes() == before  # the previous file is untouched
     assert sorted(p.name for p in tmp_path.iterdir()) == ["train.h5"]  # no partial or temporary file
+
+
+def test_corrupt_training_set_names_the_file(tmp_path):
+    bad = tmp_path / "broken.h5"
+    bad.write_bytes(b"not an hdf5 file at all")
+    with pytest.raises(ValueError, match=r"broken\.h5.*not a readable HDF5 file.*mdda build-dataset"):
+        KeyposeDataset(bad, "train")
+
+
+def test_unknown_policy_fails_before_demos_are_built(demos, tmp_path, capsys):
+    from maniskill_dda.cli import main as cli_main
+
+    run = tmp_path / "run"
+    with pytest.raises(SystemExit):
+        cli_main(["train", "--policy", "nope", "--data", str(demos), "--out", str(run)])
+    assert "unknown policy" in capsys.readouterr().err
+    assert not (run / "dataset.h5").exists()
+
+
+def test_samples_carry_their_keypose_index(built):
+    path, _ = built
+    ds = KeyposeDataset(path, "train")
+    with h5py.File(path, "r") as f:
+        stored = f["samples/keypose_index"][:][f["splits/train"][:]]
+    assert [ds[i]["keypose_index"] for i in range(len(ds))] == stored.tolist()
+    assert 0 in stored and stored.max() > 0

@@ -195,3 +195,16 @@ def test_config_validates_itself():
     cfg = ToyConfig(cameras=["front"])
     assert ToyConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
     assert dataclasses.asdict(cfg)["cameras"] == ("front",)
+
+
+def test_first_keyposes_are_drawn_more_often_when_weighted():
+    class Indexed(torch.utils.data.Dataset):
+        keypose_index = np.array([0, 1, 2, 3, 0, 1, 2, 3])
+
+        def __len__(self):
+            return 8
+
+    assert train_mod.sample_weights(Indexed(), 1.0) is None
+    p = train_mod.sample_weights(Indexed(), 3.0)
+    assert p.sum() == pytest.approx(1.0)
+    assert p[0] == pytest.approx(3 * p[1]) and p[4] == p[0] and p[1] == p[2] == p[3]

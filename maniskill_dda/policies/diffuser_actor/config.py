@@ -331,9 +331,10 @@ PAPER_PRESET: dict[str, Any] = {
 #: 5x slower on 2 cores), FPS on xyz (FPS on the features cost more than the rest of the forward pass),
 #: C = 72 (3 heads of 24), 1-2 layers per stack, DDIM-10 sampling. The localisation fixes are on: a
 #: position schedule that reaches noise, displacement prediction, position-aware attention values,
-#: trajectory -> language attention, the auxiliary target loss and its scores as an attention bias; several
-#: noise draws share one scene encoding, first keyposes are drawn 3x as often, and a cosine LR decay suits
-#: the short budget.
+#: trajectory -> language attention, the auxiliary target loss; several noise draws share one scene
+#: encoding, and a cosine LR decay suits the short budget. The target scores as an attention bias, a 1 cm
+#: target temperature and drawing first keyposes 3x as often were measured no better on the foundation
+#: tasks (5.9 against 4.8 cm first-keypose validation error at 5000 steps) and are off.
 CPU_PRESET: dict[str, Any] = {
     "cameras": ["front", "wrist"],
     "image_size": 128,
@@ -364,16 +365,16 @@ CPU_PRESET: dict[str, Any] = {
     "sampler": "ddim",
     "ddim_steps": 10,
     "target_loss_weight": 1.0,
-    "target_loss_temperature": 0.01,
-    "target_attention_bias": True,
+    "target_loss_temperature": 0.02,
+    "target_attention_bias": False,
     "noise_samples": 4,
     "lr": 3e-4,
     "lr_schedule": "cosine",
     "weight_decay": 5e-4,
     "batch_size": 8,
-    "train_steps": 5_000,
+    "train_steps": 7_000,
     "val_every": 1000,
-    "first_keypose_weight": 3.0,
+    "first_keypose_weight": 1.0,
     "augment": True,
 }
 

@@ -23,15 +23,17 @@ import torch
 
 from maniskill_dda.data.dataset import collate
 from maniskill_dda.policies.base import get_policy_entry, make_config
-from maniskill_dda.train import load_datasets, sample_observation
+from maniskill_dda.train import keypose_indices, load_datasets, sample_observation
 
 
 def first_keypose_samples(dataset, limit: int) -> list[dict]:
     """Up to `limit` first-keypose samples of `dataset`, spread over its tasks (round robin by task id)."""
-    idx = [i for i in range(len(dataset)) if int(dataset[i]["keypose_index"]) == 0] if limit else []
+    # Select by the stored per-sample arrays; only the chosen samples' images are read.
+    idx = np.flatnonzero(keypose_indices(dataset) == 0) if limit else np.array([], dtype=int)
+    task_ids = np.concatenate([np.asarray(p._task_id) for p in getattr(dataset, "datasets", [dataset])])
     by_task: dict[int, list[int]] = {}
     for i in idx:
-        by_task.setdefault(int(dataset[i]["task_id"]), []).append(i)
+        by_task.setdefault(int(task_ids[i]), []).append(int(i))
     order = [i for group in zip(*by_task.values(), strict=False) for i in group]
     return [dataset[i] for i in order[:limit]]
 

@@ -109,7 +109,7 @@ def sample_observation(sample: dict[str, Any], cameras: tuple[str, ...]) -> Pose
     return PosedObservation(cameras=views, proprio=sample["proprio"].numpy(), instruction=sample["instruction"])
 
 
-def _keypose_indices(dataset) -> np.ndarray:
+def keypose_indices(dataset) -> np.ndarray:
     """Per-sample keypose index (0 = an episode's first prediction; -1 = unknown) of a dataset or a ConcatDataset."""
     parts = getattr(dataset, "datasets", [dataset])
     return np.concatenate([np.asarray(getattr(p, "keypose_index", np.full(len(p), -1))) for p in parts])
@@ -129,7 +129,7 @@ def validate(policy: Policy, dataset, max_samples: int = 64, max_first: int = 64
     from maniskill_dda.actions import Keypose
 
     policy.eval()
-    index = _keypose_indices(dataset)
+    index = keypose_indices(dataset)
     first, later = np.flatnonzero(index == 0), np.flatnonzero(index != 0)
 
     def spaced(ids: np.ndarray, n: int) -> np.ndarray:
@@ -171,7 +171,7 @@ def sample_weights(dataset, first_keypose_weight: float) -> np.ndarray | None:
     """
     if first_keypose_weight == 1.0:
         return None
-    w = np.where(_keypose_indices(dataset) == 0, first_keypose_weight, 1.0)
+    w = np.where(keypose_indices(dataset) == 0, first_keypose_weight, 1.0)
     return w / w.sum()
 
 

@@ -135,8 +135,9 @@ def test_denoiser_translation_invariance(attention: str, variant: dict) -> None:
 # ---------------------------------------------------------------- loss and gradients
 
 
-def test_loss_finite_and_gradients_reach_every_parameter() -> None:
-    model = build()
+@pytest.mark.parametrize("options", [dict(), dict(token_colour=True)], ids=["default", "token-colour"])
+def test_loss_finite_and_gradients_reach_every_parameter(options: dict) -> None:
+    model = build(**options)
     randomise_adaln(model)
     torch.manual_seed(0)
     loss, metrics = model.compute_loss(make_batch())

@@ -435,3 +435,33 @@ def test_float_key_mask_is_an_additive_bias() -> None:
     zero_bias = torch.where(pad, float("-inf"), 0.0).double()
     torch.testing.assert_close(attn(q, k, query_pos=q_pos, key_pos=k_pos, key_padding_mask=zero_bias),
                                attn(q, k, query_pos=q_pos, key_pos=k_pos, key_padding_mask=pad))
+
+
+def test_patch_colours_average_the_valid_pixels_of_each_token() -> None:
+    from maniskill_dda.nn.backbone import WorkspaceNormalizer
+    from maniskill_dda.nn.lifting import lift_valid_features, patch_colours
+
+    norm = WorkspaceNormalizer([-0.5, -0.5, 0.0], [0.5, 0.5, 1.0])
+    gen = torch.Generator().manual_seed(11)
+    xyz = torch.rand(2, 3, 16, 16, generator=gen) * 0.6 - 0.3 + torch.tensor([0.0, 0.0, 0.5])[:, None, None]
+    rgb = torch.full((2, 3, 16, 16), 0.5)
+    rgb[0, :, 4:8, 4:8] = torch.tensor([1.0, 0.0, 0.0])[:, None, None]  # token (1, 1) of view 0 is red
+    # Pixels without depth in token (2, 2) of view 0 carry another colour, which must not leak in.
+    rgb[0, :, 8:10, 8:12] = torch.tensor([0.0, 0.0, 1.0])[:, None, None]
+    xyz[0, :, 8:10, 8:12] = torch.tensor([0.0, -1.5, 1.4])[:, None, None]
+    # View 1 token (3, 3) has no valid pixel at all.
+    xyz[1, :, 12:16, 12:16] = torch.tensor([0.0, -1.5, 1.4])[:, None, None]
+    colours = patch_colours(rgb, xyz, (4, 4), 2, norm)  # two views of one sample
+    assert colours.shape == (1, 32, 3)
+    grid = colours[0].reshape(2, 4, 4, 3)
+    torch.testing.assert_close(grid[0, 1, 1], torch.tensor([1.0, -1.0, -1.0]))
+    torch.testing.assert_close(grid[0, 2, 2], torch.zeros(3))  # grey (0.5 -> 0), the blue holes left out
+    torch.testing.assert_close(grid[1, 3, 3], torch.zeros(3))
+    # Token order matches the scene tokens of lift_valid_features.
+    feats = torch.arange(2 * 4 * 4, dtype=torch.float32).reshape(2, 1, 4, 4)
+    tokens, _, valid = lift_valid_features(feats, xyz, 2, norm)
+    assert int(tokens[0, 5, 0]) == 5 and not bool(valid[0, 16 + 15])
+    # Recolouring pixels outside the workspace changes nothing.
+    rgb2 = rgb.clone()
+    rgb2[1, :, 12:16, 12:16] = 1.0
+    torch.testing.assert_close(patch_colours(rgb2, xyz, (4, 4), 2, norm), colours)

@@ -13,6 +13,11 @@ the dataset's gripper-and-scene bounds, so camera origins and far background fal
 Each token's position is the bilinear average of the *valid* pixels only (same weights as
 plain bilinear, renormalised), and a token with no valid pixel under it is marked invalid;
 callers mask invalid tokens out of FPS and attention.
+
+:func:`patch_colours` gives each token the mean colour of the valid pixels under it (the same
+renormalised bilinear weights). A frozen ImageNet trunk's deeper features carry object
+identity more than hue, and a 1x1 patch colour is what an instruction such as "the red jar"
+has to be matched against.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import torch.nn.functional as F
 
 from maniskill_dda.nn.backbone import WorkspaceNormalizer
 
-__all__ = ["pixel_validity", "masked_downsample_xyz", "lift_valid_features"]
+__all__ = ["pixel_validity", "masked_downsample_xyz", "lift_valid_features", "patch_colours"]
 
 
 def pixel_validity(xyz: torch.Tensor, normalizer: WorkspaceNormalizer, margin: float = 0.0) -> torch.Tensor:
@@ -36,6 +41,8 @@ def masked_downsample_xyz(
     xyz: torch.Tensor, valid: torch.Tensor, size: tuple[int, int]
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Bilinear resize of xyz (N, 3, H, W) to ``size`` using valid pixels only; returns (xyz, token_valid (N, h, w)).
+
+    Any other per-pixel map (N, C, H, W), such as colours, resizes the same way.
 
     With every pixel valid the positions equal plain bilinear interpolation
     (``align_corners=False``, as :func:`maniskill_dda.nn.backbone.downsample_xyz`).
@@ -68,3 +75,23 @@ def lift_valid_features(
     valid = valid | ~valid.any(-1, keepdim=True)
     tokens = features.permute(0, 2, 3, 1).reshape(b, num_views * h * w, c)
     return tokens, pos, valid
+
+
+def patch_colours(
+    rgb: torch.Tensor, xyz: torch.Tensor, size: tuple[int, int], num_views: int, normalizer: WorkspaceNormalizer,
+    margin: float = 0.0,
+) -> torch.Tensor:
+    """Per-token mean colour (B, V*h*w, 3) in [-1, 1] of the valid pixels under each token.
+
+    ``rgb`` (B*V, 3, H, W) in [0, 1] and world ``xyz`` (B*V, 3, H, W); ``size`` is the token
+    grid (h, w). Validity is :func:`pixel_validity`'s, so the colour of a token on an object's
+    edge is the object's, not the background's; a token without valid pixels gets 0.
+    """
+    bv = rgb.shape[0]
+    if bv % num_views or xyz.shape[0] != bv:
+        raise ValueError(f"rgb ({bv}) and xyz ({xyz.shape[0]}) must both hold B * {num_views} camera maps")
+    pix_valid = pixel_validity(xyz, normalizer, margin)
+    colour, tok_valid = masked_downsample_xyz(rgb * 2 - 1, pix_valid, size)
+    colour = colour * tok_valid[:, None].to(colour.dtype)
+    h, w = size
+    return colour.permute(0, 2, 3, 1).reshape(bv // num_views, num_views * h * w, 3)

@@ -59,6 +59,9 @@ class DiffuserActorConfig(PolicyConfig):
         workspace_mask: treat pixels outside the workspace box (which includes pixels without
             depth: they unproject to the camera origin) as invalid; tokens with no valid pixel
             are kept out of FPS and attention (:mod:`maniskill_dda.nn.lifting`).
+        token_colour: add a Linear of each token's mean patch colour (valid pixels only) to
+            its features, so that colour words ("the red jar") have a direct match in the
+            scene (not in the paper; its CLIP trunk is trained to align with colour words).
         fps_ratio: fraction of scene tokens kept by farthest point sampling (1/5 RLBench).
         fps_space: FPS on token ``"features"`` (the reference) or on their ``"xyz"``.
         text_max_length: padded instruction length in tokens (53 as CLIP's in the paper).
@@ -137,6 +140,7 @@ class DiffuserActorConfig(PolicyConfig):
     fps_space: str = "features"
     text_max_length: int = 53
     workspace_mask: bool = True
+    token_colour: bool = False
     # transformer
     attention: str = "relative"
     absolute_embedding: str = "sinusoidal"

@@ -9,7 +9,8 @@ Pipeline (B samples, V cameras, T poses, C = ``embedding_dim``):
    includes pixels without depth) are left out of that resize and tokens without a valid pixel
    are masked out of FPS and attention (:mod:`maniskill_dda.nn.lifting`).
 2. Language: MiniLM token features (:class:`~maniskill_dda.nn.text.TextEncoder`) -> Linear -> C.
-   Scene tokens cross-attend to them (``num_lang_layers``, with FFN, no positions).
+   Scene tokens cross-attend to them (``num_lang_layers``, with FFN, no positions). With
+   ``token_colour`` each token first gets a Linear of its mean patch colour added.
 3. FPS on the scene token features (or xyz, ``fps_space``) keeps ``fps_ratio`` of them.
 4. Proprioception: ``nhist`` learnable tokens placed at the last gripper positions
    cross-attend to all N scene tokens (``num_proprio_layers``); flattened -> MLP -> C and
@@ -72,7 +73,7 @@ from maniskill_dda.data.stats import DatasetStats
 from maniskill_dda.nn.attention import AttentionStack, sinusoidal_embedding
 from maniskill_dda.nn.backbone import ImageBackbone, WorkspaceNormalizer, lift_features
 from maniskill_dda.nn.fps import gather_tokens, sample_tokens
-from maniskill_dda.nn.lifting import lift_valid_features
+from maniskill_dda.nn.lifting import lift_valid_features, patch_colours
 from maniskill_dda.nn.rotations import quat_to_6d, sixd_to_quat
 from maniskill_dda.nn.text import TextEncoder, TextTokens
 from maniskill_dda.observation import PROPRIO_DIM, PosedObservation
@@ -173,6 +174,7 @@ class DiffuserActor(Policy):
                                       blocks=config.backbone_blocks, feature_stride=config.feature_stride,
                                       clip_weights=config.clip_weights or None)
         self.text_proj = nn.Linear(self.text_encoder.feature_dim, c)
+        self.colour_proj = nn.Linear(3, c) if config.token_colour else None
         # Language tokens have no positions: their stacks get no position-aware values.
         no_pos = dict(layer, position_values=False)
         self.scene_language = AttentionStack(config.num_lang_layers, c, heads, kind="cross", **no_pos)
@@ -262,9 +264,15 @@ class DiffuserActor(Policy):
         xyz = self._resize(xyz.flatten(0, 1))
         features = self.backbone(rgb)
         if self.config.workspace_mask:
-            return lift_valid_features(features, xyz, v, self.normalizer)
-        tokens, positions = lift_features(features, xyz, v, self.normalizer)
-        return tokens, positions, torch.ones(tokens.shape[:2], dtype=torch.bool, device=tokens.device)
+            tokens, positions, valid = lift_valid_features(features, xyz, v, self.normalizer)
+        else:
+            tokens, positions = lift_features(features, xyz, v, self.normalizer)
+            valid = torch.ones(tokens.shape[:2], dtype=torch.bool, device=tokens.device)
+        if self.colour_proj is not None:
+            margin = 0.0 if self.config.workspace_mask else float("inf")
+            tokens = tokens + self.colour_proj(patch_colours(rgb, xyz, features.shape[-2:], v, self.normalizer,
+                                                             margin=margin))
+        return tokens, positions, valid
 
     def condition(
         self,

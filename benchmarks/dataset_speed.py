@@ -19,8 +19,9 @@ import h5py
 import torch
 from torch.utils.data import DataLoader
 
-from maniskill_dda.data.dataset import KeyposeDataset, build_training_set, collate, find_demo_folders
+from maniskill_dda.data.keypose_dataset import KeyposeDataset, collate
 from maniskill_dda.data.keyposes import KeyposeMatch, KeyposeParams, discover_keyposes_h5, match_keyposes
+from maniskill_dda.data.training_set import build_training_set, find_demo_folders
 
 
 def keypose_agreement(folders: list[Path], params: KeyposeParams, tolerance: int = 3) -> dict[str, KeyposeMatch]:

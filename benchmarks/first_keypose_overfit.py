@@ -21,9 +21,9 @@ import time
 import numpy as np
 import torch
 
-from maniskill_dda.data.dataset import collate
+from maniskill_dda.data.keypose_dataset import collate
 from maniskill_dda.policies.base import get_policy_entry, make_config
-from maniskill_dda.train import keypose_indices, load_datasets, sample_observation
+from maniskill_dda.train import final_position, keypose_indices, load_datasets, predict_sample
 
 
 def first_keypose_samples(dataset, limit: int) -> list[dict]:
@@ -45,8 +45,8 @@ def median_error_cm(policy, samples: list[dict]) -> float:
     errs = []
     for j, s in enumerate(samples):
         torch.manual_seed(j)
-        pred = policy.act(sample_observation(s, tuple(policy.config.cameras)))
-        errs.append(float(np.linalg.norm(pred.position - s["action"][-1, :3].numpy())) * 100)
+        position = final_position(predict_sample(policy, s))
+        errs.append(float(np.linalg.norm(position - s["action"][-1, :3].numpy())) * 100)
     policy.train()
     return float(np.median(errs))
 

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from maniskill_dda.policies.checkpoint import load_policy
-from maniskill_dda.train import load_datasets, sample_observation
+from maniskill_dda.train import final_position, load_datasets, predict_sample
 
 
 def main() -> None:
@@ -43,8 +43,7 @@ def main() -> None:
     for j in picks:
         sample = dataset[int(j)]
         torch.manual_seed(int(j))
-        pred = policy.act(sample_observation(sample, tuple(policy.config.cameras)))
-        position = pred.position if hasattr(pred, "position") else pred.positions[-1]
+        position = final_position(predict_sample(policy, sample))
         err = 100 * float(np.linalg.norm(position - sample["action"][-1, :3].numpy()))
         by_index[min(int(keypose_index[j]), 4)].append(err)
         task = folders[episode[j]].rstrip("/").split("/")[-1]

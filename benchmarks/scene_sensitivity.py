@@ -74,9 +74,9 @@ def _episode(sample: dict[str, Any], i: int) -> Hashable:
 
 
 class Predictor:
-    """`policy.act` on dataset samples, returning the predicted position, seeded and cached.
+    """`policy.predict` on dataset samples, returning the predicted position, seeded and cached.
 
-    `torch.manual_seed(seed)` is called right before every `act`, so two calls with the same
+    `torch.manual_seed(seed)` is called right before every prediction, so two calls with the same
     seed draw the same diffusion noise; results are cached by `key` (when given) and seed.
     """
 
@@ -90,14 +90,12 @@ class Predictor:
         """The predicted position (3,) for `sample` with torch seeded by `seed`."""
         if key is not None and (key, seed) in self._cache:
             return self._cache[(key, seed)]
-        from maniskill_dda.train import sample_observation
+        from maniskill_dda.train import final_position, predict_sample
 
-        obs = sample_observation(sample, self.cameras)
         torch.manual_seed(int(seed))
         with torch.no_grad():
-            pred = self.policy.act(obs)
+            position = final_position(predict_sample(self.policy, sample))
         self.calls += 1
-        position = np.asarray(pred.position if hasattr(pred, "position") else pred.positions[-1], dtype=np.float64)
         if key is not None:
             self._cache[(key, seed)] = position
         return position

@@ -208,17 +208,19 @@ def train(
     """Train --policy on --data (training sets from `mdda build-dataset`, or demo folders) into --out RUN.
 
     Demo folders are turned into RUN/dataset.h5 first (reused on --resume). Checkpoints go
-    to RUN/last and RUN/best, TensorBoard scalars to RUN/tb. --attention switches the 3D
-    attention (the "w/o relative attention" ablation); --set KEY=VALUE overrides any config
-    field (values parsed as JSON). --resume continues RUN exactly where it stopped.
+    to RUN/last and RUN/best, TensorBoard scalars to RUN/tb. --set KEY=VALUE overrides any
+    field of the policy's config (values parsed as JSON; an unknown key is an error that lists
+    the known ones); --attention X is shorthand for --set attention=X (the "w/o relative
+    attention" ablation) and works for every policy whose config has that key. --resume continues RUN exactly where it stopped.
     """
     from maniskill_dda.policies.base import make_config
-    from maniskill_dda.train import resolve_training_data
+    from maniskill_dda.train import check_trainable, resolve_training_data
     from maniskill_dda.train import train as run_training
 
     overrides = _parse_overrides(set)
     if attention is not None:
         overrides["attention"] = attention
+    check_trainable(policy)
     if not resume:
         # An unknown policy, preset or key fails here, before demo folders are built into a dataset.
         make_config(policy, preset, **overrides)
@@ -233,7 +235,7 @@ def train(
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the `mdda` console script."""
-    from maniskill_dda.data.dataset import build_dataset_cli
+    from maniskill_dda.data.training_set import build_dataset_cli
 
     commands = {"tasks": tasks, "collect": collect, "build-dataset": build_dataset_cli, "train": train, "eval": eval_,
                 "report": report, "demo": demo}

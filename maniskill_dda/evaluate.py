@@ -49,7 +49,6 @@ from maniskill_dda.control.keypose_executor import ExecutionOutcome, KeyposeExec
 from maniskill_dda.control.trajectory_executor import TrajectoryExecutor
 from maniskill_dda.io import read_json, write_json_atomic
 from maniskill_dda.observation import CameraView, PosedObservation, ProprioHistory
-from maniskill_dda.policies import oracle as _oracle  # noqa: F401  (registers the oracle)
 from maniskill_dda.policies.base import Policy, get_policy_entry, make_config
 from maniskill_dda.provenance import provenance
 from maniskill_dda.seeds import EVAL_SEED_START
@@ -305,15 +304,15 @@ def check_policy_fits(policy: Policy, tasks: Sequence[str], source: str) -> None
     if unknown:
         raise ValueError(f"{source} asks for camera(s) {unknown}, which the tasks do not have "
                          f"(choose from {list(RLBENCH_CAMERAS)})")
-    stats = getattr(policy, "stats", None)
+    stats = policy.stats
     if stats is None:
         return
-    trained = list(getattr(stats, "tasks", []) or [])
+    trained = list(stats.tasks or [])
     if trained:
         untrained = [t for t in tasks if t not in trained]
         if untrained:
             raise ValueError(f"{source} was not trained on {untrained}; it was trained on {trained}")
-    data_cams = list(getattr(stats, "cameras", []) or [])
+    data_cams = list(stats.cameras or [])
     if data_cams:
         missing = [c for c in config.cameras if c not in data_cams]
         if missing:
@@ -322,7 +321,7 @@ def check_policy_fits(policy: Policy, tasks: Sequence[str], source: str) -> None
 
 
 def _policy_record(policy: Policy, checkpoint: str | None) -> dict:
-    trained = list(getattr(getattr(policy, "stats", None), "tasks", None) or []) or None
+    trained = list(policy.stats.tasks) if policy.stats is not None and policy.stats.tasks else None
     config = policy.config
     return {"name": config.name, "preset": config.preset, "config": config.to_dict(),
             "checkpoint": checkpoint, "trained_tasks": trained}
@@ -449,8 +448,8 @@ class _TaskRunner:
         self.base = self.env.unwrapped
         self.keypose_executor = KeyposeExecutor(self.env)
         self.trajectory_executor = TrajectoryExecutor(self.env, keypose_executor=self.keypose_executor)
-        self.with_cameras = bool(getattr(policy, "needs_cameras", True))
-        self.needs_env = bool(getattr(policy, "needs_env", False))
+        self.with_cameras = policy.needs_cameras
+        self.needs_env = policy.needs_env
 
     def close(self) -> None:
         self.env.close()
@@ -611,10 +610,10 @@ def evaluate(
         source = f"checkpoint {policy_or_checkpoint}"
     check_policy_fits(policy, tasks, source)
     if sampler is not None or steps is not None:
-        if not hasattr(policy, "set_sampler"):
+        if not policy.samplers:
             raise ValueError(f"{source} has no diffusion sampler: --sampler/--steps do not apply to it")
         policy.set_sampler(sampler, steps)
-    if getattr(policy, "needs_env", False) and not hasattr(policy, "attach_env"):
+    if policy.needs_env and type(policy).attach_env is Policy.attach_env:
         raise ValueError(f"{source} sets needs_env but has no attach_env(env, executor)")
     policy.eval()
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -140,3 +141,61 @@ def build_observation(
         )
     views = {c: camera_view_from_maniskill(sensor_data[c], sensor_param[c]) for c in names}
     return PosedObservation(cameras=views, proprio=np.asarray(proprio, np.float32), instruction=instruction)
+
+
+def observation_to_batch(obs: PosedObservation, config: Any) -> dict[str, Any]:
+    """One observation as a batch of one in the training layout (see :mod:`maniskill_dda.policies.base`).
+
+    ``config`` is a policy config: its ``cameras`` are stacked in order, every map is resized
+    (bilinear) to ``image_size``, and the proprioception keeps the last ``nhist`` rows (the
+    oldest repeated when there are fewer, as :class:`ProprioHistory` pads). Returns CPU float32
+    tensors ``rgb`` (1, V, 3, S, S) in [0, 1], ``xyz`` (1, V, 3, S, S), ``proprio`` (1, nhist, 8)
+    and ``instruction`` (a list of one str). The training loop, the evaluator and every policy
+    use this one conversion, so a policy sees the same tensors in both.
+
+    Raises ValueError for a missing camera (naming it and the policy's cameras), a map of the
+    wrong shape and non-finite values (naming the field).
+    """
+    import torch
+    import torch.nn.functional as F
+
+    cams, size = tuple(config.cameras), int(config.image_size)
+    missing = [c for c in cams if c not in obs.cameras]
+    if missing:
+        raise ValueError(f"observation has no camera {missing[0]!r}; the policy was trained with cameras "
+                         f"{list(cams)} (the observation has {sorted(obs.cameras)})")
+    rgbs, xyzs = [], []
+    for cam in cams:
+        view = obs.cameras[cam]
+        for key in ("rgb", "xyz"):
+            a = np.asarray(getattr(view, key))
+            if a.ndim != 3 or a.shape[-1] != 3:
+                raise ValueError(f"observation field cameras[{cam!r}].{key} must be (H, W, 3), got {a.shape}")
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"observation field cameras[{cam!r}].{key} has non-finite values (NaN or inf)")
+        raw = np.asarray(view.rgb)
+        rgb = torch.as_tensor(raw.astype(np.float32)).permute(2, 0, 1)
+        if raw.dtype == np.uint8:
+            rgb = rgb / 255.0
+        xyz = torch.as_tensor(np.asarray(view.xyz, dtype=np.float32)).permute(2, 0, 1)
+        if rgb.shape != xyz.shape:
+            raise ValueError(f"camera {cam!r}: rgb {tuple(rgb.shape)} and xyz {tuple(xyz.shape)} differ in size")
+        maps = torch.stack([rgb, xyz])
+        if tuple(maps.shape[-2:]) != (size, size):
+            maps = F.interpolate(maps, size=(size, size), mode="bilinear", align_corners=False)
+        rgbs.append(maps[0])
+        xyzs.append(maps[1])
+    proprio = np.asarray(obs.proprio, dtype=np.float32)
+    if proprio.ndim == 1:
+        proprio = proprio[None]
+    if proprio.ndim != 2 or proprio.shape[-1] != PROPRIO_DIM or len(proprio) == 0:
+        raise ValueError(f"observation field 'proprio' must be (nhist, 8), got {proprio.shape}")
+    if not np.all(np.isfinite(proprio)):
+        raise ValueError("observation field 'proprio' has non-finite values (NaN or inf)")
+    if not isinstance(obs.instruction, str):
+        raise ValueError(f"observation field 'instruction' must be a str, got {type(obs.instruction).__name__}")
+    n = int(config.nhist)
+    proprio = proprio[-n:]
+    proprio = np.concatenate([np.repeat(proprio[:1], n - len(proprio), 0), proprio], 0)
+    return {"rgb": torch.stack(rgbs)[None], "xyz": torch.stack(xyzs)[None],
+            "proprio": torch.as_tensor(proprio)[None], "instruction": [obs.instruction]}

@@ -18,11 +18,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from maniskill_dda.actions import Keypose, Trajectory
 from maniskill_dda.data.stats import DatasetStats
 from maniskill_dda.geometry import quat_angle
 from maniskill_dda.io import read_json, write_json_atomic
-from maniskill_dda.observation import CameraView, PosedObservation
-from maniskill_dda.policies.base import Policy, get_policy_entry, make_config
+from maniskill_dda.policies.base import POLICIES, Policy, PolicyEntry, get_policy_entry, make_config
 from maniskill_dda.policies.checkpoint import (
     CONFIG_FILE,
     load_train_state,
@@ -81,12 +81,12 @@ def load_datasets(paths: list[Path], split: str, config: Any, augment: bool):
     """A concatenated KeyposeDataset over `paths` for `split`, and the merged statistics."""
     from torch.utils.data import ConcatDataset
 
-    from maniskill_dda.data.dataset import KeyposeDataset, collate
+    from maniskill_dda.data.keypose_dataset import KeyposeDataset, collate
 
     if not paths:
         raise ValueError("no training data given: pass --data DIR (a dataset built from demos)")
     parts = [KeyposeDataset(p, split, cameras=tuple(config.cameras), augment=augment,
-                            traj_mode=getattr(config, "mode", "keypose") == "trajectory") for p in paths]
+                            traj_mode=config.mode == "trajectory") for p in paths]
     stats = merge_stats([p.stats for p in parts])
     missing = [c for c in config.cameras if c not in stats.cameras]
     if missing:
@@ -98,15 +98,15 @@ def load_datasets(paths: list[Path], split: str, config: Any, augment: bool):
     return dataset, stats, collate
 
 
-def sample_observation(sample: dict[str, Any], cameras: tuple[str, ...]) -> PosedObservation:
-    """Turn one dataset sample back into the observation contract (for validation through `act`)."""
-    views = {}
-    for i, cam in enumerate(cameras):
-        rgb = (sample["rgb"][i].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
-        xyz = sample["xyz"][i].permute(1, 2, 0).numpy().astype(np.float32)
-        views[cam] = CameraView(rgb=rgb, xyz=xyz, intrinsic=np.eye(3, dtype=np.float32),
-                                cam2world=np.eye(4, dtype=np.float32))
-    return PosedObservation(cameras=views, proprio=sample["proprio"].numpy(), instruction=sample["instruction"])
+def predict_sample(policy: Policy, sample: dict[str, Any]) -> Keypose | Trajectory:
+    """``policy.predict`` on one dataset sample (its rgb, xyz, proprio and instruction) as a batch of one."""
+    batch = {k: torch.as_tensor(sample[k])[None] for k in ("rgb", "xyz", "proprio")}
+    return policy.predict({**batch, "instruction": [sample["instruction"]]})[0]
+
+
+def final_position(action: Keypose | Trajectory) -> np.ndarray:
+    """Where an action ends: a keypose's position or a trajectory's last position (3,)."""
+    return np.asarray(action.position if isinstance(action, Keypose) else action.positions[-1], dtype=np.float64)
 
 
 def keypose_indices(dataset) -> np.ndarray:
@@ -126,8 +126,6 @@ def validate(policy: Policy, dataset, max_samples: int = 64, max_first: int = 64
     ``val/position_error_cm`` is the median over both sets. Each sample's noise is seeded by
     its index, so a validation is reproducible.
     """
-    from maniskill_dda.actions import Keypose
-
     policy.eval()
     index = keypose_indices(dataset)
     first, later = np.flatnonzero(index == 0), np.flatnonzero(index != 0)
@@ -143,7 +141,7 @@ def validate(policy: Policy, dataset, max_samples: int = 64, max_first: int = 64
         for i in ids:
             sample = dataset[int(i)]
             torch.manual_seed(int(i))
-            pred = policy.act(sample_observation(sample, tuple(policy.config.cameras)))
+            pred = predict_sample(policy, sample)
             target = sample["action"][-1].numpy()
             if isinstance(pred, Keypose):
                 p, q, g = pred.position, pred.quat, pred.gripper_open
@@ -181,6 +179,15 @@ def selection_error(val: dict[str, float]) -> float:
     return max(parts) if parts else val["val/position_error_cm"]
 
 
+def check_trainable(policy: str) -> PolicyEntry:
+    """The registry entry of `policy`; ValueError when it is unknown or has no training loss (the oracle)."""
+    entry = get_policy_entry(policy)
+    if not entry.policy_cls.trainable:
+        raise ValueError(f"policy '{policy}' is not trainable; trainable policies: "
+                         f"{sorted(n for n, e in POLICIES.items() if e.policy_cls.trainable)}")
+    return entry
+
+
 def resolve_training_data(paths: list[Path], run_dir: Path) -> list[Path]:
     """Training-set files for `paths`: .h5 files as given; demo folders built once into RUN/dataset.h5."""
     files = [Path(p) for p in paths if Path(p).is_file()]
@@ -189,7 +196,7 @@ def resolve_training_data(paths: list[Path], run_dir: Path) -> list[Path]:
     if missing:
         raise ValueError(f"--data path(s) not found: {missing}")
     if folders:
-        from maniskill_dda.data.dataset import build_training_set
+        from maniskill_dda.data.training_set import build_training_set
 
         built = Path(run_dir) / "dataset.h5"
         if not built.is_file():
@@ -211,6 +218,7 @@ def train(
 ) -> TrainResult:
     """Train (or resume) a policy; checkpoints go to `out/last` and `out/best`."""
     out = Path(out)
+    entry = check_trainable(policy)
     overrides = dict(overrides or {})
     if steps is not None:
         # the step count is part of the config so a resume (and a cosine LR horizon) needs no flag
@@ -227,15 +235,14 @@ def train(
         if (out / "last").exists():
             raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
         config = make_config(policy, preset, **overrides)
-    total_steps = int(getattr(config, "train_steps", 1000))
-    base_lr, lr_schedule = float(getattr(config, "lr", 1e-4)), str(getattr(config, "lr_schedule", "constant"))
-    train_set, stats, collate = load_datasets(list(data), "train", config, augment=getattr(config, "augment", True))
+    total_steps, base_lr, lr_schedule = config.train_steps, config.lr, config.lr_schedule
+    train_set, stats, collate = load_datasets(list(data), "train", config, augment=config.augment)
     val_set, _, _ = load_datasets(list(data), "val", config, augment=False)
 
     torch.manual_seed(seed)
-    model = get_policy_entry(policy).policy_cls(config, stats)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=getattr(config, "lr", 1e-4),
-                                  weight_decay=getattr(config, "weight_decay", 5e-4))
+    model = entry.policy_cls(config, stats)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr,
+                                  weight_decay=config.weight_decay)
     start, losses, best, seconds_before = 0, [], None, 0.0
     history: list[dict[str, float]] = []
     if resume:
@@ -254,9 +261,8 @@ def train(
     from tensorboardX import SummaryWriter
 
     writer = SummaryWriter(str(out / "tb"))
-    batch_size = int(getattr(config, "batch_size", 8))
-    draw_p = sample_weights(train_set, float(getattr(config, "first_keypose_weight", 1.0)))
-    val_every = int(getattr(config, "val_every", max(total_steps // 4, 1)))
+    batch_size, val_every = config.batch_size, config.val_every
+    draw_p = sample_weights(train_set, config.first_keypose_weight)
     write_json_atomic(out / "run.json", {"policy": policy, "preset": config.preset, "data": [str(d) for d in data],
                                          "seed": seed, "steps": total_steps, "config": config.to_dict()})
     model.train()

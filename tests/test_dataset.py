@@ -12,17 +12,11 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from maniskill_dda.data import dataset as dataset_mod
+from maniskill_dda.control.kinematics import tcp_poses
+from maniskill_dda.data import training_set as training_set_mod
+from maniskill_dda.data.augmentation import rescale_crop
 from maniskill_dda.data.collect import CollectRequest, collect_task
-from maniskill_dda.data.dataset import (
-    KeyposeDataset,
-    build_dataset_cli,
-    build_training_set,
-    collate,
-    resample_path,
-    rescale_crop,
-    tcp_poses,
-)
+from maniskill_dda.data.keypose_dataset import KeyposeDataset, collate
 from maniskill_dda.data.keyposes import (
     KeyposeMatch,
     KeyposeParams,
@@ -32,6 +26,7 @@ from maniskill_dda.data.keyposes import (
 )
 from maniskill_dda.data.observation_store import read_observation
 from maniskill_dda.data.stats import DatasetStats
+from maniskill_dda.data.training_set import build_dataset_cli, build_training_set, resample_path
 from maniskill_dda.geometry import quat_angle
 
 TASKS = ("RLB-CloseJar-v1", "RLB-OpenDrawer-v1")
@@ -312,7 +307,7 @@ def test_write_is_atomic(demos, tmp_path, monkeypatch, capsys):
     def boom(*args, **kwargs):
         raise RuntimeError("forced failure while writing")
 
-    monkeypatch.setattr(dataset_mod, "_scene_bounds", boom)
+    monkeypatch.setattr(training_set_mod, "_scene_bounds", boom)
     with pytest.raises(RuntimeError, match="forced failure"):
         build_training_set([demos], path)
     with pytest.raises(RuntimeError, match="forced failure"):

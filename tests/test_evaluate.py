@@ -103,7 +103,7 @@ class _CountingOracle(OraclePolicy):
     """The oracle, counting episodes; raises KeyboardInterrupt in episode `interrupt_at` (a killed run)."""
 
     def __init__(self, interrupt_at: int | None = None):
-        super().__init__()
+        super().__init__()  # the oracle's own default config
         self.episodes, self.interrupt_at = 0, interrupt_at
 
     def attach_env(self, env, executor):
@@ -141,16 +141,14 @@ class _ProbeConfig(PolicyConfig):
     cameras: tuple[str, ...] = ("front",)
     image_size: int = 32
     nhist: int = 2
-    mode: str = "nan"
+    behaviour: str = "nan"
 
 
 class _ProbePolicy(Policy):
     """Needs cameras; 'nan' returns a keypose with NaN, 'look' records what it saw and stops."""
 
     def __init__(self, config=None, stats=None):
-        super().__init__()
-        self.config = config or _ProbeConfig()
-        self.stats = stats
+        super().__init__(config or _ProbeConfig(), stats)
         self.seen = []
         self.layer = torch.nn.Linear(1, 1)
 
@@ -159,13 +157,13 @@ class _ProbePolicy(Policy):
 
     def act(self, obs):
         self.seen.append(obs)
-        if self.config.mode == "random":  # a stochastic policy drawing from torch's global RNG
+        if self.config.behaviour == "random":  # a stochastic policy drawing from torch's global RNG
             self.calls = getattr(self, "calls", 0) + 1
             if self.calls > 3:
                 return None
             offset = 0.05 * torch.randn(3).numpy()
             return Keypose(np.array([0.1, 0.0, 0.25]) + offset, np.array([0.0, 1.0, 0.0, 0.0]), True)
-        if self.config.mode == "nan":
+        if self.config.behaviour == "nan":
             return Keypose(np.array([np.nan, 0.0, 0.2]), np.array([0.0, 1.0, 0.0, 0.0]), True)
         return None
 
@@ -187,7 +185,7 @@ def test_stochastic_policy_episodes_depend_on_their_seed_only(tmp_path):
     def final_errors(result):
         return {e["seed"]: [s["position_error"] for s in e["steps"]] for e in result["episodes"]}
 
-    cfg = _ProbeConfig(mode="random")
+    cfg = _ProbeConfig(behaviour="random")
     torch.manual_seed(123)
     both = evaluate(_ProbePolicy(cfg), [CHEAP_TASK], episodes=2, seed=0, out_json=tmp_path / "a.json")
     torch.randn(1000)  # a different global RNG state, and the second episode run on its own
@@ -206,7 +204,7 @@ def test_nan_observation_is_recorded_and_the_run_goes_on(tmp_path, monkeypatch):
         return obs
 
     monkeypatch.setattr(ev, "_render_observation", poisoned)
-    policy = _ProbePolicy(_ProbeConfig(mode="look"))
+    policy = _ProbePolicy(_ProbeConfig(behaviour="look"))
     result = evaluate(policy, [CHEAP_TASK], episodes=2, seed=0, out_json=tmp_path / "nanobs.json")
     assert len(result["episodes"]) == 2 and not policy.seen
     for ep in result["episodes"]:
@@ -214,9 +212,9 @@ def test_nan_observation_is_recorded_and_the_run_goes_on(tmp_path, monkeypatch):
 
 
 def test_camera_policy_gets_cameras_history_and_noisy_depth(tmp_path):
-    clean = _ProbePolicy(_ProbeConfig(mode="look"))
+    clean = _ProbePolicy(_ProbeConfig(behaviour="look"))
     evaluate(clean, [CHEAP_TASK], episodes=1, seed=0, out_json=tmp_path / "clean.json")
-    noisy = _ProbePolicy(_ProbeConfig(mode="look"))
+    noisy = _ProbePolicy(_ProbeConfig(behaviour="look"))
     result = evaluate(noisy, [CHEAP_TASK], episodes=1, seed=0, out_json=tmp_path / "noisy.json", depth_noise=0.01)
     a, b = clean.seen[0], noisy.seen[0]
     assert a.cameras["front"].xyz.shape == (32, 32, 3) and a.proprio.shape == (2, 8)

@@ -24,19 +24,21 @@ QUAT = np.array([1.0, 0.0, 0.0, 0.0])
 
 
 class _Fake:
-    """A policy whose position is `fn(observation)`."""
+    """A policy whose position is `fn(item)` for each batch item (its `xyz` maps and `instruction`)."""
 
     def __init__(self, fn) -> None:
         self.fn = fn
         self.config = SimpleNamespace(cameras=CAMERAS)
 
-    def act(self, obs) -> Keypose:
-        return Keypose(self.fn(obs), QUAT, True)
+    def predict(self, batch) -> list[Keypose]:
+        items = [SimpleNamespace(xyz=xyz, instruction=text) for xyz, text in zip(batch["xyz"], batch["instruction"],
+                                                                                  strict=True)]
+        return [Keypose(self.fn(item), QUAT, True) for item in items]
 
 
 def follows_scene(obs) -> np.ndarray:
-    """The mean of the xyz maps: moves exactly with the scene."""
-    return np.mean([v.xyz.reshape(-1, 3).mean(0) for v in obs.cameras.values()], axis=0)
+    """The mean of the xyz maps (V, 3, H, W): moves exactly with the scene."""
+    return obs.xyz.double().mean(dim=(0, 2, 3)).numpy()
 
 
 def constant(obs) -> np.ndarray:

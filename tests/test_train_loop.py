@@ -44,8 +44,7 @@ class ToyPolicy(Policy):
     """Predicts the target position from the proprio and a noisy image summary."""
 
     def __init__(self, config: ToyConfig, stats: DatasetStats) -> None:
-        super().__init__()
-        self.config, self.stats = config, stats
+        super().__init__(config, stats)
         self.net = nn.Sequential(nn.Linear(9, config.hidden), nn.ReLU(), nn.Linear(config.hidden, 3))
 
     def _features(self, proprio: torch.Tensor, xyz: torch.Tensor) -> torch.Tensor:
@@ -58,10 +57,9 @@ class ToyPolicy(Policy):
         return loss, {"l1": float(loss)}
 
     @torch.no_grad()
-    def act(self, obs):
-        xyz = torch.as_tensor(np.stack([v.xyz for v in obs.cameras.values()])).permute(0, 3, 1, 2)[None]
-        pos = self.net(self._features(torch.as_tensor(obs.proprio)[None], xyz))[0].numpy()
-        return Keypose(pos, [1, 0, 0, 0], True)
+    def predict(self, batch):
+        pos = self.net(self._features(torch.as_tensor(batch["proprio"]), torch.as_tensor(batch["xyz"]))).numpy()
+        return [Keypose(p, [1, 0, 0, 0], True) for p in pos]
 
 
 class SyntheticDataset(torch.utils.data.Dataset):

@@ -6,6 +6,7 @@ import mplib
 import numpy as np
 from scipy.optimize import least_squares
 
+from maniskill_dda.control.kinematics import link_pose
 from maniskill_dda.geometry import quat_angle, quat_to_matrix
 
 
@@ -25,9 +26,7 @@ class PandaIK:
 
     def fk(self, q: np.ndarray) -> np.ndarray:
         """TCP pose [x, y, z, qw, qx, qy, qz] in the robot base frame for full joints q (9,)."""
-        model = self.planner.pinocchio_model
-        model.compute_forward_kinematics(np.asarray(q, dtype=np.float64))
-        return model.get_link_pose(self.link)
+        return link_pose(self.planner.pinocchio_model, self.link, q)
 
     def solve(self, target_world: np.ndarray, seed: np.ndarray, restarts: bool = True,
               pos_tol: float = 1e-3, rot_tol: float = 1e-2) -> np.ndarray | None:

@@ -26,18 +26,47 @@ import torch
 from torch import nn
 
 from maniskill_dda.actions import Keypose, Trajectory
+from maniskill_dda.data.stats import DatasetStats
 from maniskill_dda.observation import PosedObservation
+
+#: The action modes: one keypose per prediction, or a trajectory of ``traj_len`` poses.
+MODES: tuple[str, ...] = ("keypose", "trajectory")
+#: Learning-rate schedules of the shared training loop.
+LR_SCHEDULES: tuple[str, ...] = ("constant", "cosine")
 
 
 @dataclass
 class PolicyConfig:
-    """Base of every policy config: a flat dataclass of JSON-serialisable fields."""
+    """Base of every policy config: a flat dataclass of JSON-serialisable fields.
+
+    Observation fields: ``cameras`` (in batch order), ``image_size`` (square side in pixels)
+    and ``nhist`` (proprioception history length). ``mode`` picks keypose or trajectory
+    targets, ``traj_len`` the poses per trajectory (1 in keypose mode).
+
+    Training fields, read by the shared loop for every policy: ``lr``, ``lr_schedule``
+    (``"constant"``, or ``"cosine"`` decay to 0 over ``train_steps``), ``weight_decay``
+    (AdamW), ``batch_size``, ``train_steps``, ``val_every`` (steps between validations and
+    checkpoints), ``first_keypose_weight`` (how much likelier an episode's first keypose is
+    than any other sample when batches are drawn; 1 = uniform), ``augment`` (the dataset's
+    random rescale-and-crop) and ``seed``.
+    """
 
     name: ClassVar[str] = ""
     preset: str = "custom"
     cameras: tuple[str, ...] = ("front", "left_shoulder", "right_shoulder", "wrist")
     image_size: int = 128
     nhist: int = 3
+    mode: str = "keypose"
+    traj_len: int = 1
+    lr: float = 1e-4
+    lr_schedule: str = "constant"
+    weight_decay: float = 5e-4
+    batch_size: int = 8
+    train_steps: int = 1000
+    val_every: int = 250
+    first_keypose_weight: float = 1.0
+    augment: bool = True
+    seed: int = 0
 
     def __post_init__(self) -> None:
         self.cameras = tuple(self.cameras)
@@ -47,10 +76,29 @@ class PolicyConfig:
         """Raise ValueError naming the bad field; subclasses extend this."""
         if not self.cameras:
             raise ValueError("config.cameras must name at least one camera")
+        if len(set(self.cameras)) != len(self.cameras):
+            raise ValueError(f"config.cameras has duplicates: {list(self.cameras)}")
         if self.image_size < 16:
             raise ValueError(f"config.image_size must be >= 16, got {self.image_size}")
         if self.nhist < 1:
             raise ValueError(f"config.nhist must be >= 1, got {self.nhist}")
+        if self.mode not in MODES:
+            raise ValueError(f"config.mode must be one of {list(MODES)}, got {self.mode!r}")
+        if self.mode == "keypose" and self.traj_len != 1:
+            raise ValueError(f"config.traj_len must be 1 in keypose mode, got {self.traj_len}")
+        if self.mode == "trajectory" and self.traj_len < 2:
+            raise ValueError(f"config.traj_len must be >= 2 in trajectory mode, got {self.traj_len}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"config.lr_schedule must be one of {list(LR_SCHEDULES)}, got {self.lr_schedule!r}")
+        if self.lr <= 0:
+            raise ValueError(f"config.lr must be > 0, got {self.lr}")
+        if self.weight_decay < 0:
+            raise ValueError(f"config.weight_decay must be >= 0, got {self.weight_decay}")
+        for key in ("batch_size", "train_steps", "val_every"):
+            if getattr(self, key) < 1:
+                raise ValueError(f"config.{key} must be >= 1, got {getattr(self, key)}")
+        if not self.first_keypose_weight > 0:
+            raise ValueError(f"config.first_keypose_weight must be > 0, got {self.first_keypose_weight}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (tuples become lists), including the policy name."""
@@ -69,21 +117,70 @@ class PolicyConfig:
 
 
 class Policy(nn.Module):
-    """Base class of every policy module."""
+    """Base class of every policy module: everything the training and evaluation loops may use.
+
+    Construction: ``PolicyClass(config, stats)``, where ``config`` is an instance of the
+    config class the policy was registered with and ``stats`` the training data's
+    :class:`~maniskill_dda.data.stats.DatasetStats` (None for policies that need none, such as
+    the oracle). Policies may take further keyword-only components (test doubles).
+
+    Class-level declarations the loops read:
+
+    - ``trainable``: whether ``compute_loss`` exists (the oracle is not trainable);
+    - ``needs_cameras``: whether ``act`` reads camera views (False: the evaluator skips the
+      renders and passes proprioception and the instruction only);
+    - ``needs_env``: whether the evaluator must call :meth:`attach_env` after every reset;
+    - ``samplers``: the diffusion samplers :meth:`set_sampler` accepts (empty: none).
+
+    Inference: :meth:`act` turns one observation into a batch with
+    :func:`maniskill_dda.observation.observation_to_batch` and calls :meth:`predict`, the same
+    entry point validation uses on dataset batches.
+    """
 
     config: PolicyConfig
+    stats: DatasetStats | None
+    config_cls: ClassVar[type[PolicyConfig]] = PolicyConfig
+    trainable: ClassVar[bool] = True
+    needs_cameras: ClassVar[bool] = True
+    needs_env: ClassVar[bool] = False
+    samplers: ClassVar[tuple[str, ...]] = ()
+
+    def __init__(self, config: PolicyConfig, stats: DatasetStats | None = None) -> None:
+        super().__init__()
+        if not isinstance(config, self.config_cls):
+            raise TypeError(f"{type(self).__name__} needs a {self.config_cls.__name__}, got {type(config).__name__}")
+        self.config, self.stats = config, stats
 
     def compute_loss(self, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
         """Training loss on a batch (layout in this module's docstring) and scalar metrics to log."""
-        raise NotImplementedError
+        raise NotImplementedError(f"policy '{self.config.name}' is not trainable")
 
     @torch.no_grad()
-    def act(self, obs: PosedObservation) -> Keypose | Trajectory:
-        """The next action for one observation, in world coordinates (quaternions wxyz)."""
-        raise NotImplementedError
+    def predict(self, batch: dict[str, Any]) -> list[Keypose | Trajectory]:
+        """One action per batch item (the batch layout without ``action``), world frame, wxyz."""
+        raise NotImplementedError(f"policy '{self.config.name}' does not predict from batches")
+
+    @torch.no_grad()
+    def act(self, obs: PosedObservation) -> Keypose | Trajectory | None:
+        """The next action for one observation, in world coordinates (quaternions wxyz).
+
+        Raises ValueError for a missing camera (naming it and the trained cameras) and for
+        non-finite values (naming the field), through :func:`observation_to_batch`.
+        """
+        from maniskill_dda.observation import observation_to_batch
+
+        return self.predict(observation_to_batch(obs, self.config))[0]
 
     def reset(self) -> None:
         """Forget any per-episode state (called at the start of every episode)."""
+
+    def attach_env(self, env: Any, executor: Any) -> None:
+        """Called by the evaluator after every reset when ``needs_env`` is True."""
+        raise NotImplementedError(f"policy '{self.config.name}' sets needs_env but has no attach_env(env, executor)")
+
+    def set_sampler(self, sampler: str | None, steps: int | None = None) -> None:
+        """Choose the diffusion sampler (one of ``samplers``) and its number of denoising steps."""
+        raise ValueError(f"policy '{self.config.name}' has no diffusion sampler: --sampler/--steps do not apply to it")
 
     def pretrained_prefixes(self) -> tuple[str, ...]:
         """State-dict prefixes of frozen pretrained weights the policy loads itself at construction.
@@ -112,6 +209,11 @@ def register_policy(config_cls: type[PolicyConfig], presets: dict[str, dict[str,
     def wrap(policy_cls: type[Policy]) -> type[Policy]:
         if not config_cls.name:
             raise ValueError(f"{config_cls.__name__}.name must be set")
+        if not issubclass(policy_cls, Policy):
+            raise TypeError(f"{policy_cls.__name__} must subclass Policy")
+        policy_cls.config_cls = config_cls
+        for preset, values in (presets or {}).items():  # a bad preset fails at import, not at first use
+            config_cls.from_dict({**values, "preset": preset})
         POLICIES[config_cls.name] = PolicyEntry(config_cls, policy_cls, dict(presets or {}))
         return policy_cls
 

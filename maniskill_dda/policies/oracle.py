@@ -73,11 +73,10 @@ class OraclePolicy(Policy):
 
     needs_env: ClassVar[bool] = True
     needs_cameras: ClassVar[bool] = False
+    trainable: ClassVar[bool] = False
 
     def __init__(self, config: OracleConfig | None = None, stats: Any = None) -> None:
-        super().__init__()
-        self.config = config if config is not None else OracleConfig()
-        self.stats = stats
+        super().__init__(config if config is not None else OracleConfig(), stats)
         self._env = None
         self._keyposes: Iterator[Keypose] | None = None
         self._gripper_open: bool | None = None

@@ -35,10 +35,8 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "traj_feature_xyz": ("gripper_offset", "world"),
     "position_schedule": ("scaled_linear", "squaredcos_cap_v2"),
     "position_prediction": ("epsilon", "displacement"),
-    "mode": ("keypose", "trajectory"),
     "action_space": ("absolute", "relative"),
     "sampler": ("ddpm", "ddim"),
-    "lr_schedule": ("constant", "cosine"),
 }
 
 
@@ -120,12 +118,9 @@ class DiffuserActorConfig(PolicyConfig):
             invariant: the scores depend on token content only). Not in the paper.
         noise_samples: noise draws and timesteps per encoded scene in one training step (the
             scene encoding is computed once and shared by them).
-    Training (read by the shared loop): lr, lr_schedule (``"constant"`` as in the paper, or
-        ``"cosine"`` decay to 0 over ``train_steps``), weight_decay (AdamW), batch_size, train_steps,
-        val_every (steps between validations/checkpoints), augment (the dataset's random
-        rescale-and-crop of RGB and XYZ), seed, first_keypose_weight (how much likelier an
-        episode's first keypose is than any other sample when batches are drawn; 1 = uniform,
-        the paper).
+    Training: the fields of :class:`~maniskill_dda.policies.base.PolicyConfig` (lr, a constant LR
+        schedule as in the paper, uniform draws, ...), read by the shared loop; here
+        ``train_steps`` defaults to 100 000 and ``val_every`` to 1000.
     """
 
     name: ClassVar[str] = "3dda"
@@ -156,9 +151,7 @@ class DiffuserActorConfig(PolicyConfig):
     position_values: bool = True
     num_traj_lang_layers: int = 1
     traj_feature_xyz: str = "gripper_offset"
-    # actions
-    mode: str = "keypose"
-    traj_len: int = 1
+    # actions (mode and traj_len: PolicyConfig)
     action_space: str = "absolute"
     # diffusion
     position_schedule: str = "squaredcos_cap_v2"
@@ -174,16 +167,9 @@ class DiffuserActorConfig(PolicyConfig):
     target_loss_temperature: float = 0.02
     target_attention_bias: bool = False
     noise_samples: int = 1
-    # training
-    lr: float = 1e-4
-    lr_schedule: str = "constant"
-    weight_decay: float = 5e-4
-    batch_size: int = 8
+    # training (the other fields: PolicyConfig)
     train_steps: int = 100_000
     val_every: int = 1000
-    first_keypose_weight: float = 1.0
-    augment: bool = True
-    seed: int = 0
 
     def __post_init__(self) -> None:
         self.backbone_blocks = tuple(int(b) for b in self.backbone_blocks)
@@ -196,8 +182,6 @@ class DiffuserActorConfig(PolicyConfig):
             value = getattr(self, key)
             if value not in choices:
                 raise ValueError(f"config.{key} must be one of {list(choices)}, got {value!r}")
-        if len(set(self.cameras)) != len(self.cameras):
-            raise ValueError(f"config.cameras has duplicates: {list(self.cameras)}")
         if self.image_size < 32:
             raise ValueError(f"config.image_size must be >= 32, got {self.image_size}")
         if self.backbone == "clip_rn50" and not str(self.clip_weights).strip():
@@ -247,12 +231,6 @@ class DiffuserActorConfig(PolicyConfig):
             raise ValueError(f"config.noise_samples must be >= 1, got {self.noise_samples}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"config.dropout must be in [0, 1), got {self.dropout}")
-        if self.traj_len < 1:
-            raise ValueError(f"config.traj_len must be >= 1, got {self.traj_len}")
-        if self.mode == "keypose" and self.traj_len != 1:
-            raise ValueError(f"config.traj_len must be 1 in keypose mode, got {self.traj_len}")
-        if self.mode == "trajectory" and self.traj_len < 2:
-            raise ValueError(f"config.traj_len must be >= 2 in trajectory mode, got {self.traj_len}")
         if self.diffusion_steps < 1:
             raise ValueError(f"config.diffusion_steps must be >= 1, got {self.diffusion_steps}")
         if self.sampler == "ddim" and not 1 <= self.ddim_steps <= self.diffusion_steps:
@@ -261,15 +239,6 @@ class DiffuserActorConfig(PolicyConfig):
         for key in ("loss_weight_position", "loss_weight_rotation", "loss_weight_gripper"):
             if getattr(self, key) < 0:
                 raise ValueError(f"config.{key} must be >= 0, got {getattr(self, key)}")
-        if self.lr <= 0:
-            raise ValueError(f"config.lr must be > 0, got {self.lr}")
-        if self.weight_decay < 0:
-            raise ValueError(f"config.weight_decay must be >= 0, got {self.weight_decay}")
-        if self.first_keypose_weight <= 0:
-            raise ValueError(f"config.first_keypose_weight must be > 0, got {self.first_keypose_weight}")
-        for key in ("batch_size", "train_steps", "val_every"):
-            if getattr(self, key) < 1:
-                raise ValueError(f"config.{key} must be >= 1, got {getattr(self, key)}")
 
     @property
     def head_dim(self) -> int:

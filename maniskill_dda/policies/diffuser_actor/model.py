@@ -63,7 +63,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -76,7 +75,7 @@ from maniskill_dda.nn.fps import gather_tokens, sample_tokens
 from maniskill_dda.nn.lifting import lift_valid_features, patch_colours
 from maniskill_dda.nn.rotations import quat_to_6d, sixd_to_quat
 from maniskill_dda.nn.text import TextEncoder, TextTokens
-from maniskill_dda.observation import PROPRIO_DIM, PosedObservation
+from maniskill_dda.observation import PROPRIO_DIM
 from maniskill_dda.policies.base import Policy, register_policy
 from maniskill_dda.policies.diffuser_actor.config import PRESETS, DiffuserActorConfig
 
@@ -152,15 +151,12 @@ class DiffuserActor(Policy):
     """
 
     config: DiffuserActorConfig
+    samplers = ("ddpm", "ddim")
 
     def __init__(
         self, config: DiffuserActorConfig, stats: DatasetStats, text_encoder: TextEncoderLike | None = None
     ) -> None:
-        super().__init__()
-
-        if not isinstance(config, DiffuserActorConfig):
-            raise TypeError(f"config must be a DiffuserActorConfig, got {type(config).__name__}")
-        self.config, self.stats = config, stats
+        super().__init__(config, stats)
         c, heads = config.embedding_dim, config.num_heads
         self.text_encoder: TextEncoderLike = (
             TextEncoder(max_length=config.text_max_length) if text_encoder is None else text_encoder
@@ -207,8 +203,9 @@ class DiffuserActor(Policy):
         """The frozen pretrained trunk (Lite0 from its package, CLIP from its file) is not saved in checkpoints."""
         return ("backbone.trunk.",) if self.backbone.frozen_trunk else ()
 
-    def set_sampler(self, sampler: str, steps: int | None = None) -> None:
-        """Switch inference between full DDPM ("ddpm", all steps) and DDIM with `steps` steps."""
+    def set_sampler(self, sampler: str | None, steps: int | None = None) -> None:
+        """Switch inference between full DDPM ("ddpm", all steps) and DDIM with `steps` steps (None: keep)."""
+        sampler = sampler if sampler is not None else self.config.sampler
         if sampler not in ("ddpm", "ddim"):
             raise ValueError(f"sampler must be 'ddpm' or 'ddim', got '{sampler}'")
         steps = int(steps if steps is not None else self.config.ddim_steps)
@@ -439,46 +436,6 @@ class DiffuserActor(Policy):
         log_p = context.target_logits.log_softmax(-1).masked_fill(~context.valid, 0.0)
         return -(soft * log_p).sum(-1).mean()
 
-    def _observation_tensors(self, obs: PosedObservation) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Validate one observation; (rgb, xyz) (1, V, 3, S, S) and proprio (1, nhist, 8)."""
-        cams = tuple(self.config.cameras)
-        missing = [c for c in cams if c not in obs.cameras]
-        if missing:
-            raise ValueError(f"observation has no camera {missing[0]!r}; the policy was trained with cameras "
-                             f"{list(cams)} (the observation has {sorted(obs.cameras)})")
-        rgbs, xyzs = [], []
-        for cam in cams:
-            view = obs.cameras[cam]
-            for key in ("rgb", "xyz"):
-                a = np.asarray(getattr(view, key))
-                if a.ndim != 3 or a.shape[-1] != 3:
-                    raise ValueError(f"observation field cameras[{cam!r}].{key} must be (H, W, 3), got {a.shape}")
-                if not np.all(np.isfinite(a)):
-                    raise ValueError(f"observation field cameras[{cam!r}].{key} has non-finite values (NaN or inf)")
-            rgb = torch.as_tensor(np.asarray(view.rgb, dtype=np.float32)).permute(2, 0, 1)
-            if np.asarray(view.rgb).dtype == np.uint8:
-                rgb = rgb / 255.0
-            xyz = torch.as_tensor(np.asarray(view.xyz, dtype=np.float32)).permute(2, 0, 1)
-            if rgb.shape != xyz.shape:
-                raise ValueError(f"camera {cam!r}: rgb {tuple(rgb.shape)} and xyz {tuple(xyz.shape)} differ in size")
-            rgbs.append(self._resize(rgb[None])[0])
-            xyzs.append(self._resize(xyz[None])[0])
-        proprio = np.asarray(obs.proprio, dtype=np.float32)
-        if proprio.ndim == 1:
-            proprio = proprio[None]
-        if proprio.ndim != 2 or proprio.shape[-1] != PROPRIO_DIM or len(proprio) == 0:
-            raise ValueError(f"observation field 'proprio' must be (nhist, 8), got {proprio.shape}")
-        if not np.all(np.isfinite(proprio)):
-            raise ValueError("observation field 'proprio' has non-finite values (NaN or inf)")
-        if not isinstance(obs.instruction, str):
-            raise ValueError(f"observation field 'instruction' must be a str, got {type(obs.instruction).__name__}")
-        n = self.config.nhist  # keep the last nhist states; repeat the oldest when fewer (as ProprioHistory)
-        proprio = proprio[-n:]
-        proprio = np.concatenate([np.repeat(proprio[:1], n - len(proprio), 0), proprio], 0)
-        to = dict(device=self._device, dtype=self._dtype)
-        return (torch.stack(rgbs)[None].to(**to), torch.stack(xyzs)[None].to(**to),
-                torch.as_tensor(proprio)[None].to(**to))
-
     @torch.no_grad()
     def sample(self, context: SceneContext, gripper: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """Reverse diffusion for a batch of contexts: world positions (B, T, 3), wxyz quats (B, T, 4), open (B, T).
@@ -497,17 +454,20 @@ class DiffuserActor(Policy):
         return positions, quats, result.last_output[2] > 0
 
     @torch.no_grad()
-    def act(self, obs: PosedObservation) -> Keypose | Trajectory:
-        """The next keypose (keypose mode) or trajectory (trajectory mode), world frame, wxyz quaternions.
+    def predict(self, batch: dict[str, Any]) -> list[Keypose | Trajectory]:
+        """The next keypose (keypose mode) or trajectory (trajectory mode) per batch item, world frame, wxyz.
 
-        Raises ValueError for a missing camera (naming it and the trained cameras) and for
-        non-finite values (naming the field).
+        ``batch`` holds ``rgb``, ``xyz``, ``proprio`` and ``instruction`` in the training layout
+        (``act`` builds it with :func:`~maniskill_dda.observation.observation_to_batch`).
         """
-        rgb, xyz, proprio = self._observation_tensors(obs)
-        context = self.encode(rgb, xyz, proprio, [obs.instruction])
+        missing = [k for k in ("rgb", "xyz", "proprio", "instruction") if k not in batch]
+        if missing:
+            raise ValueError(f"batch lacks {missing}; see the batch layout in maniskill_dda.policies.base")
+        rgb, xyz, proprio = (torch.as_tensor(batch[k]).to(self._device, self._dtype) for k in ("rgb", "xyz", "proprio"))
+        context = self.encode(rgb, xyz, proprio, list(batch["instruction"]))
         positions, quats, is_open = self.sample(context, proprio[:, -1, :3])
-        positions, quats = positions[0].double().cpu().numpy(), quats[0].double().cpu().numpy()
-        is_open = is_open[0].cpu().numpy()
+        positions, quats = positions.double().cpu().numpy(), quats.double().cpu().numpy()
+        is_open = is_open.cpu().numpy()
         if self.config.mode == "keypose":
-            return Keypose(positions[0], quats[0], bool(is_open[0]))
-        return Trajectory(positions, quats, is_open)
+            return [Keypose(p[0], q[0], bool(o[0])) for p, q, o in zip(positions, quats, is_open, strict=True)]
+        return [Trajectory(p, q, o) for p, q, o in zip(positions, quats, is_open, strict=True)]

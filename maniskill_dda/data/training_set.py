@@ -1,11 +1,11 @@
-"""Keypose training sets: built once from `mdda collect` demos, read by a torch Dataset.
+"""Keypose training sets: built once from `mdda collect` demos into one HDF5 file.
 
 `build_training_set` turns demo folders (`OUT/<task>/` with `annotations.json`,
 `observations.h5` and `trajectory.h5`) into one HDF5 file with one sample per (episode,
 keypose k): the observation stored at frame k (k = 0 is the first frame, k >= 1 the frame
 where keypose k - 1 ended) and, as the target, keypose k (the expert's commanded next
-keypose). An episode with K keyposes gives K samples. `KeyposeDataset` reads it lazily and
-yields the batch layout of `maniskill_dda.policies.base`.
+keypose). An episode with K keyposes gives K samples. `maniskill_dda.data.keypose_dataset`
+reads it.
 
 File layout (all datasets chunked per sample, images gzip-compressed; S samples, E episodes):
 - `samples/cameras/<cam>/rgb` (S, H, W, 3) uint8
@@ -33,7 +33,6 @@ Task ids index `stats.tasks`, the sorted task names of the file. Targets are the
 annotated keyposes (the commanded poses the executor was asked to reach, gripper as 0/1),
 not keyposes rediscovered with `maniskill_dda.data.keyposes`: the observation store holds
 images only at the experts' keypose frames. Workspace bounds: see `build_training_set`.
-Augmentation (`KeyposeDataset(augment=True)`): see `rescale_crop`.
 """
 
 from __future__ import annotations
@@ -45,17 +44,13 @@ import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import h5py
 import numpy as np
-import torch
-from torch.utils.data import Dataset
 
+from maniskill_dda.control.kinematics import tcp_poses
 from maniskill_dda.data.stats import DatasetStats
 from maniskill_dda.geometry import (
-    matrix_to_quat,
-    pose_to_matrix,
     quat_angle,
     quat_conjugate,
     quat_multiply,
@@ -180,32 +175,6 @@ def _split_episodes(keys_by_task: dict[str, list[tuple]], val_fraction: float, s
         for i in rng.permutation(n)[:n_val]:
             val.add(keys[i])
     return val
-
-
-# ---------------------------------------------------------------------------------------------- kinematics
-_FK_MODEL: tuple | None = None
-
-
-def tcp_poses(qpos: np.ndarray, root_pose: np.ndarray) -> np.ndarray:
-    """World TCP poses (M, 7) [xyz, wxyz] of the Panda for joints (M, 9) and root poses (M, 7).
-
-    Forward kinematics of ManiSkill's Panda URDF (pinocchio, through mplib) to `panda_hand_tcp`.
-    """
-    global _FK_MODEL
-    if _FK_MODEL is None:
-        import mplib
-        from mani_skill.agents.robots.panda import Panda
-
-        model = mplib.pymp.kinematics.pinocchio.PinocchioModel(Panda.urdf_path, verbose=False)
-        _FK_MODEL = (model, model.get_link_names().index("panda_hand_tcp"))
-    model, link = _FK_MODEL
-    local = np.empty((len(qpos), 7))
-    for i, q in enumerate(np.asarray(qpos, dtype=np.float64)):
-        model.compute_forward_kinematics(q[:9])
-        local[i] = model.get_link_pose(link)
-    root_pose = np.asarray(root_pose, dtype=np.float64)
-    world = pose_to_matrix(root_pose[:, :3], root_pose[:, 3:7]) @ pose_to_matrix(local[:, :3], local[:, 3:])
-    return np.concatenate([world[:, :3, 3], matrix_to_quat(world[:, :3, :3])], axis=1)
 
 
 # ---------------------------------------------------------------------------------------------- trajectories
@@ -511,192 +480,6 @@ def build_training_set(
         "splits": split_counts, "tasks": tasks, "seconds": seconds, "samples_per_s": num_samples / seconds,
         "stats": stats.to_dict(),
     }
-
-
-# ---------------------------------------------------------------------------------------------- augmentation
-def rescale_crop(rgb: torch.Tensor, xyz: torch.Tensor, scale_range: tuple[float, float] = (0.75, 1.25),
-                 generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Random rescale of each view by s in `scale_range`, then a random crop (or pad) back to size.
-
-    `rgb` and `xyz` are (V, C, H, W); each view draws its own scale and offset, applied to both
-    maps through one nearest-neighbour gather, so every output pixel's rgb and xyz come from the
-    same source pixel (bilinear xyz would invent points between foreground and background at
-    depth edges). Where the rescaled image is smaller than the canvas (s < 1) the border is
-    filled by repeating the edge pixels (rgb and xyz alike), so no fake points at the origin.
-    """
-    v, _, h, w = rgb.shape
-    if xyz.shape[0] != v or xyz.shape[2:] != rgb.shape[2:]:
-        raise ValueError(f"rgb {tuple(rgb.shape)} and xyz {tuple(xyz.shape)} must share views and size")
-    lo, hi = scale_range
-    both = torch.cat([rgb, xyz.to(rgb.dtype)], dim=1).reshape(v, -1, h * w)  # one gather for both maps
-    out = torch.empty_like(both)
-    for i in range(v):
-        r = torch.rand(3, generator=generator)
-        s = float(lo + (hi - lo) * r[0])
-        flat = (_sample_index(h, s, float(r[1]))[:, None] * w + _sample_index(w, s, float(r[2]))[None, :]).reshape(-1)
-        out[i] = both[i].index_select(1, flat)
-    out = out.reshape(v, -1, h, w)
-    c = rgb.shape[1]
-    return out[:, :c].contiguous(), out[:, c:].to(xyz.dtype).contiguous()
-
-
-def _sample_index(n: int, s: float, r: float) -> torch.Tensor:
-    """Source index of each of the n output pixels for scale s and offset fraction r in [0, 1)."""
-    extra = n * s - n  # > 0: crop window slides over the larger image; < 0: image slides inside the canvas
-    offset = min(0.0, extra) + r * abs(extra)
-    idx = torch.floor((torch.arange(n, dtype=torch.float64) + 0.5 + offset) / s).long()
-    return idx.clamp_(0, n - 1)
-
-
-# ---------------------------------------------------------------------------------------------- reading
-class _RayCache:
-    """`geometry.unproject_depth` with the per-pixel ray factors cached per intrinsic matrix.
-
-    The arithmetic is the same, operation for operation, so the xyz is bit-identical to it.
-    """
-
-    def __init__(self) -> None:
-        self._cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
-
-    def unproject(self, depth: np.ndarray, intrinsic: np.ndarray, cam2world: np.ndarray) -> np.ndarray:
-        depth = np.asarray(depth, dtype=np.float64)
-        intrinsic = np.asarray(intrinsic, dtype=np.float64)
-        key = intrinsic.tobytes() + bytes(depth.shape)
-        if key not in self._cache:
-            h, w = depth.shape
-            u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
-            self._cache[key] = ((u - intrinsic[0, 2]) / intrinsic[0, 0], (v - intrinsic[1, 2]) / intrinsic[1, 1])
-        ru, rv = self._cache[key]
-        cam2world = np.asarray(cam2world, dtype=np.float64)
-        cam = np.stack([ru * depth, rv * depth, depth], -1)
-        return (cam @ cam2world[:3, :3].T + cam2world[:3, 3]).astype(np.float32)
-
-
-class KeyposeDataset(Dataset):
-    """Samples of a training set built by `build_training_set`, in the policies' batch layout.
-
-    Images are read lazily (the HDF5 file is opened once per process, so DataLoader workers
-    each get their own handle); the small per-sample arrays are loaded at construction.
-    `traj_mode` returns the resampled path as the action (T = traj_len) instead of the next
-    keypose (T = 1); `augment` applies `rescale_crop`.
-    """
-
-    def __init__(self, path: str | os.PathLike, split: str = "train", cameras: Sequence[str] | None = None,
-                 augment: bool = False, traj_mode: bool = False,
-                 scale_range: tuple[float, float] = (0.75, 1.25)) -> None:
-        self.path = Path(path)
-        if not self.path.is_file():
-            raise ValueError(f"training set not found: {self.path} (build it with build_training_set)")
-        if split not in SPLITS:
-            raise ValueError(f"unknown split '{split}'; choose from {list(SPLITS)}")
-        try:
-            f = h5py.File(self.path, "r")
-        except OSError as e:
-            raise ValueError(f"cannot read training set {self.path}: it is not a readable HDF5 file ({e}); rebuild it "
-                             "with `mdda build-dataset`") from e
-        with f:
-            if f.attrs.get("format") != FORMAT:
-                raise ValueError(f"{self.path} is not a maniskill-dda keypose training set")
-            if int(f.attrs.get("version", 0)) != VERSION:
-                raise ValueError(f"{self.path} has training-set format version {f.attrs.get('version')}, this code "
-                                 f"reads version {VERSION}; rebuild it with build_training_set")
-            self.config = json.loads(f.attrs["config"])
-            self._stats = DatasetStats.from_dict(json.loads(f.attrs["stats"]))
-            stored = list(self.config["cameras"])
-            self.cameras = tuple(stored if cameras is None else cameras)
-            unknown = [c for c in self.cameras if c not in stored]
-            if unknown or not self.cameras:
-                raise ValueError(f"unknown camera(s) {unknown or list(self.cameras)} for {self.path}; "
-                                 f"it stores {stored}")
-            self.indices = f[f"splits/{split}"][:]
-            if len(self.indices) == 0:
-                raise ValueError(f"split '{split}' of {self.path} has no samples "
-                                 f"(built with val_fraction={self.config['val_fraction']}); rebuild with more "
-                                 "episodes or another val_fraction")
-            s = f["samples"]
-            self._proprio = torch.from_numpy(s["proprio"][:][self.indices])
-            key = "trajectory" if traj_mode else "keypose"
-            action = s[key][:][self.indices]
-            self._action = torch.from_numpy(action if traj_mode else action[:, None])
-            self._task_id = torch.from_numpy(s["task_id"][:][self.indices])
-            self._variation = torch.from_numpy(s["variation"][:][self.indices])
-            self.keypose_index = s["keypose_index"][:][self.indices]
-            self._instruction = [str(x) for x in s["instruction"].asstr()[:][self.indices]]
-            self.episodes = s["episode"][:][self.indices]
-            self._intrinsic = np.stack([s[f"cameras/{c}/intrinsic"][:][self.indices] for c in self.cameras], 1)
-            self._cam2world = np.stack([s[f"cameras/{c}/cam2world"][:][self.indices] for c in self.cameras], 1)
-        self._rays = _RayCache()
-        self._images: list = []
-        self.split, self.augment, self.traj_mode, self.scale_range = split, augment, traj_mode, scale_range
-        self._h5: h5py.File | None = None
-        self._pid: int | None = None
-
-    @property
-    def stats(self) -> DatasetStats:
-        """The training set's DatasetStats (workspace bounds, cameras, tasks, instructions)."""
-        return self._stats
-
-    def __len__(self) -> int:
-        return len(self.indices)
-
-    def _file(self) -> h5py.File:
-        if self._h5 is None or self._pid != os.getpid():
-            self._h5 = h5py.File(self.path, "r")
-            self._pid = os.getpid()
-            cams = self._h5["samples/cameras"]
-            self._images = [(cams[c]["rgb"], cams[c]["depth_mm"]) for c in self.cameras]
-        return self._h5
-
-    def __getstate__(self) -> dict:
-        state = dict(self.__dict__)
-        state["_h5"], state["_pid"], state["_images"] = None, None, []
-        return state
-
-    def close(self) -> None:
-        """Close this process's file handle (reopened on the next read)."""
-        if self._h5 is not None:
-            self._h5.close()
-            self._h5 = None
-
-    def __getitem__(self, i: int) -> dict[str, Any]:
-        if not -len(self) <= i < len(self):
-            raise IndexError(f"sample {i} out of range for a split of {len(self)}")
-        row = int(self.indices[i])
-        self._file()
-        rgbs, xyzs = [], []
-        for v, (rgb_ds, depth_ds) in enumerate(self._images):
-            depth = depth_ds[row].astype(np.float32) / 1000.0
-            xyzs.append(self._rays.unproject(depth, self._intrinsic[i, v], self._cam2world[i, v]))
-            rgbs.append(rgb_ds[row])
-        rgb = torch.from_numpy(np.stack(rgbs)).permute(0, 3, 1, 2).float().div_(255.0)
-        xyz = torch.from_numpy(np.stack(xyzs)).permute(0, 3, 1, 2).contiguous()
-        if self.augment:
-            rgb, xyz = rescale_crop(rgb, xyz, self.scale_range)
-        return {
-            "rgb": rgb.contiguous(),
-            "xyz": xyz.contiguous(),
-            "proprio": self._proprio[i],
-            "action": self._action[i],
-            "instruction": self._instruction[i],
-            "task_id": self._task_id[i],
-            "variation": self._variation[i],
-            "keypose_index": int(self.keypose_index[i]),
-        }
-
-
-def collate(samples: list[dict[str, Any]]) -> dict[str, Any]:
-    """Stack samples into a batch: tensors along a new dim 0, instructions into a list."""
-    if not samples:
-        raise ValueError("cannot collate an empty list of samples")
-    batch: dict[str, Any] = {}
-    for k in samples[0]:
-        if k == "instruction":
-            batch[k] = [s[k] for s in samples]
-        elif k == "keypose_index":
-            batch[k] = torch.tensor([s[k] for s in samples], dtype=torch.long)
-        else:
-            batch[k] = torch.stack([s[k] for s in samples])
-    return batch
 
 
 # ---------------------------------------------------------------------------------------------- CLI

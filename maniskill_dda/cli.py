@@ -211,7 +211,8 @@ def train(
     to RUN/last and RUN/best, TensorBoard scalars to RUN/tb. --set KEY=VALUE overrides any
     field of the policy's config (values parsed as JSON; an unknown key is an error that lists
     the known ones); --attention X is shorthand for --set attention=X (the "w/o relative
-    attention" ablation) and works for every policy whose config has that key. --resume continues RUN exactly where it stopped.
+    attention" ablation) and works for every policy whose config has that key. --resume
+    continues RUN exactly where it stopped.
     """
     from maniskill_dda.policies.base import make_config
     from maniskill_dda.train import check_trainable, resolve_training_data

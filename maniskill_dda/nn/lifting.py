@@ -24,10 +24,11 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+from torch import nn
 
-from maniskill_dda.nn.backbone import WorkspaceNormalizer
+from maniskill_dda.nn.backbone import WorkspaceNormalizer, lift_features
 
-__all__ = ["pixel_validity", "masked_downsample_xyz", "lift_valid_features", "patch_colours"]
+__all__ = ["pixel_validity", "masked_downsample_xyz", "lift_valid_features", "patch_colours", "lift_scene"]
 
 
 def pixel_validity(xyz: torch.Tensor, normalizer: WorkspaceNormalizer, margin: float = 0.0) -> torch.Tensor:
@@ -95,3 +96,27 @@ def patch_colours(
     colour = colour * tok_valid[:, None].to(colour.dtype)
     h, w = size
     return colour.permute(0, 2, 3, 1).reshape(bv // num_views, num_views * h * w, 3)
+
+
+def lift_scene(
+    features: torch.Tensor, rgb: torch.Tensor, xyz: torch.Tensor, num_views: int, normalizer: WorkspaceNormalizer,
+    workspace_mask: bool = True, colour_proj: nn.Module | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The scene tokens of the 3D policies: ``(tokens (B, N, C), positions (B, N, 3), valid (B, N))``.
+
+    ``features`` (B*V, C, h, w) from an image backbone, ``rgb`` (B*V, 3, H, W) in [0, 1] and
+    world ``xyz`` (B*V, 3, H, W). With ``workspace_mask`` pixels outside the workspace box are
+    left out (:func:`lift_valid_features`), otherwise every token is valid (plain bilinear
+    lifting). ``colour_proj`` (a module mapping 3 -> C), when given, adds each token's
+    :func:`patch_colours` through it.
+    """
+    if workspace_mask:
+        tokens, positions, valid = lift_valid_features(features, xyz, num_views, normalizer)
+    else:
+        tokens, positions = lift_features(features, xyz, num_views, normalizer)
+        valid = torch.ones(tokens.shape[:2], dtype=torch.bool, device=tokens.device)
+    if colour_proj is not None:
+        margin = 0.0 if workspace_mask else float("inf")
+        tokens = tokens + colour_proj(patch_colours(rgb, xyz, tuple(features.shape[-2:]), num_views, normalizer,
+                                                    margin=margin))
+    return tokens, positions, valid

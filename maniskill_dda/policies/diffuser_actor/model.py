@@ -70,9 +70,9 @@ from torch import nn
 from maniskill_dda.actions import Keypose, Trajectory
 from maniskill_dda.data.stats import DatasetStats
 from maniskill_dda.nn.attention import AttentionStack, sinusoidal_embedding
-from maniskill_dda.nn.backbone import ImageBackbone, WorkspaceNormalizer, lift_features
+from maniskill_dda.nn.backbone import ImageBackbone, WorkspaceNormalizer
 from maniskill_dda.nn.fps import gather_tokens, sample_tokens
-from maniskill_dda.nn.lifting import lift_valid_features, patch_colours
+from maniskill_dda.nn.lifting import lift_scene
 from maniskill_dda.nn.rotations import quat_to_6d, sixd_to_quat
 from maniskill_dda.nn.text import TextEncoder, TextTokens
 from maniskill_dda.observation import PROPRIO_DIM
@@ -259,17 +259,8 @@ class DiffuserActor(Policy):
                              f"{list(self.config.cameras)}")
         rgb = self._resize(rgb.flatten(0, 1))
         xyz = self._resize(xyz.flatten(0, 1))
-        features = self.backbone(rgb)
-        if self.config.workspace_mask:
-            tokens, positions, valid = lift_valid_features(features, xyz, v, self.normalizer)
-        else:
-            tokens, positions = lift_features(features, xyz, v, self.normalizer)
-            valid = torch.ones(tokens.shape[:2], dtype=torch.bool, device=tokens.device)
-        if self.colour_proj is not None:
-            margin = 0.0 if self.config.workspace_mask else float("inf")
-            tokens = tokens + self.colour_proj(patch_colours(rgb, xyz, features.shape[-2:], v, self.normalizer,
-                                                             margin=margin))
-        return tokens, positions, valid
+        return lift_scene(self.backbone(rgb), rgb, xyz, v, self.normalizer, self.config.workspace_mask,
+                          self.colour_proj)
 
     def condition(
         self,

@@ -17,7 +17,8 @@ with it, a head that attends to one object hands over the displacement to that o
 term depends on positions only through ``p_k - p_q`` (translation invariant) and costs three
 extra value channels per head.
 Token sets without positions (language) pass ``None`` and get plain content attention in
-either mode.
+either mode. ``attention="none"`` builds content-only layers (no rotary, no absolute
+embedding), for stacks that never see positions.
 
 Layers are pre-norm residual blocks. Each can be conditioned through adaptive LayerNorm
 (:class:`AdaLN`): ``x * (1 + scale) + shift`` with ``(scale, shift)`` from
@@ -51,7 +52,7 @@ __all__ = [
     "sinusoidal_embedding",
 ]
 
-AttentionKind = Literal["relative", "absolute"]
+AttentionKind = Literal["relative", "absolute", "none"]
 AbsolutePositionKind = Literal["sinusoidal", "learned"]
 
 
@@ -238,8 +239,8 @@ class _Layer(nn.Module):
         position_values: bool = False,
     ) -> None:
         super().__init__()
-        if attention not in ("relative", "absolute"):
-            raise ValueError(f"attention must be 'relative' or 'absolute', got {attention!r}")
+        if attention not in ("relative", "absolute", "none"):
+            raise ValueError(f"attention must be 'relative', 'absolute' or 'none', got {attention!r}")
         self.attention = attention
         self.attn = MultiheadAttention3D(
             dim, num_heads, rotary=attention == "relative", dropout=dropout, position_scale=position_scale,

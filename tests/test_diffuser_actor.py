@@ -94,8 +94,9 @@ def make_obs(batch: dict, i: int = 0) -> PosedObservation:
 @pytest.mark.parametrize("attention", ["relative", "absolute"])
 @pytest.mark.parametrize("variant", [dict(), dict(mode="trajectory", traj_len=3, action_space="relative"),
                                      dict(position_prediction="epsilon", position_values=False,
-                                          num_traj_lang_layers=0, target_loss_weight=0.0)],
-                         ids=["keypose-absolute", "trajectory-relative", "keypose-epsilon-plain"])
+                                          num_traj_lang_layers=0, target_loss_weight=0.0),
+                                     dict(target_head="grounded", target_attention_bias=True)],
+                         ids=["keypose-absolute", "trajectory-relative", "keypose-epsilon-plain", "grounded-bias"])
 def test_denoiser_translation_invariance(attention: str, variant: dict) -> None:
     model = build(attention=attention, **variant).double().eval()
     randomise_adaln(model)
@@ -135,7 +136,9 @@ def test_denoiser_translation_invariance(attention: str, variant: dict) -> None:
 # ---------------------------------------------------------------- loss and gradients
 
 
-@pytest.mark.parametrize("options", [dict(), dict(token_colour=True)], ids=["default", "token-colour"])
+@pytest.mark.parametrize("options", [dict(), dict(token_colour=True),
+                                     dict(target_head="grounded", target_attention_bias=True)],
+                         ids=["default", "token-colour", "grounded-target-bias"])
 def test_loss_finite_and_gradients_reach_every_parameter(options: dict) -> None:
     model = build(**options)
     randomise_adaln(model)

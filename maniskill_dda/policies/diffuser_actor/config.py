@@ -37,6 +37,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "position_prediction": ("epsilon", "displacement"),
     "action_space": ("absolute", "relative"),
     "sampler": ("ddpm", "ddim"),
+    "target_head": ("linear", "grounded"),
 }
 
 
@@ -112,6 +113,10 @@ class DiffuserActorConfig(PolicyConfig):
         tokens and ``softmax(-distance(token, next keypose) / target_loss_temperature)``
         (metres), which teaches the scene tokens to mark where the gripper goes next (0 = off,
         as in the paper).
+        target_head: ``"linear"`` (a Linear of each language-fused token) or ``"grounded"``: that
+            plus ``max_w <A f_k, B l_w> / sqrt(C)`` between the token's visual feature ``f_k``
+            (before the language fusion) and each instruction token ``l_w``, an explicit
+            word-to-appearance match for instructions that name a colour (not in the paper).
         target_attention_bias: add the auxiliary per-token target scores to the logits of the
             trajectory -> scene cross-attention (every head), so the denoiser looks first where the
             scene tokens say the target is (needs ``target_loss_weight > 0``; translation
@@ -165,6 +170,7 @@ class DiffuserActorConfig(PolicyConfig):
     loss_weight_gripper: float = 1.0
     target_loss_weight: float = 1.0
     target_loss_temperature: float = 0.02
+    target_head: str = "linear"
     target_attention_bias: bool = False
     noise_samples: int = 1
     # training (the other fields: PolicyConfig)

@@ -23,7 +23,9 @@ Pipeline (B samples, V cameras, T poses, C = ``embedding_dim``):
    (self-attention stacks) with MLP heads: position (3), rotation noise (6), gripper-open
    logit (1, from the position branch). With ``position_values`` every position-aware
    attention also returns where its heads look (:mod:`maniskill_dda.nn.attention`).
-6. Auxiliary (``target_loss_weight > 0``): a linear score per language-fused scene token,
+6. Auxiliary (``target_loss_weight > 0``): a linear score per language-fused scene token
+   (``target_head="grounded"`` adds the best dot product between the token's visual feature
+   and an instruction token, through two Linear maps),
    trained towards the tokens nearest the next keypose (soft cross-entropy, as Act3D's
    ghost-point loss), so that the scene tokens mark the target the denoiser has to find.
 
@@ -175,6 +177,9 @@ class DiffuserActor(Policy):
         no_pos = dict(layer, position_values=False)
         self.scene_language = AttentionStack(config.num_lang_layers, c, heads, kind="cross", **no_pos)
         self.target_head = nn.Linear(c, 1) if config.target_loss_weight > 0 else None
+        grounded = config.target_loss_weight > 0 and config.target_head == "grounded"
+        self.ground_visual = nn.Linear(c, c) if grounded else None
+        self.ground_language = nn.Linear(c, c) if grounded else None
         self.proprio_queries = nn.Parameter(torch.randn(config.nhist, c) * 0.02)
         self.proprio_scene = AttentionStack(config.num_proprio_layers, c, heads, kind="cross", **layer)
         self.proprio_mlp = nn.Sequential(nn.Linear(config.nhist * c, c), nn.ReLU(), nn.Linear(c, c))
@@ -290,11 +295,23 @@ class DiffuserActor(Policy):
                                      padding_mask=~valid)
         target_logits = None
         if self.target_head is not None:
-            target_logits = self.target_head(tokens)[..., 0].masked_fill(~valid, float("-inf"))
+            target_logits = self.target_head(tokens)[..., 0]
+            if self.ground_visual is not None:
+                target_logits = target_logits + self.grounding_scores(scene_tokens, lang, text_padding)
+            target_logits = target_logits.masked_fill(~valid, float("-inf"))
         return SceneContext(tokens=tokens, positions=scene_positions, fps_tokens=fps_tokens,
                             fps_positions=fps_positions, proprio=self.proprio_mlp(proprio.flatten(1)),
                             anchor=proprio_positions[:, -1], valid=valid, fps_valid=gather_tokens(valid, idx),
                             language=lang, language_padding=text_padding, target_logits=target_logits)
+
+    def grounding_scores(
+        self, visual: torch.Tensor, language: torch.Tensor, padding: torch.Tensor | None
+    ) -> torch.Tensor:
+        """Per-token match (B, N) of visual tokens (B, N, C) with their best instruction token (B, L, C)."""
+        sim = torch.einsum("bnc,blc->bnl", self.ground_visual(visual), self.ground_language(language))
+        if padding is not None:
+            sim = sim.masked_fill(padding[:, None], float("-inf"))
+        return sim.max(-1).values / self.config.embedding_dim ** 0.5
 
     def encode(
         self, rgb: torch.Tensor, xyz: torch.Tensor, proprio: torch.Tensor, instructions: list[str]

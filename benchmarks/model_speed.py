@@ -1,4 +1,4 @@
-"""Training throughput, `act` latency and peak memory of 3D Diffuser Actor on this machine (synthetic inputs).
+"""Training throughput, `act` latency and peak memory of a policy (default 3D Diffuser Actor; synthetic inputs).
 
 For each camera count (default: 4 and 1) at the preset's image size (128 x 128 for ``cpu``)
 this prints training samples/s (forward + backward + AdamW step on a batch of the preset's
@@ -23,8 +23,8 @@ encoded scenes; with ``noise_samples`` = k each scene also trains k noise draws
 (``noise samples/s``).
 
 Usage:
-    python benchmarks/model_speed.py [--preset cpu] [--cameras 4,1] [--image-size N] [--iters 5]
-        [--act-iters 3] [--batch-size N] [--device cpu] [--threads N] [--set KEY=VALUE ...]
+    python benchmarks/model_speed.py [--policy 3dda|act3d|2dda|dp3] [--preset cpu] [--cameras 4,1]
+        [--image-size N] [--iters 5] [--act-iters 3] [--batch-size N] [--device cpu] [--threads N] [--set KEY=VALUE ...]
 
 The localisation-fix comparison quoted in the project notes:
     python benchmarks/model_speed.py --cameras 2 --set backbone='"resnet"' --set backbone_width=16 \
@@ -97,8 +97,7 @@ def run_one(args: argparse.Namespace, num_cameras: int) -> dict:
 
     from maniskill_dda.data.stats import DatasetStats
     from maniskill_dda.nn.text import TextEncoder
-    from maniskill_dda.policies.base import make_config
-    from maniskill_dda.policies.diffuser_actor import DiffuserActor
+    from maniskill_dda.policies.base import get_policy_entry, make_config
 
     threads = args.threads if args.threads is not None else (1 if args.device == "cpu" else 0)
     if threads > 0:
@@ -115,24 +114,28 @@ def run_one(args: argparse.Namespace, num_cameras: int) -> dict:
         overrides[key.strip()] = json.loads(value)
     if args.image_size:
         overrides["image_size"] = args.image_size
-    config = make_config("3dda", args.preset, **overrides)
+    config = make_config(args.policy, args.preset, **overrides)
     bs = args.batch_size or config.batch_size
     stats = DatasetStats(workspace_min=WORKSPACE_MIN, workspace_max=WORKSPACE_MAX)
     text = TextEncoder(max_length=config.text_max_length)
     text.encode_batch([INSTRUCTION])  # load MiniLM and cache the instruction before the baseline
     batch = synthetic_batch(config, bs)
     obs = observation(batch, config.cameras)
-    result: dict = {"preset": args.preset, "cameras": num_cameras, "image_size": config.image_size,
+    result: dict = {"policy": args.policy, "preset": args.preset, "cameras": num_cameras,
+                    "image_size": config.image_size,
                     "device": str(dev), "threads": torch.get_num_threads(), "batch_size": bs,
                     "rss_base_mb": round(_rss_mb(), 1)}
 
     torch.manual_seed(0)
-    model = DiffuserActor(config, stats, text_encoder=text).to(dev)
+    model = get_policy_entry(args.policy).policy_cls(config, stats, text_encoder=text).to(dev)
     result["parameters"] = sum(p.numel() for p in model.parameters())
 
     model.eval()
-    for label, sampler, steps in (("ddpm", "ddpm", None), ("ddim10", "ddim", 10)):
-        model.set_sampler(sampler, steps)
+    samplers = [(label, sampler, steps) for label, sampler, steps in (("ddpm", "ddpm", None), ("ddim10", "ddim", 10))
+                if sampler in model.samplers] or [("act", None, None)]  # no sampler: one plain timing
+    for label, sampler, steps in samplers:
+        if sampler is not None:
+            model.set_sampler(sampler, steps)
         model.act(obs)  # warm-up
         ts = []
         for _ in range(args.act_iters):
@@ -142,7 +145,7 @@ def run_one(args: argparse.Namespace, num_cameras: int) -> dict:
             sync()
             ts.append(time.perf_counter() - t0)
         result[f"act_ms_{label}"] = round(1000 * float(np.median(ts)), 1)
-        result[f"act_calls_{label}"] = model.last_num_denoiser_calls
+        result[f"act_calls_{label}"] = getattr(model, "last_num_denoiser_calls", None)  # 3DDA counts its calls
     result["peak_rss_act_mb"] = round(_peak_rss_mb(), 1)
 
     model.train()
@@ -169,6 +172,7 @@ def run_one(args: argparse.Namespace, num_cameras: int) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--policy", default="3dda", help="any registered trainable policy (3dda, act3d, 2dda, dp3)")
     ap.add_argument("--preset", default="cpu")
     ap.add_argument("--cameras", default="4,1", help="comma-separated camera counts, one subprocess each")
     ap.add_argument("--image-size", type=int, help="default: the preset's image_size (128 for cpu)")
@@ -191,7 +195,7 @@ def main() -> None:
         ap.error(f"--cameras must be counts in 1..{len(CAMERA_NAMES)}, got {args.cameras!r}")
     forwarded = list(sys.argv[1:])
     load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
-    print(f"# 3dda preset={args.preset}, one subprocess per configuration; load average "
+    print(f"# {args.policy} preset={args.preset}, one subprocess per configuration; load average "
           f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} CPUs", flush=True)
     rows = []
     for n in counts:
@@ -214,9 +218,11 @@ def main() -> None:
     for r in rows:
         print(f"{r['cameras']:>7} {r['image_size']:>4} {r['parameters']:>8} {r['train_samples_per_s']:>15.2f} "
               f"{r['noise_samples_per_s']:>15.2f} "
-              f"{r['act_ms_ddpm']:>11.1f} {r['act_ms_ddim10']:>14.1f} {r['rss_base_mb']:>11.1f} "
+              f"{r.get('act_ms_ddpm', float('nan')):>11.1f} {r.get('act_ms_ddim10', r.get('act_ms_act')):>14.1f} "
+              f"{r['rss_base_mb']:>11.1f} "
               f"{r['peak_rss_act_mb']:>11.1f} {r['peak_rss_train_mb']:>13.1f}")
-    print(f"(DDPM = {rows[0]['act_calls_ddpm']} denoiser calls, DDIM-10 = {rows[0]['act_calls_ddim10']}; "
+    print(f"(DDPM = {rows[0].get('act_calls_ddpm')} denoiser calls, DDIM-10 = {rows[0].get('act_calls_ddim10')}; "
+          "a policy without a sampler has its one act() timing in the DDIM-10 column; "
           f"batch {rows[0]['batch_size']}; {rows[0]['threads']} torch thread(s); device {rows[0]['device']})")
 
 

@@ -147,6 +147,8 @@ class _ProbeConfig(PolicyConfig):
 class _ProbePolicy(Policy):
     """Needs cameras; 'nan' returns a keypose with NaN, 'look' records what it saw and stops."""
 
+    trainable = False
+
     def __init__(self, config=None, stats=None):
         super().__init__(config or _ProbeConfig(), stats)
         self.seen = []

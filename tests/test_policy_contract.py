@@ -19,7 +19,9 @@ from maniskill_dda.policies.checkpoint import load_policy, save_checkpoint
 
 LOW, HIGH = np.array([-0.4, -0.5, 0.0]), np.array([0.4, 0.3, 0.6])
 
-CASES = [(name, preset) for name, entry in sorted(POLICIES.items()) for preset in (sorted(entry.presets) or [None])]
+# The package's own policies (test modules register test doubles in the same registry).
+SHIPPED = {name: entry for name, entry in POLICIES.items() if entry.policy_cls.__module__.startswith("maniskill_dda.")}
+CASES = [(name, preset) for name, entry in sorted(SHIPPED.items()) for preset in (sorted(entry.presets) or [None])]
 
 
 def _stats(config) -> DatasetStats:
@@ -75,8 +77,8 @@ def _check_action(action, config) -> None:
 
 
 def test_every_policy_is_registered_with_its_declarations() -> None:
-    assert {"3dda", "oracle"} <= set(POLICIES)
-    for name, entry in POLICIES.items():
+    assert {"3dda", "oracle", "act3d", "2dda", "dp3"} <= set(SHIPPED)
+    for name, entry in SHIPPED.items():
         assert issubclass(entry.policy_cls, Policy) and entry.policy_cls.config_cls is entry.config_cls
         assert entry.config_cls.name == name
         if entry.policy_cls.needs_env:

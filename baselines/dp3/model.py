@@ -16,7 +16,7 @@ from maniskill_dda.nn.backbone import WorkspaceNormalizer
 from maniskill_dda.nn.fps import farthest_point_sampling, gather_tokens
 from maniskill_dda.nn.lifting import pixel_validity
 from maniskill_dda.nn.rotations import quat_to_6d, sixd_to_quat
-from maniskill_dda.nn.schedules import DiffusionConfig, PoseDiffusion
+from maniskill_dda.nn.schedules import DiffusionConfig, PoseDiffusion, resolve_sampler
 from maniskill_dda.nn.text import TextEncoder
 from maniskill_dda.nn.unet1d import ConditionalUnet1D
 from maniskill_dda.observation import PROPRIO_DIM
@@ -87,12 +87,8 @@ class DP3(Policy):
 
     def set_sampler(self, sampler: str | None, steps: int | None = None) -> None:
         """DDIM with ``steps`` steps (DP3's sampler) or DDPM with every step; None keeps the current one."""
-        sampler = sampler if sampler is not None else self.config.sampler
-        if sampler not in SAMPLERS:
-            raise ValueError(f"sampler must be one of {list(SAMPLERS)}, got {sampler!r}")
-        steps = int(steps if steps is not None else self.config.ddim_steps)
-        if sampler == "ddim" and not 1 <= steps <= self.config.diffusion_steps:
-            raise ValueError(f"DDIM steps must be in [1, {self.config.diffusion_steps}], got {steps}")
+        sampler, steps = resolve_sampler(sampler, steps, self.config.sampler, self.config.ddim_steps,
+                                         self.config.diffusion_steps)
         self.config.sampler = sampler
         if sampler == "ddim":
             self.config.ddim_steps = steps

@@ -26,9 +26,24 @@ from typing import Any, Literal
 import torch
 from diffusers import DDIMScheduler, DDPMScheduler
 
-__all__ = ["SamplerKind", "DiffusionConfig", "NoiseSchedule", "PoseDiffusion", "SampleResult"]
+__all__ = ["SamplerKind", "DiffusionConfig", "NoiseSchedule", "PoseDiffusion", "SampleResult", "resolve_sampler"]
 
 SamplerKind = Literal["ddpm", "ddim"]
+
+
+def resolve_sampler(sampler: str | None, steps: int | None, current: str, current_steps: int,
+                    num_train_timesteps: int) -> tuple[str, int]:
+    """A policy's ``set_sampler`` arguments, validated: ``(sampler, ddim_steps)``; None keeps the current value.
+
+    Raises ValueError for an unknown sampler or DDIM steps outside ``1..num_train_timesteps``.
+    """
+    sampler = sampler if sampler is not None else current
+    if sampler not in ("ddpm", "ddim"):
+        raise ValueError(f"sampler must be 'ddpm' or 'ddim', got {sampler!r}")
+    steps = int(steps if steps is not None else current_steps)
+    if sampler == "ddim" and not 1 <= steps <= num_train_timesteps:
+        raise ValueError(f"DDIM steps must be in [1, {num_train_timesteps}], got {steps}")
+    return sampler, steps
 
 
 @dataclass(frozen=True)

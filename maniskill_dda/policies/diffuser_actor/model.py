@@ -210,13 +210,10 @@ class DiffuserActor(Policy):
 
     def set_sampler(self, sampler: str | None, steps: int | None = None) -> None:
         """Switch inference between full DDPM ("ddpm", all steps) and DDIM with `steps` steps (None: keep)."""
-        sampler = sampler if sampler is not None else self.config.sampler
-        if sampler not in ("ddpm", "ddim"):
-            raise ValueError(f"sampler must be 'ddpm' or 'ddim', got '{sampler}'")
-        steps = int(steps if steps is not None else self.config.ddim_steps)
-        if sampler == "ddim" and not 1 <= steps <= self.config.diffusion_steps:
-            raise ValueError(f"DDIM steps must be in [1, {self.config.diffusion_steps}], got {steps}")
-        from maniskill_dda.nn.schedules import DiffusionConfig, PoseDiffusion  # imports diffusers (slow)
+        from maniskill_dda.nn.schedules import DiffusionConfig, PoseDiffusion, resolve_sampler  # diffusers: slow
+
+        sampler, steps = resolve_sampler(sampler, steps, self.config.sampler, self.config.ddim_steps,
+                                         self.config.diffusion_steps)
 
         self.config.sampler = sampler
         if sampler == "ddim":

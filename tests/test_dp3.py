@@ -39,6 +39,20 @@ def test_points_outside_the_workspace_never_reach_the_cloud() -> None:
     assert float(crop_and_sample_points(few, norm, 200).abs().max()) <= 1.0
 
 
+
+def test_memoised_point_clouds_equal_fresh_ones_and_follow_the_scene() -> None:
+    model = tiny()
+    xyz = make_batch(b=3, size=32)["xyz"].double().float()
+    fresh = crop_and_sample_points(xyz, model.normalizer, 64, 1)
+    torch.testing.assert_close(model._point_clouds(xyz), fresh)
+    torch.testing.assert_close(model._point_clouds(xyz), fresh)  # served from the cache
+    moved = xyz.clone()
+    moved[1] += 0.05
+    again = model._point_clouds(moved)
+    torch.testing.assert_close(again[[0, 2]], fresh[[0, 2]])
+    torch.testing.assert_close(again[1], crop_and_sample_points(moved[1:2], model.normalizer, 64, 1)[0])
+    assert float((again[1] - fresh[1]).abs().max()) > 1e-3
+
 @pytest.mark.parametrize("horizon", [1, 5, 16])
 def test_unet_keeps_the_horizon_and_uses_its_conditioning(horizon: int) -> None:
     torch.manual_seed(0)

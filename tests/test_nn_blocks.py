@@ -387,6 +387,18 @@ def test_fps_keeps_invalid_points_out() -> None:
         assert len(set(idx_all[b].tolist())) == 40
 
 
+
+@pytest.mark.parametrize("k", [5, 30, 60, 100])
+def test_fps_over_valid_points_equals_the_dense_loop(k: int) -> None:
+    from maniskill_dda.nn.fps import _fps_dense
+
+    gen = torch.Generator().manual_seed(11)
+    pts = torch.randn(3, 100, 3, generator=gen).round(decimals=1)  # rounding makes distance ties
+    valid = torch.rand(3, 100, generator=gen) > 0.6
+    valid[2] = False
+    valid[2, [7, 50, 93]] = True  # one item with far fewer valid points than the others
+    torch.testing.assert_close(farthest_point_sampling(pts, k, valid=valid), _fps_dense(pts, k, 0, valid))
+
 def test_masked_lifting_drops_pixels_without_depth() -> None:
     from maniskill_dda.nn.backbone import WorkspaceNormalizer, lift_features
     from maniskill_dda.nn.lifting import lift_valid_features

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+from collections import OrderedDict
 from typing import Any
 
 import torch
@@ -23,6 +25,9 @@ from maniskill_dda.observation import PROPRIO_DIM
 from maniskill_dda.policies.base import Policy, register_policy
 
 __all__ = ["DP3", "crop_and_sample_points"]
+
+#: point clouds kept by :meth:`DP3._point_clouds` (about 12 KB each at 1024 points)
+_CLOUD_CACHE_SIZE = 4096
 
 
 def crop_and_sample_points(xyz: torch.Tensor, normalizer: WorkspaceNormalizer, num_points: int,
@@ -76,6 +81,7 @@ class DP3(Policy):
         super().__init__(config, stats)
         self.text_encoder = TextEncoder(max_length=config.text_max_length) if text_encoder is None else text_encoder
         self.normalizer = WorkspaceNormalizer(stats.workspace_min, stats.workspace_max)
+        self._clouds: OrderedDict[bytes, torch.Tensor] = OrderedDict()
         d = config.encoder_dim
         self.point_encoder = _PointEncoder(d)
         self.text_proj = nn.Linear(self.text_encoder.feature_dim, d)
@@ -109,13 +115,33 @@ class DP3(Policy):
             raise ValueError(f"batch['xyz'] must be (B, {len(self.config.cameras)}, 3, H, W), got {tuple(xyz.shape)}")
         if proprio.shape[1:] != (self.config.nhist, PROPRIO_DIM):
             raise ValueError(f"batch['proprio'] must be (B, nhist={self.config.nhist}, 8), got {tuple(proprio.shape)}")
-        points = crop_and_sample_points(xyz, self.normalizer, self.config.num_points, self.config.point_stride)
+        points = self._point_clouds(xyz)
         text = self.text_encoder.encode_batch(list(batch["instruction"]))
         lang = self.text_proj(text.features.to(device, dtype))
         pooled = self.language(self.point_encoder(points)[:, None], context=lang,
                                padding_mask=(~text.mask.bool()).to(device))[:, 0]
         state = torch.cat([self.normalizer.normalize(proprio[..., :3]), proprio[..., 3:]], -1).flatten(1)
         return torch.cat([pooled, self.state_mlp(state)], -1)
+
+    def _point_clouds(self, xyz: torch.Tensor) -> torch.Tensor:
+        """:func:`crop_and_sample_points` of each batch item, memoised by the item's xyz bytes.
+
+        The cloud is a deterministic function of the observation and FPS dominates a CPU
+        training step, so repeated (un-augmented) samples reuse their cloud; the cache is
+        bounded (least recently used entries go) and not part of the checkpoint.
+        """
+        keys = [hashlib.blake2b(x.detach().cpu().float().numpy().tobytes(), digest_size=16).digest() for x in xyz]
+        missing = [i for i, k in enumerate(keys) if k not in self._clouds]
+        if missing:
+            fresh = crop_and_sample_points(xyz[missing], self.normalizer, self.config.num_points,
+                                           self.config.point_stride)
+            for i, cloud in zip(missing, fresh, strict=True):
+                self._clouds[keys[i]] = cloud.clone()  # a view would keep the whole batch alive
+        for k in keys:
+            self._clouds.move_to_end(k)
+        while len(self._clouds) > _CLOUD_CACHE_SIZE:
+            self._clouds.popitem(last=False)
+        return torch.stack([self._clouds[k] for k in keys]).to(xyz)
 
     def _denoise(self, pos: torch.Tensor, rot: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> tuple:
         out = self.unet(torch.cat([pos, rot], -1), t, cond)

@@ -38,15 +38,44 @@ def farthest_point_sampling(
         raise ValueError(f"num_samples must be in 1..{n}, got {num_samples}")
     if not 0 <= start_index < n:
         raise ValueError(f"start_index must be in 0..{n - 1}, got {start_index}")
+    if valid is not None:
+        if valid.shape != (b, n):
+            raise ValueError(f"valid must be (B, N) = {(b, n)}, got {tuple(valid.shape)}")
+        valid = valid.to(device=points.device, dtype=torch.bool)
+        counts = valid.sum(-1)
+        most = int(counts.max())
+        if bool((counts > 0).all()) and most < n:
+            return _fps_over_valid_first(points, num_samples, valid, most)
+    return _fps_dense(points, num_samples, start_index, valid)
+
+
+def _fps_over_valid_first(points: torch.Tensor, num_samples: int, valid: torch.Tensor, most: int) -> torch.Tensor:
+    """The same indices as :func:`_fps_dense`, computed over the ``most`` first points of a valid-first order.
+
+    The dense loop costs O(K N); when most points are invalid (a workspace crop) only the
+    valid ones can be chosen before the invalid ones, and those come in ascending index
+    order, so running over the valid points (stable order, padded with the lowest invalid
+    ones) and appending the remaining invalid indices gives exactly the dense result.
+    """
+    order = torch.sort((~valid).to(torch.uint8), dim=-1, stable=True).indices  # valid first, ascending
+    head = order[:, :most]
+    picked = _fps_dense(gather_tokens(points, head), min(num_samples, most), 0, gather_tokens(valid, head))
+    idx = torch.gather(head, 1, picked)
+    if num_samples > most:
+        idx = torch.cat([idx, order[:, most:num_samples]], 1)
+    return idx
+
+
+@torch.no_grad()
+def _fps_dense(points: torch.Tensor, num_samples: int, start_index: int, valid: torch.Tensor | None) -> torch.Tensor:
+    """The FPS loop over every point (see :func:`farthest_point_sampling`)."""
+    b, n, _ = points.shape
     pts = points if points.dtype == torch.float64 else points.float()
     idx = torch.empty(b, num_samples, dtype=torch.long, device=points.device)
     rows = torch.arange(b, device=points.device)
     current = torch.full((b,), start_index, dtype=torch.long, device=points.device)
     min_dist = torch.full((b, n), float("inf"), dtype=pts.dtype, device=points.device)
     if valid is not None:
-        if valid.shape != (b, n):
-            raise ValueError(f"valid must be (B, N) = {(b, n)}, got {tuple(valid.shape)}")
-        valid = valid.to(device=points.device, dtype=torch.bool)
         current = torch.where(valid.any(-1), valid.to(torch.uint8).argmax(-1), current)
         # Below every distance, above the chosen points' -1: picked only after all valid points.
         min_dist = min_dist.masked_fill(~valid, -0.5)

@@ -2,7 +2,7 @@
 
 Usage:
     python benchmarks/eval_speed.py [--episodes 3] [--tasks ...] [--policy oracle [--preset trajectory]]
-    python benchmarks/eval_speed.py --checkpoint RUN [--sampler ddim --steps 10] [--tasks ...]
+    python benchmarks/eval_speed.py --checkpoint RUN [--sampler ddim --sampler-steps 10] [--tasks ...]
 Runs `maniskill_dda.evaluate.evaluate` on held-out seeds into a temporary result file and
 prints one row per task plus the mean (seconds per episode; planning = executor time outside
 `env.step`, physics = `env.step`). --json OUT keeps the rows.
@@ -32,7 +32,7 @@ def main() -> None:
     ap.add_argument("--preset")
     ap.add_argument("--checkpoint")
     ap.add_argument("--sampler", choices=("ddpm", "ddim"))
-    ap.add_argument("--steps", type=int)
+    ap.add_argument("--sampler-steps", type=int)
     ap.add_argument("--json")
     args = ap.parse_args()
     target = args.checkpoint if args.checkpoint else make_policy(args.policy, args.preset)
@@ -41,7 +41,7 @@ def main() -> None:
                            else sorted(TASKS))
     with tempfile.TemporaryDirectory() as tmp:
         result = evaluate(target, tasks, args.episodes, args.seed, Path(tmp) / "result.json",
-                          sampler=args.sampler, steps=args.steps)
+                          sampler=args.sampler, sampler_steps=args.sampler_steps)
     name = result["policy"]["name"] + (f" ({args.checkpoint})" if args.checkpoint else "")
     print(f"policy: {name}; s/episode over {args.episodes} episode(s) per task")
     print(f"{'task':<26} {'success':>8} " + " ".join(f"{c[:-2]:>9}" for c in COLUMNS))

@@ -3,7 +3,7 @@
 Usage:
     OMP_NUM_THREADS=1 python benchmarks/scene_sensitivity.py --checkpoint leaderboard/checkpoints/3dda_cpu_foundation \
         --data ~/mdda-runs/data/foundation50.h5 [--split val] [--max-pairs 20] [--seed 0] \
-        [--sampler ddim --steps 10] [--json out.json]
+        [--sampler ddim --sampler-steps 10] [--json out.json]
 
 A policy that localises objects in the point cloud moves its first prediction of an episode
 (the first keypose, which has to find the object) when the scene changes; a policy that
@@ -372,7 +372,7 @@ def main() -> None:
     ap.add_argument("--max-pairs", type=int, default=20, help="per task: scene pairs, swaps, samples loaded")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--sampler", choices=("ddim", "ddpm"), default=None, help="default: the checkpoint's")
-    ap.add_argument("--steps", type=int, default=None, help="DDIM steps (calls policy.set_sampler)")
+    ap.add_argument("--sampler-steps", type=int, default=None, help="DDIM steps (calls policy.set_sampler)")
     ap.add_argument("--json", default=None, help="also write the figures as JSON to this path")
     args = ap.parse_args()
     if args.max_pairs < 1:
@@ -384,8 +384,8 @@ def main() -> None:
 
     t0 = time.perf_counter()
     policy = load_policy(args.checkpoint, which=args.which)
-    if args.steps is not None or args.sampler is not None:
-        policy.set_sampler(args.sampler or policy.config.sampler, args.steps)
+    if args.sampler_steps is not None or args.sampler is not None:
+        policy.set_sampler(args.sampler or policy.config.sampler, args.sampler_steps)
     cameras = tuple(policy.config.cameras)
     dataset, _, _ = load_datasets([Path(args.data).expanduser()], args.split, policy.config, augment=False)
     with h5py.File(Path(args.data).expanduser(), "r") as f:

@@ -141,14 +141,14 @@ def eval_(
     video: Path | None = None,
     depth_noise: float = 0.0,
     sampler: Literal["ddpm", "ddim"] | None = None,
-    steps: int | None = None,
+    sampler_steps: int | None = None,
 ) -> None:
     """Closed-loop evaluation of --checkpoint RUN (or a registered --policy such as `oracle`) on --task T...
 
     Episode seeds are held out from every demo (1 000 000 + SEED + i). The result JSON at
     --out is rewritten after every episode; rerunning with the same --out resumes, skipping
     finished episodes. --video DIR writes an mp4 per episode; --depth-noise SIGMA adds
-    Gaussian noise (metres) to every observed xyz point; --sampler/--steps pick a diffusion
+    Gaussian noise (metres) to every observed xyz point; --sampler/--sampler-steps pick a diffusion
     policy's sampler and its number of denoising steps.
     """
     from maniskill_dda.evaluate import evaluate, make_policy
@@ -160,7 +160,7 @@ def eval_(
         raise ValueError("--preset applies to --policy only (a checkpoint carries its own config)")
     target = checkpoint if checkpoint is not None else make_policy(policy, preset)
     result = evaluate(target, list(task), episodes, seed, out, video_dir=video, depth_noise=depth_noise,
-                      sampler=sampler, steps=steps, progress=True)
+                      sampler=sampler, sampler_steps=sampler_steps, progress=True)
     print(markdown_table(table_rows([result])), end="")
     print(f"results: {out}")
 

@@ -21,7 +21,7 @@ observation) is recorded on that episode, and the run goes on.
 
 Policies with `needs_env = True` (the oracle) get `attach_env(env, keypose_executor)` after
 every reset. `act` returning None ends the episode. A policy with a diffusion sampler
-exposes `set_sampler(sampler, steps)` for `--sampler/--steps`.
+exposes `set_sampler(sampler, steps)` for `--sampler/--sampler-steps`.
 
 The result JSON is rewritten atomically after every episode; a rerun with the same path
 skips the (task, seed) pairs it holds, and refuses to mix settings (policy config,
@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import jsonschema
 import numpy as np
 import torch
 
@@ -171,52 +172,14 @@ RESULT_SCHEMA: dict[str, Any] = {
     },
 }
 
-_TYPES = {"object": dict, "array": list, "string": str, "boolean": bool, "null": type(None)}
+_VALIDATOR = jsonschema.Draft202012Validator(RESULT_SCHEMA)
 
 
-def _type_ok(value: Any, name: str) -> bool:
-    if name == "integer":
-        return isinstance(value, int) and not isinstance(value, bool)
-    if name == "number":
-        return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    return isinstance(value, _TYPES[name])
-
-
-def schema_errors(value: Any, schema: dict, where: str = "$") -> list[str]:
-    """Errors of `value` against the JSON Schema subset used here (type, enum, required,
-    properties, additionalProperties, items, minItems, maxItems, minimum, maximum)."""
-    errors: list[str] = []
-    if "enum" in schema and value not in schema["enum"]:
-        return [f"{where}: {value!r} is not one of {schema['enum']}"]
-    if "type" in schema:
-        types = schema["type"] if isinstance(schema["type"], list) else [schema["type"]]
-        if not any(_type_ok(value, t) for t in types):
-            return [f"{where}: expected {' or '.join(types)}, got {type(value).__name__} {value!r:.60}"]
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        if "minimum" in schema and value < schema["minimum"]:
-            errors.append(f"{where}: {value} < minimum {schema['minimum']}")
-        if "maximum" in schema and value > schema["maximum"]:
-            errors.append(f"{where}: {value} > maximum {schema['maximum']}")
-    if isinstance(value, dict):
-        errors += [f"{where}: missing required key '{k}'" for k in schema.get("required", []) if k not in value]
-        props = schema.get("properties", {})
-        extra = schema.get("additionalProperties", True)
-        for k, v in value.items():
-            if k in props:
-                errors += schema_errors(v, props[k], f"{where}.{k}")
-            elif extra is False:
-                errors.append(f"{where}: unexpected key '{k}'")
-            elif isinstance(extra, dict):
-                errors += schema_errors(v, extra, f"{where}.{k}")
-    if isinstance(value, list):
-        if len(value) < schema.get("minItems", 0):
-            errors.append(f"{where}: fewer than {schema['minItems']} items")
-        if "maxItems" in schema and len(value) > schema["maxItems"]:
-            errors.append(f"{where}: more than {schema['maxItems']} items")
-        if "items" in schema:
-            for i, v in enumerate(value):
-                errors += schema_errors(v, schema["items"], f"{where}[{i}]")
-    return errors
+def schema_errors(value: Any) -> list[str]:
+    """Errors of `value` against :data:`RESULT_SCHEMA` (JSON Schema draft 2020-12, checked by
+    the `jsonschema` library), each as ``$.json.path: message``, in document order."""
+    errors = sorted(_VALIDATOR.iter_errors(value), key=lambda e: list(map(str, e.absolute_path)))
+    return [f"{e.json_path}: {e.message}" for e in errors]
 
 
 def validate_result(path_or_data: str | os.PathLike | dict) -> dict:
@@ -224,7 +187,7 @@ def validate_result(path_or_data: str | os.PathLike | dict) -> dict:
     episodes; returns the data, or raises ValueError listing the problems."""
     data = path_or_data if isinstance(path_or_data, dict) else read_json(path_or_data, "evaluation result")
     where = "result" if isinstance(path_or_data, dict) else str(path_or_data)
-    errors = schema_errors(data, RESULT_SCHEMA)
+    errors = schema_errors(data)
     if not errors:
         keys = [(e["task"], e["seed"]) for e in data["episodes"]]
         if len(set(keys)) != len(keys):
@@ -579,7 +542,7 @@ def evaluate(
     video_dir: str | os.PathLike | None = None,
     depth_noise: float = 0.0,
     sampler: str | None = None,
-    steps: int | None = None,
+    sampler_steps: int | None = None,
     reconfigure_each_episode: bool = True,
     progress: bool = False,
 ) -> dict:
@@ -598,8 +561,8 @@ def evaluate(
         raise ValueError(f"--depth-noise must be a finite sigma >= 0 in metres, got {depth_noise}")
     if sampler is not None and sampler not in SAMPLERS:
         raise ValueError(f"--sampler must be one of {SAMPLERS}, got '{sampler}'")
-    if steps is not None and steps < 1:
-        raise ValueError(f"--steps must be at least 1, got {steps}")
+    if sampler_steps is not None and sampler_steps < 1:
+        raise ValueError(f"--sampler-steps must be at least 1, got {sampler_steps}")
 
     if isinstance(policy_or_checkpoint, Policy):
         policy, checkpoint = policy_or_checkpoint, None
@@ -609,10 +572,10 @@ def evaluate(
         checkpoint = str(Path(policy_or_checkpoint).resolve())
         source = f"checkpoint {policy_or_checkpoint}"
     check_policy_fits(policy, tasks, source)
-    if sampler is not None or steps is not None:
+    if sampler is not None or sampler_steps is not None:
         if not policy.samplers:
-            raise ValueError(f"{source} has no diffusion sampler: --sampler/--steps do not apply to it")
-        policy.set_sampler(sampler, steps)
+            raise ValueError(f"{source} has no diffusion sampler: --sampler/--sampler-steps do not apply to it")
+        policy.set_sampler(sampler, sampler_steps)
     if policy.needs_env and type(policy).attach_env is Policy.attach_env:
         raise ValueError(f"{source} sets needs_env but has no attach_env(env, executor)")
     policy.eval()
@@ -621,7 +584,7 @@ def evaluate(
     video = Path(video_dir) if video_dir is not None else None
     policy_rec = _policy_record(policy, checkpoint)
     settings = {"tasks": tasks, "episodes": episodes, "seed": seed, "seed_start": EVAL_SEED_START + seed,
-                "depth_noise": float(depth_noise), "sampler": sampler, "steps": steps,
+                "depth_noise": float(depth_noise), "sampler": sampler, "steps": sampler_steps,
                 "reconfigure_each_episode": bool(reconfigure_each_episode),
                 "video_dir": str(video) if video is not None else None}
     if out_json.exists():

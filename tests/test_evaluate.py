@@ -76,11 +76,11 @@ def test_validate_result_catches_inconsistency(oracle_result, tmp_path):
         validate_result(bad)
     bad = copy.deepcopy(result)
     del bad["episodes"][0]["seed"]
-    with pytest.raises(ValueError, match="missing required key 'seed'"):
+    with pytest.raises(ValueError, match=r"\$\.episodes\[0\]: 'seed' is a required property"):
         validate_result(bad)
     bad = copy.deepcopy(result)
     bad["episodes"][0]["success"] = "yes"
-    with pytest.raises(ValueError, match="expected boolean"):
+    with pytest.raises(ValueError, match=r"\$\.episodes\[0\]\.success: 'yes' is not of type 'boolean'"):
         validate_result(bad)
 
 
@@ -255,7 +255,7 @@ def test_bad_arguments_are_clear_errors(tmp_path):
     with pytest.raises(ValueError, match="unknown task"):
         evaluate(make_policy("oracle"), ["RLB-Nope-v1"], 1, 0, out)
     with pytest.raises(ValueError, match="no diffusion sampler"):
-        evaluate(make_policy("oracle"), [CHEAP_TASK], 1, 0, out, sampler="ddim", steps=10)
+        evaluate(make_policy("oracle"), [CHEAP_TASK], 1, 0, out, sampler="ddim", sampler_steps=10)
     with pytest.raises(ValueError, match="--seed must be >= 0"):
         evaluate(make_policy("oracle"), [CHEAP_TASK], 1, -1, out)
     with pytest.raises(ValueError, match="exactly one of --checkpoint"):

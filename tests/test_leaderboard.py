@@ -10,8 +10,9 @@ from maniskill_dda.evaluate import evaluate, make_policy, validate_result
 from maniskill_dda.report import (
     README_END,
     README_START,
+    comparison_table,
     find_results,
-    markdown_table,
+    leaderboard_text,
     readme_table,
     report,
     splice_readme,
@@ -55,7 +56,7 @@ def test_readme_table_is_generated_from_the_committed_results():
     results = _committed()
     if not results:
         pytest.skip("no committed results")
-    expected = markdown_table(table_rows([r for r in results if r["episodes"]]))
+    expected = leaderboard_text(table_rows([r for r in results if r["episodes"]]))
     assert readme_table((ROOT / "README.md").read_text()) == expected, \
         "README's leaderboard table is stale: run `mdda report --results leaderboard/results --readme README.md`"
 
@@ -74,3 +75,17 @@ def test_committed_results_point_at_committed_checkpoints():
         sizes = [p.stat().st_size for p in folder.rglob("*") if p.is_file()]
         assert sum(sizes) <= 50 * 2**20
         assert res["provenance"]["git_commit"], "a result must record its commit"
+
+
+def test_comparison_table_shows_each_cell_the_mean_and_the_worst_task():
+    rows = [
+        {"policy": "a", "task": "RLB-OpenDrawer-v1", "success": 0.8, "ci95": (0.6, 0.9)},
+        {"policy": "a", "task": "RLB-TurnTap-v1", "success": 0.2, "ci95": (0.1, 0.4)},
+        {"policy": "a", "task": "mean", "success": 0.5, "ci95": (0.4, 0.6)},
+        {"policy": "b", "task": "RLB-TurnTap-v1", "success": 1.0, "ci95": (0.9, 1.0)},
+        {"policy": "b", "task": "mean", "success": 1.0, "ci95": (0.9, 1.0)},
+    ]
+    lines = comparison_table(rows).splitlines()
+    assert lines[0] == "| policy | OpenDrawer | TurnTap | **mean** | worst task |"
+    assert lines[2] == "| a | 80.0 (60.0-90.0) | 20.0 (10.0-40.0) | **50.0 (40.0-60.0)** | TurnTap 20.0 |"
+    assert lines[3] == "| b | - | 100.0 (90.0-100.0) | **100.0 (90.0-100.0)** | TurnTap 100.0 |"

@@ -98,3 +98,11 @@ def test_config_errors() -> None:
         make_config("dp3", "cpu", down_dims=[16, 32])
     with pytest.raises(ValueError, match="num_heads"):
         make_config("dp3", "cpu", num_heads=5)
+
+
+def test_dp3_trains_without_3d_augmentation_unless_asked() -> None:
+    from maniskill_dda.policies.base import make_config
+
+    for preset in ("cpu", "paper"):
+        assert make_config("dp3", preset).augment is False
+    assert make_config("dp3", "cpu", augment=True).augment is True

@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	@$(PIP) install -q --upgrade pip
 	@# torch first, pinned, so pip takes the local CPU wheel rather than a multi-GB CUDA build.
 	@$(PY) -c "import torch" 2>/dev/null || $(PIP) install -q torch==2.13.0
-	@$(PIP) install -q -e ".[dev]"
+	@$(PIP) install -q -e ".[dev,distributed]"
 	@touch $(STAMP)
 
 test: setup

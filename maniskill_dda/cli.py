@@ -234,14 +234,62 @@ def train(
     print(f"checkpoints: {out / 'last'}, {out / 'best'}")
 
 
+def sweep_run(
+    sweep: Path,
+    out: Path,
+    jobs: int = 1,
+    backend: Literal["local", "ray"] = "local",
+    address: str | None = None,
+    gpus_per_job: float = 0.0,
+    dry_run: bool = False,
+) -> None:
+    """Train and evaluate every point of the sweep file SWEEP that OUT does not hold yet.
+
+    --jobs N runs N points at once, each in its own process with one torch thread;
+    --backend ray runs them as Ray tasks (--address of a running cluster, else a local Ray),
+    with --gpus-per-job GPUs each. Rerunning skips finished points and resumes interrupted
+    ones; --dry-run lists what would run. Then `mdda sweep report OUT` aggregates.
+    """
+    from maniskill_dda.sweeps.runner import run_sweep
+
+    status = run_sweep(sweep, out, jobs=jobs, backend=backend, address=address, gpus_per_job=gpus_per_job,
+                       dry_run=dry_run)
+    if dry_run:
+        return
+    print(f"ran {status['jobs_run']} job(s) in {status['wall_seconds']:.0f} s; failed: {len(status['failed'])}"
+          + (f"; skipped after a failed training: {len(status['skipped_after_failed_training'])}"
+             if status["skipped_after_failed_training"] else ""))
+    for f in status["failed"]:
+        print(f"  FAILED {f['kind']} {f['name']}: {f['error'].splitlines()[0]}")
+    if status["failed"]:
+        sys.exit(1)
+
+
+def sweep_report(folder: Path, out: Path | None = None, plot: Path | None = None) -> None:
+    """Tables per axis (pooled Wilson intervals per task and overall, mean and std over seeds),
+    a bootstrap verdict per compared pair, and a plot, from the result JSONs under FOLDER.
+
+    Written to FOLDER/table.md and FOLDER/plot.png unless --out / --plot say otherwise.
+    """
+    from maniskill_dda.sweeps.aggregate import sweep_report as make
+
+    print(make(folder, out, plot), end="")
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the `mdda` console script."""
     from maniskill_dda.data.training_set import build_dataset_cli
 
     commands = {"tasks": tasks, "collect": collect, "build-dataset": build_dataset_cli, "train": train, "eval": eval_,
-                "report": report, "demo": demo}
+                "report": report, "demo": demo, "sweep": None}
+    args = sys.argv[1:] if argv is None else list(argv)
     try:
-        tyro.extras.subcommand_cli_from_dict(commands, args=argv)
+        if args[:1] == ["sweep"]:
+            tyro.extras.subcommand_cli_from_dict({"run": sweep_run, "report": sweep_report}, args=args[1:],
+                                                 prog="mdda sweep")
+        else:
+            tyro.extras.subcommand_cli_from_dict({k: v for k, v in commands.items() if v is not None}, args=args,
+                                                 description="subcommands: " + ", ".join(commands))
     except (ValueError, KeyError, OSError, RuntimeError) as e:
         print(f"mdda: error: {e}", file=sys.stderr)
         sys.exit(2)

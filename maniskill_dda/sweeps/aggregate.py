@@ -1,0 +1,193 @@
+"""`mdda sweep report`: tables, verdicts and a plot from a sweep's result JSONs only.
+
+Results are grouped by configuration: the values of every sweep axis except the training
+seed. Per configuration and task the success rate is pooled over seeds, with its 95% Wilson
+interval; the overall rate pools every episode, and the mean and std over seeds come from
+each seed's overall rate. Each axis gets a table (its values, the other axes shown beside)
+and a verdict per pair of its values whose other axes are equal: the difference in overall
+success with a 95% bootstrap interval that resamples seeds, then episodes within each seed.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from maniskill_dda.evaluate import validate_result, wilson_interval
+from maniskill_dda.io import atomic_output, write_text_atomic
+from maniskill_dda.report import find_results, short_task
+
+__all__ = ["load_sweep_results", "configurations", "bootstrap_difference", "sweep_report"]
+
+BOOTSTRAP_SAMPLES = 2000
+
+
+def load_sweep_results(folder: str | os.PathLike) -> list[dict]:
+    """The validated results of a sweep folder (``OUT/results``) that carry a ``sweep`` record."""
+    folder = Path(folder)
+    where = folder / "results" if (folder / "results").is_dir() else folder
+    results = [validate_result(f) for f in find_results([where])]
+    results = [r for r in results if "sweep" in r and r["episodes"]]
+    if not results:
+        raise ValueError(f"no sweep results with episodes under {where}; run `mdda sweep run` first")
+    return results
+
+
+def _key(values: dict[str, Any]) -> str:
+    return json.dumps(values, sort_keys=True)
+
+
+def configurations(results: Sequence[dict]) -> list[dict]:
+    """One entry per configuration: axis values, per-seed outcomes per task, pooled rates and intervals."""
+    groups: dict[str, dict] = {}
+    for res in results:
+        point = dict(res["sweep"]["point"])
+        seed = point.pop("seed", None)
+        g = groups.setdefault(_key(point), {"axes": point, "seeds": {}})
+        per_task = g["seeds"].setdefault(seed, {})
+        for ep in res["episodes"]:
+            per_task.setdefault(ep["task"], []).append(bool(ep["success"]))
+    out = []
+    for g in groups.values():
+        tasks = sorted({t for per in g["seeds"].values() for t in per})
+        task_rows = {}
+        for t in tasks:
+            outcomes = [o for per in g["seeds"].values() for o in per.get(t, [])]
+            k, n = sum(outcomes), len(outcomes)
+            task_rows[t] = {"success": k / n, "ci95": wilson_interval(k, n), "episodes": n}
+        every = [o for per in g["seeds"].values() for outs in per.values() for o in outs]
+        seed_rates = [float(np.mean([o for outs in per.values() for o in outs])) for per in g["seeds"].values()]
+        out.append({**g, "tasks": task_rows, "success": float(np.mean(every)),
+                    "ci95": wilson_interval(sum(every), len(every)), "episodes": len(every),
+                    "seed_mean": float(np.mean(seed_rates)),
+                    "seed_std": float(np.std(seed_rates, ddof=1)) if len(seed_rates) > 1 else None})
+    return out
+
+
+def bootstrap_difference(a: dict, b: dict, samples: int = BOOTSTRAP_SAMPLES,
+                         seed: int = 0) -> tuple[float, float, float]:
+    """Overall success of configuration ``a`` minus ``b``, with a 95% hierarchical bootstrap interval.
+
+    Each draw resamples the training seeds of each configuration with replacement, then the
+    episodes of each drawn seed with replacement; deterministic for a given ``seed``.
+    """
+    rng = np.random.default_rng(seed)
+
+    def per_seed(cfg: dict) -> list[np.ndarray]:
+        return [np.array([o for outs in per.values() for o in outs], dtype=float) for per in cfg["seeds"].values()]
+
+    sa, sb = per_seed(a), per_seed(b)
+
+    def draw(seeds: list[np.ndarray]) -> float:
+        picked = rng.integers(0, len(seeds), size=len(seeds))
+        return float(np.mean(np.concatenate([rng.choice(seeds[i], size=len(seeds[i])) for i in picked])))
+
+    diffs = np.array([draw(sa) - draw(sb) for _ in range(samples)])
+    point = float(np.mean(np.concatenate(sa)) - np.mean(np.concatenate(sb)))
+    lo, hi = np.percentile(diffs, [2.5, 97.5])
+    return point, float(lo), float(hi)
+
+
+def _fmt(x: float) -> str:
+    return f"{100 * x:.1f}"
+
+
+def _axis_table(configs: list[dict], axis: str, tasks: list[str]) -> str:
+    others = sorted({k for c in configs for k in c["axes"] if k != axis})
+    head = f"| {axis} | " + "".join(f"{o} | " for o in others) + "".join(f"{short_task(t)} | " for t in tasks) + \
+        "overall (95% Wilson) | mean ± std over seeds | seeds | episodes |"
+    lines = [head, "| --- |" + " --- |" * len(others) + " ---: |" * (len(tasks) + 4)]
+    for c in sorted(configs, key=lambda c: (_key({o: c["axes"].get(o) for o in others}), str(c["axes"].get(axis)))):
+        cells = [f"{c['axes'].get(axis)}", *(str(c["axes"].get(o)) for o in others)]
+        for t in tasks:
+            r = c["tasks"].get(t)
+            cells.append("-" if r is None else f"{_fmt(r['success'])} ({_fmt(r['ci95'][0])}-{_fmt(r['ci95'][1])})")
+        cells.append(f"**{_fmt(c['success'])}** ({_fmt(c['ci95'][0])}-{_fmt(c['ci95'][1])})")
+        std = "" if c["seed_std"] is None else f" ± {_fmt(c['seed_std'])}"
+        cells += [f"{_fmt(c['seed_mean'])}{std}", str(len(c["seeds"])), str(c["episodes"])]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _verdicts(configs: list[dict], axis: str) -> list[str]:
+    lines = []
+    by_rest: dict[str, list[dict]] = {}
+    for c in configs:
+        if axis in c["axes"]:
+            by_rest.setdefault(_key({k: v for k, v in c["axes"].items() if k != axis}), []).append(c)
+    for rest, group in sorted(by_rest.items()):
+        for a, b in itertools.combinations(sorted(group, key=lambda c: str(c["axes"][axis])), 2):
+            d, lo, hi = bootstrap_difference(a, b)
+            if lo > 0:
+                word = f"**{a['axes'][axis]}** is better"
+            elif hi < 0:
+                word = f"**{b['axes'][axis]}** is better"
+            else:
+                word = "no clear difference (the interval contains 0)"
+            ctx = "" if rest == "{}" else f" (with {', '.join(f'{k}={v}' for k, v in json.loads(rest).items())})"
+            lines.append(f"- {axis}: {a['axes'][axis]} - {b['axes'][axis]}{ctx}: {100 * d:+.1f} points, "
+                         f"95% bootstrap interval [{100 * lo:+.1f}, {100 * hi:+.1f}] over seeds and episodes: {word}.")
+    return lines
+
+
+def plot_configurations(configs: list[dict], out: str | os.PathLike, title: str) -> Path:
+    """Overall success per configuration with its Wilson interval and each seed's rate as a dot."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out)
+    labels = [", ".join(f"{k}={v}" for k, v in c["axes"].items()) or "base" for c in configs]
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.2 * len(configs) + 2), 3.6))
+    x = np.arange(len(configs))
+    rates = np.array([c["success"] for c in configs])
+    err = np.array([[c["success"] - c["ci95"][0], c["ci95"][1] - c["success"]] for c in configs]).T
+    ax.bar(x, 100 * rates, yerr=100 * err, capsize=4, color="#4c72b0", alpha=0.8)
+    for i, c in enumerate(configs):
+        seed_rates = [np.mean([o for outs in per.values() for o in outs]) for per in c["seeds"].values()]
+        ax.scatter(np.full(len(seed_rates), i), 100 * np.array(seed_rates), color="black", s=12, zorder=3)
+    ax.set_xticks(x, labels, rotation=20, ha="right", fontsize=8)
+    ax.set_ylabel("success % (95% Wilson; dots: seeds)")
+    ax.set_ylim(0, 100)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    try:
+        with atomic_output(out) as tmp:
+            fig.savefig(tmp, dpi=120, format=out.suffix.lstrip(".") or "png",
+                        metadata={"Software": None} if out.suffix == ".png" else None)
+    finally:
+        plt.close(fig)
+    return out
+
+
+def sweep_report(folder: str | os.PathLike, out: str | os.PathLike | None = None,
+                 plot: str | os.PathLike | None = None) -> str:
+    """The sweep's markdown report (default: written to FOLDER/table.md and FOLDER/plot.png)."""
+    folder = Path(folder)
+    results = load_sweep_results(folder)
+    name = results[0]["sweep"]["sweep"]
+    configs = configurations(results)
+    tasks = sorted({t for c in configs for t in c["tasks"]})
+    axes = list(dict.fromkeys(k for c in configs for k in c["axes"]))
+    train = results[0]["sweep"].get("train")
+    lines = [f"# Sweep `{name}`", ""]
+    if train is not None:
+        lines.append(f"Training: policy `{train['policy']}`, preset `{train['preset']}`, {train['steps']} steps per "
+                     f"run, data {', '.join(Path(d).name for d in train['data'])}.")
+    ev = results[0]["sweep"]["eval"]
+    lines += [f"Evaluation: {ev['episodes']} held-out episodes per task and point, evaluation seed {ev['seed']}.", ""]
+    for axis in axes or ["(none)"]:
+        lines += [f"## {axis}", "", _axis_table(configs, axis, tasks)]
+        lines += _verdicts(configs, axis) or ["- one value only: nothing to compare."]
+        lines.append("")
+    text = "\n".join(lines)
+    write_text_atomic(Path(out) if out is not None else folder / "table.md", text)
+    plot_configurations(configs, Path(plot) if plot is not None else folder / "plot.png", f"sweep {name}")
+    return text

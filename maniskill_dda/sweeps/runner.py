@@ -1,0 +1,173 @@
+"""`mdda sweep run`: train and evaluate every point of a sweep file that is not done yet.
+
+Layout of the output folder ``OUT``::
+
+    OUT/sweep.toml            the sweep file, as run (a rerun must use the same file)
+    OUT/data/                 a suite's collected demos and its training set, when the file names a suite
+    OUT/runs/<point>/         one training run per training point (``last/``, ``best/``, ``sweep_point.json``)
+    OUT/results/<point>.json  one result JSON per evaluation point, with its ``sweep`` record
+    OUT/status.json           what each invocation did, the failures and the wall time
+
+A training point is done when its run folder holds ``sweep_point.json``; one interrupted
+mid-training resumes exactly from ``last/`` (``mdda train --resume``). An evaluation point
+is done when its result holds every (task, episode); a partial one resumes per episode.
+Rerunning a finished sweep therefore does no work.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from maniskill_dda.io import read_json, write_json_atomic, write_text_atomic
+from maniskill_dda.sweeps.executors import BACKENDS, describe, run_local, run_ray
+from maniskill_dda.sweeps.spec import EvalPoint, SweepSpec, TrainPoint, load_sweep, parse_sampler
+
+__all__ = ["run_sweep", "pending_jobs"]
+
+
+def _prepare_data(spec: SweepSpec, out: Path) -> tuple[str, ...] | None:
+    """A suite's training set (collected and built once, resumably); None when the file lists data."""
+    if spec.train is None or "suite" not in spec.train:
+        return None
+    from maniskill_dda.data.collect import collect_suite
+    from maniskill_dda.data.training_set import build_training_set
+    from maniskill_dda.tasks import get_suite
+
+    suite, n = spec.train["suite"], int(spec.train.get("demos_per_task", get_suite(spec.train["suite"]).demos_per_task))
+    demos = out / "data" / f"{suite}-{n}"
+    built = out / "data" / f"{suite}-{n}.h5"
+    if not built.is_file():
+        collect_suite(suite, demos, episodes=n)
+        build_training_set([demos / t for t in get_suite(suite).tasks], built, progress=False)
+    return (str(built),)
+
+
+def _eval_tasks(spec: SweepSpec) -> tuple[str, ...]:
+    from maniskill_dda.tasks import get_suite, get_task
+
+    tasks = tuple(spec.eval["tasks"]) if "tasks" in spec.eval else get_suite(spec.eval["suite"]).tasks
+    for t in tasks:
+        get_task(t)
+    return tasks
+
+
+def _train_job(p: TrainPoint, out: Path) -> dict[str, Any]:
+    return {"kind": "train", "name": p.name, "run_dir": str(out / "runs" / p.name), "policy": p.policy,
+            "preset": p.preset, "data": list(p.data), "steps": p.steps, "seed": p.seed, "overrides": p.overrides,
+            "point": {**p.axes, "seed": p.seed}, "config": p.config()}
+
+
+def _trained(p: TrainPoint, out: Path) -> bool:
+    marker = out / "runs" / p.name / "sweep_point.json"
+    return marker.is_file() and read_json(marker, "sweep point").get("config") == p.config()
+
+
+def _eval_job(spec: SweepSpec, p: EvalPoint, out: Path) -> dict[str, Any]:
+    sampler, steps = parse_sampler(p.sampler)
+    checkpoint = str(out / "runs" / p.train.name / "best") if p.train is not None else \
+        (os.path.expanduser(p.checkpoint) if p.checkpoint else None)
+    record = {"sweep": spec.name, "point": p.point(), "eval": p.settings(),
+              "train": p.train.config() if p.train is not None else None,
+              "checkpoint": "best of the point's run" if p.train is not None else checkpoint}
+    return {"kind": "eval", "name": p.name, "out": str(out / "results" / f"{p.name}.json"), "checkpoint": checkpoint,
+            "policy": p.policy, "preset": p.preset, "tasks": list(p.tasks), "episodes": p.episodes, "seed": p.seed,
+            "sampler": sampler, "sampler_steps": steps, "depth_noise": p.depth_noise, "point": p.point(),
+            "record": record}
+
+
+def _evaluated(job: dict[str, Any]) -> bool:
+    path = Path(job["out"])
+    if not path.is_file():
+        return False
+    data = read_json(path, "evaluation result")
+    done = {(e["task"], e["seed"]) for e in data.get("episodes", [])}
+    return "sweep" in data and len(done) >= len(job["tasks"]) * job["episodes"] and \
+        {t for t, _ in done} >= set(job["tasks"])
+
+
+def pending_jobs(spec: SweepSpec, out: Path, data: tuple[str, ...] | None = None) -> tuple[list, list, list]:
+    """(training jobs to run, evaluation jobs to run, evaluation jobs waiting on those trainings)."""
+    train_points = spec.train_points(data)
+    tasks = _eval_tasks(spec)
+    train_jobs = [_train_job(p, out) for p in train_points if not _trained(p, out)]
+    waiting = {j["name"] for j in train_jobs}
+    ready, blocked = [], []
+    for p in spec.eval_points(train_points, tasks):
+        job = _eval_job(spec, p, out)
+        if _evaluated(job):
+            continue
+        (blocked if p.train is not None and p.train.name in waiting else ready).append(job)
+    return train_jobs, ready, blocked
+
+
+def _check_same_sweep(spec_path: Path, out: Path) -> None:
+    copy = out / "sweep.toml"
+    text = spec_path.read_text()
+    if copy.is_file() and copy.read_text() != text:
+        raise ValueError(f"{out} holds another sweep file (see {copy}); run it into a new --out, "
+                         "or copy the changed file over it if the change is meant")
+    write_text_atomic(copy, text)
+
+
+def run_sweep(spec_path: str | os.PathLike, out: str | os.PathLike, jobs: int = 1, backend: str = "local",
+              address: str | None = None, gpus_per_job: float = 0.0, dry_run: bool = False) -> dict[str, Any]:
+    """Run what is missing of the sweep at ``spec_path`` into ``out``; returns this invocation's status."""
+    if backend not in BACKENDS:
+        raise ValueError(f"--backend must be one of {BACKENDS}, got '{backend}'")
+    spec_path, out = Path(spec_path), Path(out)
+    spec = load_sweep(spec_path)
+    t0 = time.perf_counter()
+    if dry_run:
+        train_jobs, ready, blocked = pending_jobs(spec, out, _planned_data(spec, out))
+        print(describe([*train_jobs, *ready, *blocked]) or "nothing to do")
+        return {"train": len(train_jobs), "eval": len(ready) + len(blocked), "failed": []}
+    out.mkdir(parents=True, exist_ok=True)
+    _check_same_sweep(spec_path, out)
+    data = _prepare_data(spec, out)
+    train_jobs, ready, blocked = pending_jobs(spec, out, data)
+
+    def execute(batch: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        def done(rec: dict[str, Any]) -> None:
+            state = "done" if rec["ok"] else "FAILED"
+            print(f"[sweep {spec.name}] {rec['kind']} {rec['name']}: {state} in {rec['seconds']:.0f} s", flush=True)
+
+        if backend == "ray":
+            return run_ray(batch, address=address, gpus_per_job=gpus_per_job, done=done)
+        return run_local(batch, workers=jobs, done=done)
+
+    records = execute(train_jobs)
+    failed_train = {r["name"] for r in records if not r["ok"]}
+    # An evaluation waits for its training point; one whose training failed is skipped and reported.
+    runnable = ready + [j for j in blocked if Path(j["checkpoint"]).parent.name not in failed_train]
+    skipped = [j["name"] for j in blocked if Path(j["checkpoint"]).parent.name in failed_train]
+    records += execute(runnable)
+    status = _update_status(out, spec, records, skipped, time.perf_counter() - t0, backend)
+    return status
+
+
+def _planned_data(spec: SweepSpec, out: Path) -> tuple[str, ...] | None:
+    if spec.train is None or "suite" not in spec.train:
+        return None
+    from maniskill_dda.tasks import get_suite
+
+    suite = spec.train["suite"]
+    n = int(spec.train.get("demos_per_task", get_suite(suite).demos_per_task))
+    return (str(out / "data" / f"{suite}-{n}.h5"),)
+
+
+def _update_status(out: Path, spec: SweepSpec, records: list[dict[str, Any]], skipped: list[str],
+                   seconds: float, backend: str) -> dict[str, Any]:
+    path = out / "status.json"
+    status = read_json(path, "sweep status") if path.is_file() else {"sweep": spec.name, "invocations": []}
+    failed = [{"name": r["name"], "kind": r["kind"], "error": r["error"]} for r in records if not r["ok"]]
+    entry = {"finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "backend": backend,
+             "wall_seconds": seconds, "jobs_run": len(records), "failed": failed,
+             "skipped_after_failed_training": skipped,
+             "job_seconds": {r["name"]: r["seconds"] for r in records}}
+    status["invocations"].append(entry)
+    status["wall_seconds_total"] = sum(i["wall_seconds"] for i in status["invocations"])
+    write_json_atomic(path, status)
+    return entry

@@ -1,0 +1,202 @@
+"""Sweeps: the file format and its expansion, resumable runs, the Ray backend, and the aggregate."""
+
+from __future__ import annotations
+
+import json
+import textwrap
+from pathlib import Path
+
+import pytest
+import test_train_loop as toy  # registers the toy policy
+
+from maniskill_dda.sweeps.aggregate import bootstrap_difference, configurations, sweep_report
+from maniskill_dda.sweeps.runner import pending_jobs, run_sweep
+from maniskill_dda.sweeps.spec import load_sweep, parse_sampler, validate_spec
+
+CHEAP_TASK = "RLB-SlideBlock-v1"
+
+TRAINED = {
+    "name": "attn",
+    "train": {"policy": "3dda", "preset": "cpu", "data": ["d.h5"], "steps": 10, "seeds": [0, 1],
+              "set": {"token_colour": True}, "grid": {"attention": ["relative", "absolute"]}},
+    "eval": {"tasks": [CHEAP_TASK], "episodes": 2, "grid": {"sampler": ["ddim-10", "ddpm"]}},
+}
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "sweep.toml"
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def test_grid_expands_and_an_evaluation_axis_reuses_the_checkpoint(tmp_path):
+    spec = validate_spec(json.loads(json.dumps(TRAINED)))
+    train_jobs, ready, blocked = pending_jobs(spec, tmp_path)
+    assert len(train_jobs) == 4 and not ready and len(blocked) == 8
+    assert len({j["run_dir"] for j in train_jobs}) == 4
+    assert {json.dumps(j["overrides"], sort_keys=True) for j in train_jobs} == {
+        json.dumps({"attention": a, "token_colour": True}, sort_keys=True) for a in ("relative", "absolute")}
+    by_checkpoint: dict[str, set] = {}
+    for j in blocked:
+        by_checkpoint.setdefault(j["checkpoint"], set()).add((j["sampler"], j["sampler_steps"]))
+    # 4 checkpoints, each evaluated under both samplers: the evaluation axis never retrains.
+    assert len(by_checkpoint) == 4 and all(v == {("ddim", 10), ("ddpm", None)} for v in by_checkpoint.values())
+    assert len({j["out"] for j in blocked}) == 8
+
+
+def test_sweep_file_errors_name_the_problem(tmp_path):
+    def bad(change: dict, match: str) -> None:
+        raw = json.loads(json.dumps(TRAINED))
+        for where, value in change.items():
+            table, _, key = where.rpartition(".")
+            node = raw
+            for part in filter(None, table.split(".")):
+                node = node[part]
+            if value is None:
+                del node[key]
+            else:
+                node[key] = value
+        with pytest.raises(ValueError, match=match):
+            validate_spec(raw)
+
+    bad({"train.grid": {"no_such_key": [1, 2]}}, "no_such_key")
+    bad({"train.steps": None}, "'steps' is required")
+    bad({"eval.grid": {"sampler": ["ddim"]}}, "sampler 'ddim' is not one of")
+    bad({"eval.grid": {"attention": ["relative"]}}, "unknown axis")
+    bad({"train.grid": {"attention": ["relative", "relative"]}}, "repeats a value")
+    bad({"train.seeds": [0, 0]}, "distinct integers")
+    bad({"train.colour": 1}, r"unknown key\(s\) \['colour'\]")
+    bad({"eval.checkpoint": "x"}, "conflict with \\[train\\]")
+    bad({"train.policy": "nope"}, "nope")
+    with pytest.raises(ValueError, match="not valid TOML"):
+        load_sweep(_write(tmp_path, "name = [\n"))
+    with pytest.raises(ValueError, match="sweep file not found"):
+        load_sweep(tmp_path / "missing.toml")
+    assert parse_sampler("ddim-5") == ("ddim", 5) and parse_sampler("default") == (None, None)
+
+
+def _oracle_sweep(tmp_path: Path) -> Path:
+    return _write(tmp_path, f"""
+        name = "oracle-noise"
+        description = "the oracle under depth noise (it ignores the cameras: both points must succeed)"
+        [eval]
+        policy = "oracle"
+        tasks = ["{CHEAP_TASK}"]
+        episodes = 1
+        grid = {{ depth_noise = [0.0, 0.01] }}
+        """)
+
+
+@pytest.fixture(scope="module")
+def local_sweep(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("sweep")
+    spec = _oracle_sweep(tmp)
+    status = run_sweep(spec, tmp / "out", jobs=2)
+    return spec, tmp / "out", status
+
+
+def test_local_sweep_runs_every_point_then_does_no_work(local_sweep):
+    spec, out, status = local_sweep
+    assert status["jobs_run"] == 2 and not status["failed"]
+    results = sorted((out / "results").glob("*.json"))
+    assert len(results) == 2
+    for path in results:
+        data = json.loads(path.read_text())
+        assert data["sweep"]["sweep"] == "oracle-noise" and data["settings"]["depth_noise"] in (0.0, 0.01)
+        assert data["summary"]["mean_success"] == 1.0
+    again = run_sweep(spec, out, jobs=2)
+    assert again["jobs_run"] == 0
+    assert [i["jobs_run"] for i in json.loads((out / "status.json").read_text())["invocations"]] == [2, 0]
+
+
+def test_a_changed_sweep_file_is_refused_in_the_same_folder(local_sweep, tmp_path):
+    _, out, _ = local_sweep
+    other = _write(tmp_path, (out / "sweep.toml").read_text().replace("episodes = 1", "episodes = 3"))
+    with pytest.raises(ValueError, match="holds another sweep file"):
+        run_sweep(other, out)
+
+
+def test_sweep_report_tables_and_verdicts(local_sweep):
+    _, out, _ = local_sweep
+    text = sweep_report(out)
+    assert (out / "table.md").read_text() == text and (out / "plot.png").stat().st_size > 0
+    assert "## depth_noise" in text and "| 0.0 |" in text and "| 0.01 |" in text
+    assert "depth_noise: 0.0 - 0.01: +0.0 points" in text and "no clear difference" in text
+
+
+def test_ray_backend_gives_the_local_result(local_sweep, tmp_path):
+    ray = pytest.importorskip("ray", reason="the Ray backend needs the extra: pip install 'maniskill-dda[distributed]'")
+    spec, local_out, _ = local_sweep
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        status = run_sweep(spec, tmp_path / "ray_out", backend="ray")
+    finally:
+        ray.shutdown()
+    assert status["jobs_run"] == 2 and not status["failed"], status["failed"]
+
+    def episodes(folder: Path) -> dict:
+        keep = ("task", "seed", "variation", "instruction", "success", "num_predictions", "ended_by")
+        return {p.name: [{k: e[k] for k in keep} for e in json.loads(p.read_text())["episodes"]]
+                for p in sorted((folder / "results").glob("*.json"))}
+
+    assert episodes(tmp_path / "ray_out") == episodes(local_out)
+
+
+def _config(seeds: list[list[bool]], **axes) -> dict:
+    return {"axes": axes, "seeds": {i: {"T": s} for i, s in enumerate(seeds)}}
+
+
+def test_bootstrap_difference_is_deterministic_and_separates_clear_gaps():
+    good = _config([[True] * 9 + [False]] * 3, a="good")
+    bad = _config([[False] * 9 + [True]] * 3, a="bad")
+    d, lo, hi = bootstrap_difference(good, bad)
+    assert d == pytest.approx(0.8) and 0 < lo < d < hi <= 1
+    assert bootstrap_difference(good, bad) == (d, lo, hi)
+    same = bootstrap_difference(good, _config([[True] * 9 + [False]] * 3, a="twin"))
+    assert same[0] == 0 and same[1] < 0 < same[2]
+
+
+def test_configurations_pool_seeds():
+    results = [{"sweep": {"point": {"attention": "relative", "seed": s}},
+                "episodes": [{"task": "T", "success": ok} for ok in outcome]}
+               for s, outcome in ((0, [True, True]), (1, [True, False]))]
+    (cfg,) = configurations(results)
+    assert cfg["axes"] == {"attention": "relative"} and cfg["episodes"] == 4
+    assert cfg["success"] == 0.75 and cfg["seed_mean"] == 0.75 and cfg["seed_std"] == pytest.approx(0.3535, abs=1e-3)
+
+
+@pytest.fixture
+def toy_data(monkeypatch):
+    from maniskill_dda import train as train_mod
+
+    def load(paths, split, config, augment):
+        return toy.SyntheticDataset(32 if split == "train" else 8, 0 if split == "train" else 1), toy.STATS, \
+            toy.SyntheticDataset.collate
+
+    monkeypatch.setattr(train_mod, "load_datasets", load)
+
+
+def test_training_points_resume_exactly_and_are_not_trained_twice(tmp_path, toy_data):
+    from safetensors.torch import load_file
+
+    from maniskill_dda import train as train_mod
+    from maniskill_dda.sweeps.executors import run_job
+
+    (tmp_path / "d.h5").write_bytes(b"")  # the synthetic loader ignores its contents
+    raw = {"name": "toy", "train": {"policy": "_toy", "preset": "cpu", "data": [str(tmp_path / "d.h5")], "steps": 6,
+                                    "set": {"cameras": ["front"], "image_size": 16}, "grid": {"hidden": [8]}},
+           "eval": {"tasks": [CHEAP_TASK], "episodes": 1}}
+    spec = validate_spec(raw)
+    (job,), _, _ = pending_jobs(spec, tmp_path / "a")
+    assert run_job(job)["ok"]
+    (job_b,), _, _ = pending_jobs(spec, tmp_path / "b")
+    # Interrupted after 3 of its 6 steps: the sweep resumes the run instead of starting over.
+    train_mod.train("_toy", [tmp_path / "d.h5"], Path(job_b["run_dir"]), preset="cpu", steps=3, seed=0,
+                    overrides={**job_b["overrides"], "train_steps": 3}, progress=False)
+    assert run_job(job_b)["ok"]
+    marker = json.loads((Path(job_b["run_dir"]) / "sweep_point.json").read_text())
+    assert marker["step"] == 6 and marker["config"] == job_b["config"]
+    weights = [load_file(Path(j["run_dir"]) / "last" / "model.safetensors") for j in (job, job_b)]
+    assert all((weights[0][k] == weights[1][k]).all() for k in weights[0])
+    train_left, _, _ = pending_jobs(spec, tmp_path / "b")
+    assert train_left == []

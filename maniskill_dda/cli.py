@@ -47,6 +47,8 @@ def tasks(
     for r in rows:
         cams = "+".join(r["cameras"]) if suite is not None else "multi-view (4 cameras) / single-view (front)"
         print(f"{r['task']:<26} {r['variations']:>10} {r['max_keyposes']:>12}  {cams:<44} {r['example_instruction']}")
+    print("-" * len(header))
+    print(f"{f'total ({len(rows)} tasks)':<26} {sum(r['variations'] for r in rows):>10}")
 
 
 def collect(
@@ -235,25 +237,27 @@ def train(
 
 
 def sweep_run(
-    sweep: Path,
+    sweep: tyro.conf.Positional[Path],
     out: Path,
     jobs: int = 1,
     backend: Literal["local", "ray"] = "local",
     address: str | None = None,
     gpus_per_job: float = 0.0,
     dry_run: bool = False,
+    data: tuple[Path, ...] | None = None,
 ) -> None:
     """Train and evaluate every point of the sweep file SWEEP that OUT does not hold yet.
 
     --jobs N runs N points at once, each in its own process with one torch thread;
     --backend ray runs them as Ray tasks (--address of a running cluster, else a local Ray),
     with --gpus-per-job GPUs each. Rerunning skips finished points and resumes interrupted
-    ones; --dry-run lists what would run. Then `mdda sweep report OUT` aggregates.
+    ones; --dry-run lists what would run; --data replaces the file's training data (training
+    sets or demo folders, e.g. one already built for its suite). Then `mdda sweep report OUT`.
     """
     from maniskill_dda.sweeps.runner import run_sweep
 
     status = run_sweep(sweep, out, jobs=jobs, backend=backend, address=address, gpus_per_job=gpus_per_job,
-                       dry_run=dry_run)
+                       dry_run=dry_run, data=tuple(map(str, data)) if data else None)
     if dry_run:
         return
     print(f"ran {status['jobs_run']} job(s) in {status['wall_seconds']:.0f} s; failed: {len(status['failed'])}"
@@ -265,7 +269,7 @@ def sweep_run(
         sys.exit(1)
 
 
-def sweep_report(folder: Path, out: Path | None = None, plot: Path | None = None) -> None:
+def sweep_report(folder: tyro.conf.Positional[Path], out: Path | None = None, plot: Path | None = None) -> None:
     """Tables per axis (pooled Wilson intervals per task and overall, mean and std over seeds),
     a bootstrap verdict per compared pair, and a plot, from the result JSONs under FOLDER.
 

@@ -19,6 +19,15 @@ GNFACTOR10_TASKS: tuple[str, ...] = (
     "RLB-StackBlocks-v1",
 )
 
+#: The five tasks the cpu leaderboard trains and evaluates on.
+FOUNDATION_TASKS: tuple[str, ...] = (
+    "RLB-OpenDrawer-v1",
+    "RLB-SlideBlock-v1",
+    "RLB-TurnTap-v1",
+    "RLB-CloseJar-v1",
+    "RLB-PushButtons-v1",
+)
+
 
 @dataclass(frozen=True)
 class Suite:
@@ -44,6 +53,8 @@ SUITES: dict[str, Suite] = {
     for s in (
         Suite("gnfactor10", GNFACTOR10_TASKS, ("front",), 20,
               "the paper's single-view 10-task setup (GNFactor): front camera, 20 demos per task"),
+        Suite("foundation5", FOUNDATION_TASKS, RLBENCH_CAMERAS, 50,
+              "the cpu leaderboard's five foundation tasks: 4 cameras, 50 demos per task"),
         Suite("peract10", GNFACTOR10_TASKS, RLBENCH_CAMERAS, 100,
               "the first 10 of the 18 PerAct tasks: 4 cameras, 100 demos per task"),
     )

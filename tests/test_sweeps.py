@@ -200,3 +200,15 @@ def test_training_points_resume_exactly_and_are_not_trained_twice(tmp_path, toy_
     assert all((weights[0][k] == weights[1][k]).all() for k in weights[0])
     train_left, _, _ = pending_jobs(spec, tmp_path / "b")
     assert train_left == []
+
+
+SWEEPS = sorted((Path(__file__).resolve().parents[1] / "leaderboard" / "sweeps").glob("*/sweep.toml"))
+
+
+@pytest.mark.parametrize("path", SWEEPS, ids=[p.parent.name for p in SWEEPS])
+def test_committed_sweep_files_validate_and_their_tables_regenerate(path, tmp_path):
+    spec = load_sweep(path)
+    assert spec.name == path.parent.name
+    if (path.parent / "results").is_dir():
+        assert sweep_report(path.parent, tmp_path / "table.md", tmp_path / "plot.png") == \
+            (path.parent / "table.md").read_text(), f"stale: run `mdda sweep report {path.parent}`"

@@ -28,8 +28,16 @@ from maniskill_dda.sweeps.spec import EvalPoint, SweepSpec, TrainPoint, load_swe
 __all__ = ["run_sweep", "pending_jobs"]
 
 
-def _prepare_data(spec: SweepSpec, out: Path) -> tuple[str, ...] | None:
-    """A suite's training set (collected and built once, resumably); None when the file lists data."""
+def _prepare_data(spec: SweepSpec, out: Path, data: tuple[str, ...] | None = None) -> tuple[str, ...] | None:
+    """A suite's training set (collected and built once, resumably); None when the file lists data.
+
+    ``data`` (``--data``) replaces both: existing training sets or demo folders to train on.
+    """
+    if data is not None:
+        missing = [d for d in data if not Path(d).exists()]
+        if missing:
+            raise ValueError(f"--data path(s) not found: {missing}")
+        return tuple(str(Path(d).expanduser().resolve()) for d in data)
     if spec.train is None or "suite" not in spec.train:
         return None
     from maniskill_dda.data.collect import collect_suite
@@ -113,20 +121,25 @@ def _check_same_sweep(spec_path: Path, out: Path) -> None:
 
 
 def run_sweep(spec_path: str | os.PathLike, out: str | os.PathLike, jobs: int = 1, backend: str = "local",
-              address: str | None = None, gpus_per_job: float = 0.0, dry_run: bool = False) -> dict[str, Any]:
-    """Run what is missing of the sweep at ``spec_path`` into ``out``; returns this invocation's status."""
+              address: str | None = None, gpus_per_job: float = 0.0, dry_run: bool = False,
+              data: tuple[str, ...] | None = None) -> dict[str, Any]:
+    """Run what is missing of the sweep at ``spec_path`` into ``out``; returns this invocation's status.
+
+    ``data`` replaces the file's training data (e.g. a training set already built for its suite).
+    """
     if backend not in BACKENDS:
         raise ValueError(f"--backend must be one of {BACKENDS}, got '{backend}'")
     spec_path, out = Path(spec_path), Path(out)
     spec = load_sweep(spec_path)
     t0 = time.perf_counter()
     if dry_run:
-        train_jobs, ready, blocked = pending_jobs(spec, out, _planned_data(spec, out))
+        planned = tuple(data) if data is not None else _planned_data(spec, out)
+        train_jobs, ready, blocked = pending_jobs(spec, out, planned)
         print(describe([*train_jobs, *ready, *blocked]) or "nothing to do")
         return {"train": len(train_jobs), "eval": len(ready) + len(blocked), "failed": []}
     out.mkdir(parents=True, exist_ok=True)
     _check_same_sweep(spec_path, out)
-    data = _prepare_data(spec, out)
+    data = _prepare_data(spec, out, data)
     train_jobs, ready, blocked = pending_jobs(spec, out, data)
 
     def execute(batch: list[dict[str, Any]]) -> list[dict[str, Any]]:

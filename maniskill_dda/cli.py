@@ -206,6 +206,7 @@ def train(
     resume: bool = False,
     seed: int = 0,
     set: tuple[str, ...] = (),  # noqa: A002  (the flag is --set)
+    device: Literal["cpu", "cuda", "auto"] = "cpu",
 ) -> None:
     """Train --policy on --data (training sets from `mdda build-dataset`, or demo folders) into --out RUN.
 
@@ -214,7 +215,9 @@ def train(
     field of the policy's config (values parsed as JSON; an unknown key is an error that lists
     the known ones); --attention X is shorthand for --set attention=X (the "w/o relative
     attention" ablation) and works for every policy whose config has that key. --resume
-    continues RUN exactly where it stopped.
+    continues RUN exactly where it stopped. --device cuda trains on the GPU; started by
+    `torchrun --nproc_per_node N "$(which mdda)" train ...`, N processes train data-parallel
+    (the batch is split over them, gradients averaged; rank 0 writes RUN).
     """
     from maniskill_dda.policies.base import make_config
     from maniskill_dda.train import check_trainable, resolve_training_data
@@ -229,7 +232,7 @@ def train(
         make_config(policy, preset, **overrides)
     paths = resolve_training_data(list(data), out)
     result = run_training(policy, paths, out, preset=preset, steps=steps, resume=resume, seed=seed,
-                          overrides=overrides)
+                          overrides=overrides, device=device)
     best = f"{result.best_val_position_cm:.2f} cm" if result.best_val_position_cm is not None else "n/a"
     print(f"trained to step {result.step}; last loss {result.losses[-1]:.4f}; best val position error "
           f"(worse of first and later keyposes) {best}")

@@ -35,12 +35,14 @@ from maniskill_dda.policies.checkpoint import (
 
 @dataclass
 class TrainResult:
-    """What a training run ended with."""
+    """What a training run ended with: its step, losses, best validation error, folder and model
+    (this process's copy; every data-parallel rank holds the same parameters)."""
 
     step: int
     losses: list[float]
     best_val_position_cm: float | None
     run_dir: Path
+    model: Any = None
 
 
 def _step_seed(seed: int, step: int) -> int:
@@ -215,8 +217,17 @@ def train(
     seed: int = 0,
     overrides: dict[str, Any] | None = None,
     progress: bool = True,
+    device: str = "cpu",
 ) -> TrainResult:
-    """Train (or resume) a policy; checkpoints go to `out/last` and `out/best`."""
+    """Train (or resume) a policy on ``device``; checkpoints go to `out/last` and `out/best`.
+
+    Started by torchrun, every process trains on its shard of each global batch and the
+    gradients are averaged (see :mod:`maniskill_dda.distributed`); rank 0 alone validates
+    and writes the run folder.
+    """
+    from maniskill_dda.distributed import average_gradients, broadcast_parameters, init_distributed, shard_indices
+
+    ctx = init_distributed(device)
     out = Path(out)
     entry = check_trainable(policy)
     overrides = dict(overrides or {})
@@ -240,7 +251,7 @@ def train(
     val_set, _, _ = load_datasets(list(data), "val", config, augment=False)
 
     torch.manual_seed(seed)
-    model = entry.policy_cls(config, stats)
+    model = entry.policy_cls(config, stats).to(ctx.device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr,
                                   weight_decay=config.weight_decay)
     start, losses, best, seconds_before = 0, [], None, 0.0
@@ -255,26 +266,32 @@ def train(
         seconds_before = float(state.get("seconds", 0.0))
         history = list(state.get("validation", []))
         set_rng_state(state["rng"])
+    broadcast_parameters(model, ctx.world_size)
     if start >= total_steps:
-        return TrainResult(start, losses, best, out)
+        return TrainResult(start, losses, best, out, model)
 
     from tensorboardX import SummaryWriter
 
-    writer = SummaryWriter(str(out / "tb"))
     batch_size, val_every = config.batch_size, config.val_every
+    shard_indices(np.arange(batch_size), ctx.rank, ctx.world_size)  # an uneven split fails before any step
+    writer = SummaryWriter(str(out / "tb")) if ctx.is_main else _NullWriter()
     draw_p = sample_weights(train_set, config.first_keypose_weight)
-    write_json_atomic(out / "run.json", {"policy": policy, "preset": config.preset, "data": [str(d) for d in data],
-                                         "seed": seed, "steps": total_steps, "config": config.to_dict()})
+    if ctx.is_main:
+        write_json_atomic(out / "run.json", {"policy": policy, "preset": config.preset,
+                                             "data": [str(d) for d in data], "seed": seed, "steps": total_steps,
+                                             "processes": ctx.world_size, "device": str(ctx.device),
+                                             "config": config.to_dict()})
     model.train()
     bar = tqdm(range(start, total_steps), initial=start, total=total_steps, desc=f"train {policy}",
-               disable=not progress)
+               disable=not progress or not ctx.is_main)
     t0 = time.perf_counter()
     for step in bar:
         rng = np.random.RandomState(_step_seed(seed, step))
         idx = rng.randint(0, len(train_set), size=batch_size) if draw_p is None else \
             rng.choice(len(train_set), size=batch_size, p=draw_p)
-        torch.manual_seed(_step_seed(seed, step))
-        batch = collate([train_set[int(i)] for i in idx])
+        idx = shard_indices(idx, ctx.rank, ctx.world_size)
+        torch.manual_seed(_step_seed(seed, step) + ctx.rank)  # + 0 in one process: the same draws as ever
+        batch = _to_device(collate([train_set[int(i)] for i in idx]), ctx.device)
         loss, metrics = model.compute_loss(batch)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"non-finite loss {loss.item()} at step {step}; lower lr or check the data")
@@ -283,6 +300,7 @@ def train(
             group["lr"] = lr
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        average_gradients(model, ctx.world_size)
         optimizer.step()
         losses.append(float(loss.item()))
         bar.set_postfix(loss=f"{losses[-1]:.4f}")
@@ -291,7 +309,7 @@ def train(
         for k, v in metrics.items():
             writer.add_scalar(f"train/{k}", float(v), step)
         done = step + 1
-        if done % val_every == 0 or done == total_steps:
+        if ctx.is_main and (done % val_every == 0 or done == total_steps):
             val = validate(model, val_set)
             val["time/train_seconds"] = seconds_before + time.perf_counter() - t0
             for k, v in val.items():
@@ -307,4 +325,27 @@ def train(
                 "rng": rng_state(), "seconds": val["time/train_seconds"], "validation": history})
             writer.flush()
     writer.close()
-    return TrainResult(total_steps, losses, best, out)
+    if ctx.world_size > 1:
+        import torch.distributed as dist
+
+        dist.barrier()  # the other ranks wait for rank 0's last checkpoint
+    return TrainResult(total_steps, losses, best, out, model)
+
+
+class _NullWriter:
+    """The TensorBoard writer of a process that writes no logs (ranks other than 0)."""
+
+    def add_scalar(self, *args: Any) -> None:
+        """Discard a scalar."""
+
+    def flush(self) -> None:
+        """Nothing to flush."""
+
+    def close(self) -> None:
+        """Nothing to close."""
+
+
+def _to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
+    if device.type == "cpu":
+        return batch
+    return {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}

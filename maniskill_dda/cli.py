@@ -283,17 +283,46 @@ def sweep_report(folder: tyro.conf.Positional[Path], out: Path | None = None, pl
     print(make(folder, out, plot), end="")
 
 
+def leaderboard_run(
+    policy: str | None = None,
+    file: Path = Path("leaderboard/leaderboard.toml"),
+    jobs: int = 1,
+    backend: Literal["local", "ray"] = "local",
+    address: str | None = None,
+    readme: Path = Path("README.md"),
+    dry_run: bool = False,
+) -> None:
+    """Train and evaluate the leaderboard entries (of --policy P only) that lack a complete result,
+    then regenerate leaderboard/table.md, plots/success.png and the README block.
+
+    Entries and protocol are in --file (see leaderboard/PROTOCOL.md); training runs go to the
+    protocol's `runs` folder and resume there; --dry-run lists what would run.
+    """
+    from maniskill_dda.sweeps.leaderboard import run_leaderboard
+
+    status = run_leaderboard(file, policy=policy, jobs=jobs, backend=backend, address=address, readme=readme,
+                             dry_run=dry_run)
+    if not dry_run:
+        print(f"trained {status['train']}, evaluated {status['eval']}, failed {len(status['failed'])}")
+        for f in status["failed"]:
+            print(f"  FAILED {f['kind']} {f['name']}: {f['error'].splitlines()[0]}")
+        if status["failed"]:
+            sys.exit(1)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the `mdda` console script."""
     from maniskill_dda.data.training_set import build_dataset_cli
 
     commands = {"tasks": tasks, "collect": collect, "build-dataset": build_dataset_cli, "train": train, "eval": eval_,
-                "report": report, "demo": demo, "sweep": None}
+                "report": report, "demo": demo, "sweep": None, "leaderboard": None}
     args = sys.argv[1:] if argv is None else list(argv)
     try:
         if args[:1] == ["sweep"]:
             tyro.extras.subcommand_cli_from_dict({"run": sweep_run, "report": sweep_report}, args=args[1:],
                                                  prog="mdda sweep")
+        elif args[:1] == ["leaderboard"]:
+            tyro.extras.subcommand_cli_from_dict({"run": leaderboard_run}, args=args[1:], prog="mdda leaderboard")
         else:
             tyro.extras.subcommand_cli_from_dict({k: v for k, v in commands.items() if v is not None}, args=args,
                                                  description="subcommands: " + ", ".join(commands))

@@ -212,3 +212,33 @@ def test_committed_sweep_files_validate_and_their_tables_regenerate(path, tmp_pa
     if (path.parent / "results").is_dir():
         assert sweep_report(path.parent, tmp_path / "table.md", tmp_path / "plot.png") == \
             (path.parent / "table.md").read_text(), f"stale: run `mdda sweep report {path.parent}`"
+
+
+def test_committed_leaderboard_lists_every_result_and_runs_only_what_is_missing():
+    from maniskill_dda.sweeps.leaderboard import _complete, leaderboard_jobs, load_leaderboard
+
+    root = Path(__file__).resolve().parents[1] / "leaderboard"
+    board = load_leaderboard(root / "leaderboard.toml")
+    committed = {p.stem for p in (root / "results").glob("*.json")}
+    assert committed <= set(board["entries"]), f"results without an entry: {committed - set(board['entries'])}"
+    train_jobs, eval_jobs = leaderboard_jobs(board, root)
+    for job in eval_jobs:  # only a missing or unfinished result is evaluated again
+        assert not _complete(Path(job["out"]), tuple(job["tasks"]), job["episodes"])
+    for job in train_jobs:  # a missing checkpoint is trained once, then evaluated from the leaderboard folder
+        assert not (root / "checkpoints" / job["name"] / "best").exists()
+        assert any(e["checkpoint"] == job["install_to"] for e in eval_jobs)
+
+
+def test_leaderboard_file_errors_name_the_problem(tmp_path):
+    from maniskill_dda.sweeps.leaderboard import load_leaderboard
+
+    def bad(text: str, match: str) -> None:
+        (tmp_path / "lb.toml").write_text(textwrap.dedent(text))
+        with pytest.raises(ValueError, match=match):
+            load_leaderboard(tmp_path / "lb.toml")
+
+    bad("[entries.a]\npolicy = 'oracle'\n", "'eval_suite' is required")
+    bad("[entries.a]\npolicy = '3dda'\neval_suite = 'foundation5'\n", "needs 'train_suite'")
+    bad("[entries.a]\ncheckpoint_of = 'b'\neval_suite = 'foundation5'\n", "checkpoint_of must name")
+    bad("[entries.a]\npolicy = 'oracle'\neval_suite = 'nope'\n", "unknown suite 'nope'")
+    bad("[protocol]\nepisodez = 3\n[entries.a]\npolicy = 'oracle'\neval_suite = 'foundation5'\n", "episodez")

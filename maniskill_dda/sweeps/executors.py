@@ -68,7 +68,7 @@ def _evaluate(job: dict[str, Any]) -> None:
     evaluate(target, job["tasks"], job["episodes"], job["seed"], out, depth_noise=job["depth_noise"],
              sampler=job["sampler"], sampler_steps=job["sampler_steps"])
     result = read_json(out, "evaluation result")
-    result["sweep"] = job["record"]
+    result[job.get("record_key", "sweep")] = job["record"]
     write_json_atomic(out, result)
 
 

@@ -1,0 +1,203 @@
+"""`mdda leaderboard run`: the leaderboard as a sweep over its entries.
+
+``leaderboard/leaderboard.toml`` states the protocol and one table per entry::
+
+    [protocol]
+    episodes = 25                 # held-out episodes per task
+    seed = 0                      # evaluation seed offset
+    runs = "~/mdda-runs/leaderboard"   # training runs go here, outside the work tree
+
+    [entries.3dda_cpu_foundation]      # -> checkpoints/3dda_cpu_foundation, results/3dda_cpu_foundation.json
+    policy = "3dda"
+    preset = "cpu"
+    train_suite = "foundation5"        # training data: the suite's demos (collected once per suite)
+    demos_per_task = 50
+    steps = 7000
+    seed = 0
+    eval_suite = "foundation5"
+    sampler = "ddim-10"                # "default" when absent
+
+    [entries.3dda_cpu_foundation_ddpm100]
+    checkpoint_of = "3dda_cpu_foundation"   # evaluate another entry's checkpoint
+    eval_suite = "foundation5"
+    sampler = "ddpm-100"
+
+    [entries.oracle_foundation]
+    policy = "oracle"                   # a registered policy that is not trained
+    eval_suite = "foundation5"
+
+An entry whose result holds every episode is done. One without a committed checkpoint is
+trained first (resumably, in ``runs``), and its ``best/`` weights, ``run.json`` and
+``validation.json`` are copied to ``checkpoints/NAME``. Then the table, the plot and the
+README block are regenerated from every result.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+from pathlib import Path
+from typing import Any
+
+from maniskill_dda.io import read_json
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = ["load_leaderboard", "leaderboard_jobs", "run_leaderboard"]
+
+_PROTOCOL_KEYS = {"episodes", "seed", "runs"}
+_ENTRY_KEYS = {"policy", "preset", "train_suite", "demos_per_task", "steps", "seed", "set", "eval_suite",
+               "sampler", "checkpoint_of", "depth_noise"}
+
+
+def load_leaderboard(path: str | os.PathLike) -> dict[str, Any]:
+    """Read and check ``leaderboard.toml``; returns ``{"protocol": {...}, "entries": {name: {...}}}``."""
+    from maniskill_dda.policies.base import get_policy_entry, make_config
+    from maniskill_dda.sweeps.spec import parse_sampler
+    from maniskill_dda.tasks import get_suite
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"leaderboard file not found: {path}")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path} is not valid TOML: {e}") from e
+    protocol, entries = raw.get("protocol", {}), raw.get("entries", {})
+    unknown = sorted(set(raw) - {"protocol", "entries"}) + sorted(set(protocol) - _PROTOCOL_KEYS)
+    if unknown:
+        raise ValueError(f"{path}: unknown key(s) {unknown}")
+    if not entries:
+        raise ValueError(f"{path}: no [entries.NAME] tables")
+    for name, e in entries.items():
+        where = f"{path}: entries.{name}"
+        bad = sorted(set(e) - _ENTRY_KEYS)
+        if bad:
+            raise ValueError(f"{where}: unknown key(s) {bad}; allowed: {sorted(_ENTRY_KEYS)}")
+        if "eval_suite" not in e:
+            raise ValueError(f"{where}: 'eval_suite' is required")
+        get_suite(e["eval_suite"])
+        parse_sampler(e.get("sampler", "default"))
+        if "checkpoint_of" in e:
+            if e["checkpoint_of"] not in entries or "checkpoint_of" in entries[e["checkpoint_of"]]:
+                raise ValueError(f"{where}: checkpoint_of must name a trained entry, got {e['checkpoint_of']!r}")
+            continue
+        if "policy" not in e:
+            raise ValueError(f"{where}: give 'policy' (or 'checkpoint_of')")
+        entry = get_policy_entry(e["policy"])
+        if entry.policy_cls.trainable:
+            for key in ("train_suite", "steps"):
+                if key not in e:
+                    raise ValueError(f"{where}: a trained policy needs '{key}'")
+            get_suite(e["train_suite"])
+            make_config(e["policy"], e.get("preset", "cpu"), **e.get("set", {}))
+    return {"protocol": {"episodes": 25, "seed": 0, "runs": "~/mdda-runs/leaderboard", **protocol},
+            "entries": entries}
+
+
+def _complete(path: Path, tasks: tuple[str, ...], episodes: int) -> bool:
+    if not path.is_file():
+        return False
+    done = {(e["task"], e["seed"]) for e in read_json(path, "evaluation result").get("episodes", [])}
+    return all(sum(t == task for t, _ in done) >= episodes for task in tasks)
+
+
+def leaderboard_jobs(board: dict[str, Any], root: Path, only: str | None = None) -> tuple[list, list]:
+    """(training jobs, evaluation jobs) still missing; ``only`` keeps the entries of one policy."""
+    from maniskill_dda.sweeps.spec import parse_sampler
+    from maniskill_dda.tasks import get_suite
+
+    protocol, entries = board["protocol"], board["entries"]
+    runs = Path(os.path.expanduser(protocol["runs"]))
+    train_jobs, eval_jobs = [], []
+    for name, e in entries.items():
+        owner = entries[e["checkpoint_of"]] if "checkpoint_of" in e else e
+        if only is not None and owner.get("policy") != only:
+            continue
+        tasks = get_suite(e["eval_suite"]).tasks
+        if _complete(root / "results" / f"{name}.json", tasks, protocol["episodes"]):
+            continue
+        ckpt_name = e.get("checkpoint_of", name)
+        trained = "train_suite" in owner
+        checkpoint = root / "checkpoints" / ckpt_name
+        if trained and not (checkpoint / "best").is_dir() and not any(j["name"] == ckpt_name for j in train_jobs):
+            suite = get_suite(owner["train_suite"])
+            n = int(owner.get("demos_per_task", suite.demos_per_task))
+            train_jobs.append({"kind": "train", "name": ckpt_name, "run_dir": str(runs / ckpt_name),
+                               "policy": owner["policy"], "preset": owner.get("preset", "cpu"),
+                               "data": [str(runs / "data" / f"{suite.name}-{n}.h5")], "train_suite": suite.name,
+                               "demos_per_task": n, "steps": int(owner["steps"]), "seed": int(owner.get("seed", 0)),
+                               "overrides": dict(owner.get("set", {})), "point": {"entry": ckpt_name},
+                               "config": {"entry": ckpt_name, **owner}, "install_to": str(checkpoint)})
+        sampler, steps = parse_sampler(e.get("sampler", "default"))
+        eval_jobs.append({"kind": "eval", "name": name, "out": str(root / "results" / f"{name}.json"),
+                          "checkpoint": str(checkpoint) if trained else None, "policy": owner.get("policy"),
+                          "preset": owner.get("preset"), "tasks": list(tasks), "episodes": protocol["episodes"],
+                          "seed": protocol["seed"], "sampler": sampler, "sampler_steps": steps,
+                          "depth_noise": float(e.get("depth_noise", 0.0)), "point": {"entry": name},
+                          "record_key": "leaderboard", "record": {"entry": name, **e}})
+    return train_jobs, eval_jobs
+
+
+def _prepare_suite_data(job: dict[str, Any]) -> None:
+    from maniskill_dda.data.collect import collect_suite
+    from maniskill_dda.data.training_set import build_training_set
+    from maniskill_dda.tasks import get_suite
+
+    built = Path(job["data"][0])
+    if built.is_file():
+        return
+    demos = built.with_suffix("")
+    collect_suite(job["train_suite"], demos, episodes=job["demos_per_task"])
+    build_training_set([demos / t for t in get_suite(job["train_suite"]).tasks], built, progress=False)
+
+
+def _install(job: dict[str, Any]) -> None:
+    """Copy a finished run's best weights and records into the leaderboard's checkpoint folder."""
+    run, dest = Path(job["run_dir"]), Path(job["install_to"])
+    tmp = dest.with_name(dest.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    shutil.copytree(run / "best", tmp / "best")
+    for f in ("run.json", "validation.json"):
+        if (run / f).is_file():
+            shutil.copy2(run / f, tmp / f)
+    tmp.rename(dest)
+
+
+def run_leaderboard(path: str | os.PathLike, policy: str | None = None, jobs: int = 1, backend: str = "local",
+                    address: str | None = None, readme: str | os.PathLike | None = "README.md",
+                    dry_run: bool = False) -> dict[str, Any]:
+    """Train and evaluate what the leaderboard at ``path`` lacks, then regenerate its table, plot and README."""
+    from maniskill_dda.report import report
+    from maniskill_dda.sweeps.executors import describe, run_local, run_ray
+
+    path = Path(path)
+    root = path.parent
+    board = load_leaderboard(path)
+    train_jobs, eval_jobs = leaderboard_jobs(board, root, policy)
+    if dry_run:
+        print(describe([*train_jobs, *eval_jobs]) or "nothing to do")
+        return {"train": len(train_jobs), "eval": len(eval_jobs), "failed": []}
+
+    def execute(batch: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        if backend == "ray":
+            return run_ray(batch, address=address)
+        return run_local(batch, workers=jobs)
+
+    for job in train_jobs:
+        _prepare_suite_data(job)
+    records = execute(train_jobs)
+    failed = {r["name"] for r in records if not r["ok"]}
+    for job in train_jobs:
+        if job["name"] not in failed:
+            _install(job)
+    runnable = [j for j in eval_jobs if j["checkpoint"] is None or Path(j["checkpoint"]).name not in failed]
+    records += execute(runnable)
+    if any((root / "results").glob("*.json")):
+        report([root / "results"], root / "table.md", readme, root / "plots" / "success.png")
+    return {"train": len(train_jobs), "eval": len(runnable),
+            "failed": [{"name": r["name"], "kind": r["kind"], "error": r["error"]} for r in records if not r["ok"]]}

@@ -3,7 +3,7 @@
 Usage:
     python benchmarks/eval_speed.py [--episodes 3] [--tasks ...] [--policy oracle [--preset trajectory]]
     python benchmarks/eval_speed.py --checkpoint RUN [--sampler ddim --sampler-steps 10] [--tasks ...]
-Runs `maniskill_dda.evaluate.evaluate` on held-out seeds into a temporary result file and
+Runs `maniskill_dda.evaluation.evaluate` on held-out seeds into a temporary result file and
 prints one row per task plus the mean (seconds per episode; planning = executor time outside
 `env.step`, physics = `env.step`). --json OUT keeps the rows.
 """
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from maniskill_dda.tasks import TASKS
 
-from maniskill_dda.evaluate import evaluate, load_checkpoint_policy, make_policy
+from maniskill_dda.evaluation import evaluate, load_checkpoint_policy, make_policy
 from maniskill_dda.io import write_json_atomic
 
 COLUMNS = ("reset_s", "render_s", "inference_s", "planning_s", "physics_s", "total_s")

@@ -108,7 +108,7 @@ def demo(episodes: int = 3, checkpoint: Path = DEMO_CHECKPOINT, reference: Path 
     The episodes are the first ones of the committed leaderboard run (same seeds), so the
     demo also reports whether it reproduced that run's outcome on each of them.
     """
-    from maniskill_dda.evaluate import evaluate, load_checkpoint_policy, make_policy
+    from maniskill_dda.evaluation import evaluate, load_checkpoint_policy, make_policy
     from maniskill_dda.io import read_json
     from maniskill_dda.report import markdown_table, table_rows
 
@@ -153,7 +153,7 @@ def eval_(
     Gaussian noise (metres) to every observed xyz point; --sampler/--sampler-steps pick a diffusion
     policy's sampler and its number of denoising steps.
     """
-    from maniskill_dda.evaluate import evaluate, make_policy
+    from maniskill_dda.evaluation import evaluate, make_policy
     from maniskill_dda.report import markdown_table, table_rows
 
     if (checkpoint is None) == (policy is None):

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from maniskill_dda.evaluate import RESULT_KIND, validate_result, wilson_interval
+from maniskill_dda.evaluation import RESULT_KIND, validate_result, wilson_interval
 from maniskill_dda.io import atomic_output, read_json, write_text_atomic
 
 

@@ -12,11 +12,11 @@ import pytest
 import torch
 from conftest import TASK_IDS
 
-import maniskill_dda.evaluate as ev
+import maniskill_dda.evaluation.episode as ev
 from maniskill_dda.actions import Keypose
 from maniskill_dda.cli import main as cli_main
 from maniskill_dda.data.stats import DatasetStats
-from maniskill_dda.evaluate import evaluate, make_policy, validate_result, wilson_interval
+from maniskill_dda.evaluation import evaluate, make_policy, validate_result, wilson_interval
 from maniskill_dda.policies.base import Policy, PolicyConfig, register_policy
 from maniskill_dda.policies.oracle import OraclePolicy
 from maniskill_dda.report import report
@@ -88,8 +88,8 @@ def test_report_table_from_results(oracle_result, tmp_path):
     out, _ = oracle_result
     table = report([out.parent], tmp_path / "table.md")
     assert (tmp_path / "table.md").read_text() == table
-    lines = table.splitlines()
-    assert lines[0].startswith("| policy | task | success %")
+    assert table.splitlines()[0].startswith("| policy | ") and "**mean** | worst task |" in table.splitlines()[0]
+    lines = table[table.index("| policy | task | success %"):].splitlines()  # the per-task table follows
     for task in TASK_IDS:
         row = next(line for line in lines if f"| {task} |" in line)
         assert "| 100.0 |" in row and "| 2 |" in row

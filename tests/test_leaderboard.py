@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from maniskill_dda.evaluate import evaluate, make_policy, validate_result
+from maniskill_dda.evaluation import evaluate, make_policy, validate_result
 from maniskill_dda.report import (
     README_END,
     README_START,

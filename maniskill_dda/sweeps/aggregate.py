@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from maniskill_dda.evaluate import validate_result, wilson_interval
+from maniskill_dda.evaluation import validate_result, wilson_interval
 from maniskill_dda.io import atomic_output, write_text_atomic
 from maniskill_dda.report import find_results, short_task
 

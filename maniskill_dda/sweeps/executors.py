@@ -60,7 +60,7 @@ def _train(job: dict[str, Any]) -> None:
 
 
 def _evaluate(job: dict[str, Any]) -> None:
-    from maniskill_dda.evaluate import evaluate, make_policy
+    from maniskill_dda.evaluation import evaluate, make_policy
     from maniskill_dda.io import read_json, write_json_atomic
 
     target = job["checkpoint"] if job["checkpoint"] else make_policy(job["policy"], job["preset"])

@@ -59,6 +59,10 @@ class RLBenchMirrorEnv(BaseEnv):
     #: predictions allowed per evaluation episode (and the expert's keypose budget): the
     #: RLBench protocol's 25 for every RLBench-mirror task
     max_keyposes: int = 25
+    #: the cameras a task can render (what the evaluator checks a policy's cameras against)
+    available_cameras: tuple[str, ...] = RLBENCH_CAMERAS
+    #: which evaluation episode runner plays this task (maniskill_dda.evaluation.episode.EPISODE_RUNNERS)
+    episode_kind: str = "single_instruction"
 
     def __init__(
         self,

@@ -1,0 +1,181 @@
+"""The single-instruction episode runner: one task's env, executors and policy; one episode per seed.
+
+This is the runner of the RLBench-mirror tasks (an episode is one instruction, up to the
+task's ``max_keyposes`` predictions); :mod:`maniskill_dda.evaluation.runner` asks
+:data:`EPISODE_RUNNERS` for the runner of a task's ``episode_kind``.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from maniskill_dda.actions import Keypose, Trajectory
+from maniskill_dda.control.keypose_executor import ExecutionOutcome, KeyposeExecutor
+from maniskill_dda.control.trajectory_executor import TrajectoryExecutor
+from maniskill_dda.evaluation.statistics import zero_timings
+from maniskill_dda.evaluation.video import VideoRecorder
+from maniskill_dda.observation import CameraView, PosedObservation, ProprioHistory
+from maniskill_dda.policies.base import Policy
+
+
+class _StepClock(gym.Wrapper):
+    """Times `env.step` (physics) and hands each step to the video recorder (timed apart)."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.physics_s = 0.0
+        self.recorder: VideoRecorder | None = None
+
+    def step(self, action):
+        t0 = time.perf_counter()
+        out = self.env.step(action)
+        self.physics_s += time.perf_counter() - t0
+        if self.recorder is not None:
+            self.recorder.on_step()
+        return out
+
+
+def _render_observation(base, proprio: np.ndarray, with_cameras: bool) -> PosedObservation:
+    """The posed observation now (cameras rendered only if asked)."""
+    if with_cameras:
+        return base.posed_observation(proprio)
+    return PosedObservation(cameras={}, proprio=np.asarray(proprio, np.float32), instruction=base.instruction)
+
+
+def add_depth_noise(obs: PosedObservation, sigma: float, rng: np.random.Generator) -> PosedObservation:
+    """Add N(0, sigma^2) metres to every coordinate of every camera's xyz point (in place)."""
+    if sigma <= 0:
+        return obs
+    for name, view in obs.cameras.items():
+        noisy = view.xyz + rng.normal(0.0, sigma, size=view.xyz.shape).astype(view.xyz.dtype)
+        obs.cameras[name] = CameraView(view.rgb, noisy, view.intrinsic, view.cam2world, view.depth, view.seg)
+    return obs
+
+
+class TaskRunner:
+    """One task's env, executors and policy binding; runs episodes."""
+
+    def __init__(self, task: str, policy: Policy, depth_noise: float, video_dir: Path | None,
+                 reconfigure: bool) -> None:
+        from maniskill_dda.data.collect import make_env
+
+        cfg = policy.config
+        self.task, self.policy, self.depth_noise, self.video_dir = task, policy, depth_noise, video_dir
+        self.reconfigure = reconfigure
+        self.env = _StepClock(make_env(task, tuple(cfg.cameras), cfg.image_size))
+        self.base = self.env.unwrapped
+        self.keypose_executor = KeyposeExecutor(self.env)
+        self.trajectory_executor = TrajectoryExecutor(self.env, keypose_executor=self.keypose_executor)
+        self.with_cameras = policy.needs_cameras
+        self.needs_env = policy.needs_env
+
+    def close(self) -> None:
+        """Close the task's env."""
+        self.env.close()
+
+    def execute(self, action: Keypose | Trajectory) -> tuple[str, ExecutionOutcome]:
+        """Run one predicted action through its executor; returns ("keypose" | "trajectory", outcome)."""
+        if isinstance(action, Keypose):
+            return "keypose", self.keypose_executor.execute(action)
+        if isinstance(action, Trajectory):
+            return "trajectory", self.trajectory_executor.execute(action)
+        raise TypeError(f"policy.act returned {type(action).__name__}; expected Keypose, Trajectory or None")
+
+    def run_episode(self, index: int, seed: int) -> dict:
+        """Play episode `index` with `seed` to success, the keypose budget or a stop; returns its record."""
+        t_start = time.perf_counter()
+        timings = zero_timings()
+        env, base, policy = self.env, self.base, self.policy
+        rec: dict[str, Any] = {"task": self.task, "episode": index, "seed": seed, "variation": None,
+                               "instruction": None, "success": False, "num_predictions": 0, "failures": [],
+                               "steps": [], "error": None, "ended_by": "max_keyposes", "video": None}
+        recorder = None
+        k = 0
+        try:
+            t0 = time.perf_counter()
+            env.reset(seed=seed, options={"reconfigure": True} if self.reconfigure else {})
+            self.keypose_executor.reset()
+            policy.reset()
+            if self.needs_env:
+                policy.attach_env(env, self.keypose_executor)
+            timings["reset_s"] = time.perf_counter() - t0
+            rec["variation"], rec["instruction"] = int(base.variation), str(base.instruction)
+            if self.video_dir is not None:
+                recorder = VideoRecorder(base, self.video_dir / f"{self.task}_seed{seed}.mp4", base.instruction)
+                env.recorder = recorder
+            history = ProprioHistory(policy.config.nhist)
+            history.push(base.proprio_state())
+            rng = np.random.default_rng(seed)
+            # a stochastic policy (diffusion noise) draws from torch's global RNG: seeding it per
+            # episode makes an episode's outcome independent of the episodes run before it
+            torch.manual_seed(seed)
+            for k in range(base.max_keyposes):
+                t0 = time.perf_counter()
+                obs = _render_observation(base, history.array(), self.with_cameras)
+                obs = add_depth_noise(obs, self.depth_noise, rng)
+                obs.validate()
+                timings["render_s"] += time.perf_counter() - t0
+                t0 = time.perf_counter()
+                with torch.no_grad():
+                    action = policy.act(obs)
+                timings["inference_s"] += time.perf_counter() - t0
+                if action is None:
+                    rec["ended_by"] = "policy_done"
+                    break
+                phys0, video0 = env.physics_s, recorder.seconds if recorder else 0.0
+                t0 = time.perf_counter()
+                if recorder is not None:
+                    recorder.prediction = k + 1
+                kind, outcome = self.execute(action)
+                elapsed = time.perf_counter() - t0
+                physics = env.physics_s - phys0
+                video = (recorder.seconds if recorder else 0.0) - video0
+                timings["physics_s"] += physics
+                timings["planning_s"] += max(0.0, elapsed - physics - video)
+                rec["num_predictions"] = k + 1
+                rec["steps"].append({"prediction": k, "action": kind, "reached": outcome.reached,
+                                     "failure": outcome.failure, "detail": outcome.detail,
+                                     "planner": outcome.planner, "position_error": round(outcome.position_error, 5),
+                                     "rotation_error": round(outcome.rotation_error, 5), "steps": outcome.steps})
+                if outcome.failure is not None:
+                    rec["failures"].append({"prediction": k, "reason": outcome.failure, "detail": outcome.detail})
+                history.push(base.proprio_state())
+                if bool(base.evaluate()["success"][0]):
+                    rec["success"], rec["ended_by"] = True, "success"
+                    break
+        except Exception as e:  # one episode's crash is recorded; the run goes on
+            rec["error"] = f"{type(e).__name__}: {e}"
+            rec["ended_by"] = "exception"
+            rec["failures"].append({"prediction": k, "reason": "exception", "detail": rec["error"]})
+        finally:
+            env.recorder = None
+        if recorder is not None:
+            try:
+                rec["video"] = recorder.finish(rec["success"], _episode_reason(rec))
+            except Exception as e:  # a broken video never loses the episode's result
+                rec["error"] = rec["error"] or f"video: {type(e).__name__}: {e}"
+            timings["video_s"] = recorder.seconds
+        timings["total_s"] = time.perf_counter() - t_start
+        rec["timings"] = {k: round(v, 5) for k, v in timings.items()}
+        return rec
+
+
+def _episode_reason(rec: dict) -> str:
+    if rec["success"]:
+        return "success"
+    if rec["error"]:
+        return rec["error"]
+    if rec["ended_by"] == "policy_done":
+        return "policy stopped without solving the task"
+    last = rec["failures"][-1]["reason"] if rec["failures"] else "task not solved"
+    return f"{last} after {rec['num_predictions']} predictions"
+
+
+#: the episode runner of each task ``episode_kind``
+EPISODE_RUNNERS: dict[str, type] = {"single_instruction": TaskRunner}

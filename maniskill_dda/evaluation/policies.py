@@ -1,0 +1,63 @@
+"""Building the evaluated policy: a registered one from its config, or a trained one from a checkpoint,
+and the check that it fits the evaluated tasks."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from maniskill_dda.policies.base import Policy, get_policy_entry, make_config
+from maniskill_dda.tasks import get_task
+
+
+def make_policy(name: str, preset: str | None = None, **overrides: Any) -> Policy:
+    """A registered policy built from its config alone (for policies such as the oracle that need no weights)."""
+    entry = get_policy_entry(name)
+    return entry.policy_cls(make_config(name, preset, **overrides))
+
+
+def load_checkpoint_policy(run_dir: str | os.PathLike) -> Policy:
+    """Load a trained policy from a run or checkpoint folder, with a clear error when it is missing."""
+    path = Path(run_dir)
+    if not path.exists():
+        raise ValueError(f"checkpoint folder not found: {path} (give a run folder written by `mdda train`)")
+    if not path.is_dir():
+        raise ValueError(f"checkpoint {path} is not a folder (give a run folder written by `mdda train`)")
+    from maniskill_dda.policies.checkpoint import load_policy
+
+    return load_policy(path)
+
+
+def check_policy_fits(policy: Policy, tasks: Sequence[str], source: str) -> None:
+    """Raise ValueError when the policy was not trained on a task or asks for cameras the data lacks."""
+    config = policy.config
+    for task in tasks:
+        offered = tuple(get_task(task).available_cameras)
+        unknown = [c for c in config.cameras if c not in offered]
+        if unknown:
+            raise ValueError(f"{source} asks for camera(s) {unknown}, which {task} does not have "
+                             f"(choose from {list(offered)})")
+    stats = policy.stats
+    if stats is None:
+        return
+    trained = list(stats.tasks or [])
+    if trained:
+        untrained = [t for t in tasks if t not in trained]
+        if untrained:
+            raise ValueError(f"{source} was not trained on {untrained}; it was trained on {trained}")
+    data_cams = list(stats.cameras or [])
+    if data_cams:
+        missing = [c for c in config.cameras if c not in data_cams]
+        if missing:
+            raise ValueError(f"{source} config uses camera(s) {missing} that its training data lacks "
+                             f"(the data has {data_cams})")
+
+
+def policy_record(policy: Policy, checkpoint: str | None) -> dict:
+    """What a result records of the evaluated policy: name, preset, full config, checkpoint, trained tasks."""
+    trained = list(policy.stats.tasks) if policy.stats is not None and policy.stats.tasks else None
+    config = policy.config
+    return {"name": config.name, "preset": config.preset, "config": config.to_dict(),
+            "checkpoint": checkpoint, "trained_tasks": trained}

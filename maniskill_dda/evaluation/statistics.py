@@ -1,0 +1,58 @@
+"""Success statistics of evaluation episodes: Wilson intervals and the per-task summary of a result."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+Z95 = 1.959963984540054  # the standard normal's 97.5% quantile
+
+
+def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """The Wilson score interval of a binomial proportion (95% by default); (0, 1) when n = 0."""
+    if n < 0 or not 0 <= successes <= n:
+        raise ValueError(f"need 0 <= successes <= n, got {successes}/{n}")
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+_TIMING_KEYS = ("reset_s", "render_s", "inference_s", "planning_s", "physics_s", "video_s", "total_s")
+
+
+def zero_timings() -> dict[str, float]:
+    """Every timing key of an episode record at 0 s."""
+    return dict.fromkeys(_TIMING_KEYS, 0.0)
+
+
+def summarize(episodes: Sequence[dict]) -> dict:
+    """Per-task success, 95% Wilson interval, std, seeds and mean timings; the mean over tasks."""
+    by_task: dict[str, list[dict]] = {}
+    for ep in episodes:
+        by_task.setdefault(ep["task"], []).append(ep)
+    tasks = {}
+    for task, eps in by_task.items():
+        eps = sorted(eps, key=lambda e: e["seed"])
+        n, k = len(eps), sum(bool(e["success"]) for e in eps)
+        p = k / n
+        lo, hi = wilson_interval(k, n)
+        mean_t = {key: float(np.mean([e["timings"][key] for e in eps])) for key in _TIMING_KEYS}
+        tasks[task] = {
+            "episodes": n, "successes": k, "success_rate": p, "ci95": [lo, hi], "std": math.sqrt(p * (1 - p)),
+            "seeds": [e["seed"] for e in eps],
+            "mean_predictions": float(np.mean([e["num_predictions"] for e in eps])),
+            "errors": sum(e["error"] is not None for e in eps),
+            "seconds_per_episode": mean_t["total_s"], "timings_mean": mean_t,
+        }
+    total = zero_timings()
+    for ep in episodes:
+        for key in _TIMING_KEYS:
+            total[key] += ep["timings"][key]
+    mean = float(np.mean([t["success_rate"] for t in tasks.values()])) if tasks else None
+    return {"tasks": tasks, "mean_success": mean, "episodes": len(episodes), "timings_total": total}

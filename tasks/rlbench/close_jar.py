@@ -7,16 +7,17 @@ from collections.abc import Iterator
 import numpy as np
 import sapien
 import torch
-from maniskill_dda.tasks.common.base import REST_DOWN, ROBOT_BASE, RLBenchMirrorEnv
+from maniskill_dda.tasks.common.base import REST_DOWN, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import (
     add_box,
     add_vertical_cylinder,
-    sample_separated_xy,
     set_color,
     yaw_quat,
 )
 from maniskill_dda.tasks.common.motion import straight_hops
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
+from maniskill_dda.tasks.common.poses import MAX_REACH
+from maniskill_dda.tasks.common.poses import sample_reachable_xy as reachable_xy
 from maniskill_dda.tasks.common.registry import register_task
 
 from maniskill_dda.actions import Keypose
@@ -37,8 +38,6 @@ LID_COLOR = (0.85, 0.78, 0.62)
 
 XY_LOW, XY_HIGH = (-0.15, -0.25), (0.14, 0.25)
 MIN_SEPARATION = 0.15
-# Top-down TCP poses are reachable up to ~0.80 m from the base (horizontally) at z <= 0.25.
-MAX_REACH = 0.76
 
 SEAT_XY_TOL = 0.018
 SEAT_Z_TOL = 0.01
@@ -51,13 +50,8 @@ DOWN = REST_DOWN
 
 
 def sample_reachable_xy(rng: np.random.RandomState, n: int, max_tries: int = 1000) -> np.ndarray:
-    """`n` separated table positions that a top-down gripper can reach even at carrying height."""
-    base = np.array(ROBOT_BASE[:2])
-    for _ in range(max_tries):
-        xy = sample_separated_xy(rng, n, XY_LOW, XY_HIGH, MIN_SEPARATION)
-        if np.all(np.linalg.norm(xy - base, axis=1) <= MAX_REACH):
-            return xy
-    raise RuntimeError(f"could not place {n} objects within {MAX_REACH} m of the robot base")
+    """`n` separated table positions for the jars that a top-down gripper can reach at carrying height."""
+    return reachable_xy(rng, n, XY_LOW, XY_HIGH, MIN_SEPARATION, MAX_REACH, max_tries)
 
 
 def build_jar(scene, name: str):

@@ -7,14 +7,20 @@ from collections.abc import Iterator
 import numpy as np
 import sapien
 import torch
-from maniskill_dda.tasks.common.base import REST_DOWN, ROBOT_BASE, RLBenchMirrorEnv
-from maniskill_dda.tasks.common.builders import build_box_actor, set_color, yaw_quat
+from maniskill_dda.tasks.common.base import ROBOT_BASE, RLBenchMirrorEnv
+from maniskill_dda.tasks.common.builders import build_box_actor, set_color
 from maniskill_dda.tasks.common.motion import straight_hops
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
+from maniskill_dda.tasks.common.poses import (  # noqa: F401  (wrap_angle: still imported from here by a task)
+    down_quat,
+    nearest_symmetric_yaw,
+    place_block,
+    wrap_angle,
+    yaw_of,
+)
 from maniskill_dda.tasks.common.registry import register_task
 
 from maniskill_dda.actions import Keypose
-from maniskill_dda.geometry import quat_multiply, quat_to_matrix
 
 BLOCK_SIZE = 0.04
 BLOCK_HALF = BLOCK_SIZE / 2
@@ -51,28 +57,6 @@ def decode_variation(variation: int) -> tuple[int, int]:
     return variation // len(STACK_SIZES), STACK_SIZES[variation % len(STACK_SIZES)]
 
 
-def wrap_angle(a: float) -> float:
-    """`a` wrapped to [-pi, pi)."""
-    return float((a + np.pi) % (2 * np.pi) - np.pi)
-
-
-def yaw_of(quat: np.ndarray) -> float:
-    """Yaw (rotation about world z) of an orientation."""
-    rot = quat_to_matrix(quat)
-    return float(np.arctan2(rot[1, 0], rot[0, 0]))
-
-
-def nearest_symmetric_yaw(yaw: float, symmetry: float, reference: float = 0.0) -> float:
-    """Of the yaws `yaw + k * symmetry` the one nearest `reference`."""
-    return reference + wrap_angle(yaw - reference) - symmetry * np.round(wrap_angle(yaw - reference) / symmetry)
-
-
-def down_quat(yaw: float) -> np.ndarray:
-    """A top-down TCP turned by `yaw` about z from the rest orientation (TCP x along (cos yaw, sin yaw))."""
-    return quat_multiply(yaw_quat(yaw), REST_DOWN)
-
-
-
 def sample_layout(rng: np.random.RandomState, n_blocks: int, max_tries: int = 500) -> tuple[np.ndarray, np.ndarray]:
     """(platform xy (2,), block xys (n, 2)): blocks around the platform, separated and reachable.
 
@@ -100,13 +84,6 @@ def sample_layout(rng: np.random.RandomState, n_blocks: int, max_tries: int = 50
         if len(blocks) == n_blocks:
             return platform, np.array(blocks)
     raise RuntimeError(f"could not place {n_blocks} blocks around the platform")
-
-
-def place_block(block, position: np.ndarray, yaw: float) -> None:
-    """Put a block at rest at `position` with `yaw`."""
-    block.set_pose(sapien.Pose(p=list(position), q=yaw_quat(yaw)))
-    block.set_linear_velocity(torch.zeros(1, 3))
-    block.set_angular_velocity(torch.zeros(1, 3))
 
 
 @register_task("RLB-StackBlocks-v1")

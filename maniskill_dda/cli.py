@@ -60,19 +60,23 @@ def collect(
     cameras: tuple[str, ...] = RLBENCH_CAMERAS,
     image_size: int = 128,
     overwrite: bool = False,
+    jobs: int = 1,
 ) -> None:
     """Collect scripted-expert demos of --task (or of every task of --suite, resumably) into OUT/TASK.
 
     Demos are in ManiSkill's trajectory format, with keypose annotations, posed RGB-D
     observations at each keypose and a summary. A suite uses its own cameras and demo count
-    (override the count with --episodes); rerunning it skips tasks already complete.
+    (override the count with --episodes); rerunning it skips tasks already complete, and
+    --jobs N collects N of its tasks at once (one process each).
     """
     from maniskill_dda.data.collect import CollectRequest, collect_suite, collect_task
 
     if (task is None) == (suite is None):
         raise ValueError("give exactly one of --task T or --suite NAME (see `mdda tasks`)")
+    if jobs != 1 and suite is None:
+        raise ValueError("--jobs applies to --suite collections (one process per task)")
     if suite is not None:
-        summaries = collect_suite(suite, out, episodes=episodes, seed=seed, image_size=image_size)
+        summaries = collect_suite(suite, out, episodes=episodes, seed=seed, image_size=image_size, jobs=jobs)
     else:
         req = CollectRequest(task=task, episodes=episodes or 10, seed=seed, cameras=tuple(cameras),
                              image_size=image_size)

@@ -164,3 +164,23 @@ def test_cameras_render_only_where_observations_are_stored(tmp_path, monkeypatch
     # one render per stored frame (failed attempts render too, but never per physics step)
     assert stored_frames <= len(calls) <= stored_frames * attempts
     assert len(calls) < ann["num_steps"] / 10
+
+
+def test_suite_collection_in_parallel_equals_the_serial_one_and_resumes(tmp_path, monkeypatch):
+    from maniskill_dda.tasks import suites
+
+    from maniskill_dda.data.collect import collect_suite
+
+    tiny = suites.Suite("tiny2", ("RLB-OpenDrawer-v1", "RLB-SlideBlock-v1"), ("front",), 1, "two cheap tasks")
+    monkeypatch.setitem(suites.SUITES, "tiny2", tiny)
+    serial = collect_suite("tiny2", tmp_path / "serial", image_size=32, progress=False)
+    parallel = collect_suite("tiny2", tmp_path / "parallel", image_size=32, progress=False, jobs=2)
+    assert [s["task"] for s in parallel] == list(tiny.tasks) and all(s["complete"] for s in parallel)
+    for task in tiny.tasks:
+        a, b = (json.loads((tmp_path / d / task / "annotations.json").read_text()) for d in ("serial", "parallel"))
+        assert a["episodes"] == b["episodes"]  # same seeds, same keyposes, whichever process collected them
+    # Rerunning finds every task complete and collects nothing.
+    monkeypatch.setattr("maniskill_dda.data.collect.collect_task", lambda *a, **k: pytest.fail("collected again"))
+    assert [s["task"] for s in collect_suite("tiny2", tmp_path / "parallel", progress=False, image_size=32,
+                                             jobs=2)] == list(tiny.tasks)
+    assert [(s["seed_first"], s["seed_last"]) for s in serial] == [(s["seed_first"], s["seed_last"]) for s in parallel]

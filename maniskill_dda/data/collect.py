@@ -189,9 +189,24 @@ def completed_summary(folder: Path, req: CollectRequest) -> dict | None:
     return summary if matches else None
 
 
+def _collect_in_worker(req: CollectRequest, out: Path) -> dict:
+    os.environ["OMP_NUM_THREADS"] = "1"
+    import torch
+
+    torch.set_num_threads(1)
+    return collect_task(req, out, progress=False)
+
+
 def collect_suite(suite_name: str, out: str | os.PathLike, episodes: int | None = None, seed: int = 0,
-                  image_size: int = 128, progress: bool = True) -> list[dict]:
-    """Collect every task of a suite into `out/<task>/`, skipping tasks already completed there."""
+                  image_size: int = 128, progress: bool = True, jobs: int = 1) -> list[dict]:
+    """Collect every task of a suite into `out/<task>/`, skipping tasks already completed there.
+
+    ``jobs`` > 1 collects that many tasks at once, each in a fresh process with one torch
+    thread. A task's folder appears only once all its demos are written, so an interrupted
+    collection resumes at the tasks that were not finished. Summaries come in suite order.
+    """
+    if jobs < 1:
+        raise ValueError(f"--jobs must be at least 1, got {jobs}")
     suite = get_suite(suite_name)
     suite.check_registered()
     out = check_writable_dir(out)
@@ -199,8 +214,28 @@ def collect_suite(suite_name: str, out: str | os.PathLike, episodes: int | None 
                                cameras=suite.cameras, image_size=image_size) for t in suite.tasks]
     for req in requests:
         req.validate()
-    summaries = []
-    for req in tqdm(requests, desc=suite.name, unit="task", disable=not progress):
+    summaries: dict[str, dict] = {}
+    todo = []
+    for req in requests:
         done = completed_summary(out / req.task, req)
-        summaries.append(done if done is not None else collect_task(req, out, progress))
-    return summaries
+        if done is not None:
+            summaries[req.task] = done
+        else:
+            todo.append(req)
+    bar = tqdm(total=len(requests), initial=len(summaries), desc=suite.name, unit="task", disable=not progress)
+    if jobs == 1:
+        for req in todo:
+            summaries[req.task] = collect_task(req, out, progress)
+            bar.update(1)
+    else:
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from multiprocessing import get_context
+
+        with ProcessPoolExecutor(max_workers=min(jobs, max(1, len(todo))), mp_context=get_context("spawn"),
+                                 max_tasks_per_child=1) as pool:
+            futures = {pool.submit(_collect_in_worker, req, out): req for req in todo}
+            for fut in as_completed(futures):
+                summaries[futures[fut].task] = fut.result()
+                bar.update(1)
+    bar.close()
+    return [summaries[req.task] for req in requests]

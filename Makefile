@@ -17,8 +17,9 @@ $(STAMP): pyproject.toml
 	@$(PIP) install -q -e ".[dev,distributed]"
 	@touch $(STAMP)
 
+# Two workers, one test file each at a time (module fixtures are built once), one torch thread each.
 test: setup
-	$(PY) -m pytest -q
+	OMP_NUM_THREADS=1 $(PY) -m pytest -q -n 2 --dist loadfile
 
 demo: setup
 	$(VENV)/bin/mdda demo

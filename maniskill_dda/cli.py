@@ -41,14 +41,14 @@ def tasks(
         return
     if suite is not None:
         print(f"suite {s.name}: {s.description}")
-    header = f"{'task':<26} {'variations':>10} {'max keyposes':>12}  {'cameras':<44} example instruction"
+    header = f"{'task':<31} {'variations':>10} {'max keyposes':>12}  {'cameras':<44} example instruction"
     print(header)
     print("-" * len(header))
     for r in rows:
         cams = "+".join(r["cameras"]) if suite is not None else "multi-view (4 cameras) / single-view (front)"
-        print(f"{r['task']:<26} {r['variations']:>10} {r['max_keyposes']:>12}  {cams:<44} {r['example_instruction']}")
+        print(f"{r['task']:<31} {r['variations']:>10} {r['max_keyposes']:>12}  {cams:<44} {r['example_instruction']}")
     print("-" * len(header))
-    print(f"{f'total ({len(rows)} tasks)':<26} {sum(r['variations'] for r in rows):>10}")
+    print(f"{f'total ({len(rows)} tasks)':<31} {sum(r['variations'] for r in rows):>10}")
 
 
 def collect(
@@ -94,10 +94,10 @@ def collect(
 
 def print_summary(summaries: list[dict]) -> None:
     """Print collection summaries as a table."""
-    print(f"{'task':<26} {'succeeded':>9} {'attempted':>9} {'s/demo':>7}")
+    print(f"{'task':<31} {'succeeded':>9} {'attempted':>9} {'s/demo':>7}")
     for s in summaries:
         spd = f"{s['seconds_per_demo']:.2f}" if s["seconds_per_demo"] is not None else "-"
-        print(f"{s['task']:<26} {s['succeeded']:>9} {s['attempted']:>9} {spd:>7}")
+        print(f"{s['task']:<31} {s['succeeded']:>9} {s['attempted']:>9} {spd:>7}")
 
 
 DEMO_CHECKPOINT = Path("leaderboard/checkpoints/3dda_cpu_foundation")

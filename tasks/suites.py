@@ -18,6 +18,17 @@ GNFACTOR10_TASKS: tuple[str, ...] = (
     "RLB-DragStick-v1",
     "RLB-StackBlocks-v1",
 )
+#: The eight PerAct tasks beyond GNFactor's ten: with them, the 18-task PerAct suite.
+PERACT_EXTRA_TASKS: tuple[str, ...] = (
+    "RLB-ScrewBulb-v1",
+    "RLB-PutInSafe-v1",
+    "RLB-PlaceWine-v1",
+    "RLB-PutGroceriesInCupboard-v1",
+    "RLB-PlaceShapeInShapeSorter-v1",
+    "RLB-InsertOntoSquarePeg-v1",
+    "RLB-StackCups-v1",
+    "RLB-PlaceCups-v1",
+)
 
 #: The five tasks the cpu leaderboard trains and evaluates on.
 FOUNDATION_TASKS: tuple[str, ...] = (
@@ -57,6 +68,8 @@ SUITES: dict[str, Suite] = {
               "the cpu leaderboard's five foundation tasks: 4 cameras, 50 demos per task"),
         Suite("peract10", GNFACTOR10_TASKS, RLBENCH_CAMERAS, 100,
               "the first 10 of the 18 PerAct tasks: 4 cameras, 100 demos per task"),
+        Suite("peract18", GNFACTOR10_TASKS + PERACT_EXTRA_TASKS, RLBENCH_CAMERAS, 100,
+              "the paper's PerAct setting: 18 tasks, 4 cameras, 100 demos per task"),
     )
 }
 

@@ -80,13 +80,14 @@ def in_local_box(entity, point: np.ndarray, low: np.ndarray, high: np.ndarray) -
     return bool(np.all(local >= np.asarray(low)) and np.all(local <= np.asarray(high)))
 
 
-def pitched_quat(forward: np.ndarray, pitch: float) -> np.ndarray:
-    """TCP orientation whose approach points down, tilted by `pitch` radians towards the horizontal `forward`.
+def pitched_down_quat(forward: np.ndarray, pitch: float, flip: bool = False) -> np.ndarray:
+    """TCP pointing down, tilted by `pitch` radians towards the horizontal `forward`, fingers closing across it.
 
-    The fingers close horizontally, across `forward`. At pitch 0 the TCP x axis points along `forward` (for
-    forward = +x this is `REST_DOWN`); at pitch pi/2 the approach is `forward` and the TCP x axis points up.
+    At pitch 0 the TCP x axis points along `forward` (for forward = +x this is `REST_DOWN`); at
+    pitch pi/2 the approach is `forward`. With `flip` the hand is turned half a turn about its
+    approach axis (the same grasp).
     """
-    f = np.array([forward[0], forward[1], 0.0], dtype=np.float64)
-    f /= np.linalg.norm(f)
-    approach = np.sin(pitch) * f - np.cos(pitch) * np.array([0.0, 0.0, 1.0])
-    return grasp_quat(approach, np.cross(f, [0.0, 0.0, 1.0]))
+    forward = np.array([forward[0], forward[1], 0.0]) / np.linalg.norm(forward[:2])
+    approach = np.sin(pitch) * forward + np.cos(pitch) * np.array([0.0, 0.0, -1.0])
+    across = np.cross([0.0, 0.0, 1.0], forward)
+    return grasp_quat(approach, across if flip else -across)

@@ -9,7 +9,7 @@ import sapien
 from maniskill_dda.tasks.common.base import ROBOT_BASE, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import X_TO_Z, add_box, add_vertical_cylinder, material, yaw_quat
 from maniskill_dda.tasks.common.motion import straight_hops
-from maniskill_dda.tasks.common.poses import pitched_quat, place_actor, to_local
+from maniskill_dda.tasks.common.poses import pitched_down_quat, place_actor, to_local
 from maniskill_dda.tasks.common.registry import register_task
 
 from maniskill_dda.actions import Keypose
@@ -197,7 +197,7 @@ class PlaceWineEnv(RLBenchMirrorEnv):
         Of all such rotations, the one nearest a top-down hand whose x axis points along the slot.
         """
         slot_dir = self._rack_rotation()[:, 0]
-        nominal = quat_to_matrix(pitched_quat(slot_dir, 0.0))
+        nominal = quat_to_matrix(pitched_down_quat(slot_dir, 0.0))
         return rotation_between(nominal @ rel_axis, slot_dir) @ nominal
 
     def expert_keyposes(self) -> Iterator[Keypose]:
@@ -205,7 +205,7 @@ class PlaceWineEnv(RLBenchMirrorEnv):
         radial = pos[:2] - np.array(ROBOT_BASE[:2])
         # A side grasp tilted down, fingers closing horizontally: from it the turn to lying keeps the wrist in its
         # usual posture (a level hand would need a flipped wrist this near the robot).
-        side_q = pitched_quat(radial, GRASP_PITCH)
+        side_q = pitched_down_quat(radial, GRASP_PITCH)
         approach = quat_to_matrix(side_q)[:, 2]
         grasp = pos + np.array([0.0, 0.0, COM_ABOVE_ORIGIN])
         tcp_pos, tcp_quat = self.pose_of(self.agent.tcp)

@@ -106,7 +106,9 @@ class PushButtonsEnv(RLBenchMirrorEnv):
 
     **Randomizations:**
     - the variation (an ordered sequence of 1-3 distinct colours of the 20-colour palette; 7240 in all)
-      and the instruction paraphrase, from the episode seed
+      and the instruction paraphrase, from the episode seed. RLBench counts 50 variations here (it keeps
+      the first 50 colour permutations); this mirror enumerates every sequence, so the PerAct suite's
+      total is 7439 instead of RLBench's 249 (the other 17 tasks match RLBench's counts)
     - the colours of the buttons not in the sequence (distinct, from the rest of the palette)
     - which button carries which colour
     - the button positions, x in [-0.12, 0.12] m and y in [-0.25, 0.25] m, at least 0.12 m apart

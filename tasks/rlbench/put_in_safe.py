@@ -9,7 +9,7 @@ import sapien
 from maniskill_dda.tasks.common.base import ROBOT_BASE, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import add_box, build_box_actor, material, yaw_quat
 from maniskill_dda.tasks.common.motion import straight_hops
-from maniskill_dda.tasks.common.poses import in_local_box, pitched_quat, place_actor, yaw_of
+from maniskill_dda.tasks.common.poses import in_local_box, pitched_down_quat, place_actor, yaw_of
 from maniskill_dda.tasks.common.registry import register_task
 
 from maniskill_dda.actions import Keypose
@@ -180,7 +180,7 @@ class PutInSafeEnv(RLBenchMirrorEnv):
         # Grasp the end nearer the robot, the hand tilted towards the far end.
         radial = money_pos[:2] - np.array(ROBOT_BASE[:2])
         forward = axis if float(np.dot(axis[:2], radial)) >= 0 else -axis
-        pick_q = pitched_quat(forward, pitch)
+        pick_q = pitched_down_quat(forward, pitch)
         forward = np.array([forward[0], forward[1], 0.0]) / np.linalg.norm(forward[:2])
         grasp = money_pos - (MONEY_HALF[0] - GRASP_INSET) * forward + np.array([0.0, 0.0, GRASP_ABOVE_CENTRE])
         pre = grasp - PRE_GRASP * quat_to_matrix(pick_q)[:, 2]
@@ -195,7 +195,7 @@ class PutInSafeEnv(RLBenchMirrorEnv):
         """
         safe_pos, safe_rot = self._safe_frame()
         inward = safe_rot[:, 0]
-        place_q = pitched_quat(inward, pitch)
+        place_q = pitched_down_quat(inward, pitch)
         place_rot = quat_to_matrix(place_q)
         money_rot = place_rot @ rel_rot
         lowest = float(np.abs(money_rot[2]) @ np.asarray(MONEY_HALF))  # centre to lowest corner, vertically

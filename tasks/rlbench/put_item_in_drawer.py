@@ -26,10 +26,11 @@ from maniskill_dda.tasks.common.cabinet import (
 )
 from maniskill_dda.tasks.common.motion import straight_hops
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, rgba
+from maniskill_dda.tasks.common.poses import pitched_down_quat
 from maniskill_dda.tasks.common.registry import register_task
 
 from maniskill_dda.actions import Keypose
-from maniskill_dda.geometry import grasp_quat, quat_angle, quat_slerp, quat_to_matrix
+from maniskill_dda.geometry import quat_angle, quat_slerp, quat_to_matrix
 
 BLOCK_HALF = 0.02
 BLOCK_COLOR = rgba(COLOR_NAMES.index("red"))
@@ -72,17 +73,6 @@ ARM_BOXES = {
     "panda_leftfinger": ((-0.011, 0.0, 0.0), (0.011, 0.026, 0.0545), 0.0),
     "panda_rightfinger": ((-0.011, -0.026, 0.0), (0.011, 0.0, 0.0545), 0.0),
 }
-
-
-def pitched_down_quat(forward: np.ndarray, pitch: float, flip: bool = False) -> np.ndarray:
-    """TCP pointing down, tilted by `pitch` towards the horizontal `forward`, fingers closing across it.
-
-    With `flip` the hand is turned half a turn about its approach axis (the same grasp).
-    """
-    forward = np.array([forward[0], forward[1], 0.0]) / np.linalg.norm(forward[:2])
-    approach = np.sin(pitch) * forward + np.cos(pitch) * np.array([0.0, 0.0, -1.0])
-    across = np.cross([0.0, 0.0, 1.0], forward)
-    return grasp_quat(approach, across if flip else -across)
 
 
 def approach_of(quat: np.ndarray) -> np.ndarray:

@@ -11,13 +11,7 @@ from maniskill_dda.tasks.common.base import ROBOT_BASE, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import build_box_actor, set_color
 from maniskill_dda.tasks.common.motion import straight_hops
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
-from maniskill_dda.tasks.common.poses import (  # noqa: F401  (wrap_angle: still imported from here by a task)
-    down_quat,
-    nearest_symmetric_yaw,
-    place_block,
-    wrap_angle,
-    yaw_of,
-)
+from maniskill_dda.tasks.common.poses import down_quat, nearest_symmetric_yaw, place_block, yaw_of
 from maniskill_dda.tasks.common.registry import register_task
 
 from maniskill_dda.actions import Keypose

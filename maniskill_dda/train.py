@@ -276,11 +276,11 @@ def train(
     shard_indices(np.arange(batch_size), ctx.rank, ctx.world_size)  # an uneven split fails before any step
     writer = SummaryWriter(str(out / "tb")) if ctx.is_main else _NullWriter()
     draw_p = sample_weights(train_set, config.first_keypose_weight)
+    run_record = {"policy": policy, "preset": config.preset, "data": [str(d) for d in data], "seed": seed,
+                  "steps": total_steps, "processes": ctx.world_size, "device": str(ctx.device),
+                  "steps_done": start, "train_seconds": seconds_before, "config": config.to_dict()}
     if ctx.is_main:
-        write_json_atomic(out / "run.json", {"policy": policy, "preset": config.preset,
-                                             "data": [str(d) for d in data], "seed": seed, "steps": total_steps,
-                                             "processes": ctx.world_size, "device": str(ctx.device),
-                                             "config": config.to_dict()})
+        write_json_atomic(out / "run.json", run_record)
     model.train()
     bar = tqdm(range(start, total_steps), initial=start, total=total_steps, desc=f"train {policy}",
                disable=not progress or not ctx.is_main)
@@ -323,6 +323,9 @@ def train(
             save_checkpoint(out / "last", model, stats, {
                 "optimizer": optimizer.state_dict(), "step": done, "losses": losses, "best": best,
                 "rng": rng_state(), "seconds": val["time/train_seconds"], "validation": history})
+            # The budget actually spent (steps and wall time) is part of the run record.
+            write_json_atomic(out / "run.json", {**run_record, "steps_done": done,
+                                                 "train_seconds": val["time/train_seconds"]})
             writer.flush()
     writer.close()
     if ctx.world_size > 1:

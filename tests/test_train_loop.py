@@ -153,6 +153,8 @@ def test_checkpoint_folders_and_loading(tmp_path, synthetic):
     assert isinstance(policy, ToyPolicy) and not policy.training and policy.config.hidden == 8
     assert result.best_val_position_cm is not None and result.best_val_position_cm >= 0
     assert json.loads((run / "best" / "config.json").read_text())["policy"] == "_toy"
+    record = json.loads((run / "run.json").read_text())
+    assert record["steps"] == record["steps_done"] == 6 and record["train_seconds"] > 0  # the budget spent
     assert not list(run.glob(".*tmp*")), "temporary checkpoint folders left behind"
 
 

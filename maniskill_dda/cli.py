@@ -171,6 +171,16 @@ def eval_(
     print(f"results: {out}")
 
 
+def merge_results(shards: tyro.conf.Positional[tuple[Path, ...]], out: Path) -> None:
+    """Merge result shards of one evaluation (same checkpoint and settings; other tasks or episode
+    seeds, e.g. run by parallel `mdda eval --seed S --episodes N` processes) into --out."""
+    from maniskill_dda.evaluation import merge_results as merge
+
+    merged = merge(shards, out)
+    print(f"merged {len(shards)} shards: {len(merged['episodes'])} episodes, tasks {merged['settings']['tasks']}, "
+          f"{merged['settings']['episodes']} per task -> {out}")
+
+
 def report(results: tuple[Path, ...], out: Path | None = None, readme: Path | None = None,
            plot: Path | None = None) -> None:
     """Markdown table (success %, 95% interval, episodes per task and policy) from result JSONs or folders of them.
@@ -319,7 +329,7 @@ def main(argv: list[str] | None = None) -> None:
     from maniskill_dda.data.training_set import build_dataset_cli
 
     commands = {"tasks": tasks, "collect": collect, "build-dataset": build_dataset_cli, "train": train, "eval": eval_,
-                "report": report, "demo": demo, "sweep": None, "leaderboard": None}
+                "report": report, "merge-results": merge_results, "demo": demo, "sweep": None, "leaderboard": None}
     args = sys.argv[1:] if argv is None else list(argv)
     try:
         if args[:1] == ["sweep"]:

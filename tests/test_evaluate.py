@@ -16,7 +16,7 @@ import maniskill_dda.evaluation.episode as ev
 from maniskill_dda.actions import Keypose
 from maniskill_dda.cli import main as cli_main
 from maniskill_dda.data.stats import DatasetStats
-from maniskill_dda.evaluation import evaluate, make_policy, validate_result, wilson_interval
+from maniskill_dda.evaluation import evaluate, make_policy, summarize, validate_result, wilson_interval
 from maniskill_dda.policies.base import Policy, PolicyConfig, register_policy
 from maniskill_dda.policies.oracle import OraclePolicy
 from maniskill_dda.report import report
@@ -280,3 +280,37 @@ def test_cli_eval_with_video(tmp_path, capsys):
     assert len(frames) > 10 and frames[0].shape == (384, 384, 3)
     assert ep["timings"]["video_s"] > 0
     assert json.loads(out.read_text())["settings"]["video_dir"] == str(videos)
+
+
+def test_merged_shards_equal_the_single_run(oracle_result, tmp_path):
+    from maniskill_dda.evaluation import merge_results
+
+    out, result = oracle_result
+    full = json.loads(out.read_text())
+    first_task, *others = full["settings"]["tasks"]
+
+    def shard(name, tasks, seeds):
+        part = copy.deepcopy(full)
+        part["episodes"] = [e for e in full["episodes"] if e["task"] in tasks and e["seed"] in seeds]
+        part["settings"]["tasks"] = list(tasks)
+        part["summary"] = summarize(part["episodes"])
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps(part))
+        return path
+
+    start = full["settings"]["seed_start"]
+    # the first task's two episodes in two shards (by seed), the other tasks in a third
+    paths = [shard("a", [first_task], {start}), shard("b", [first_task], {start + 1}),
+             shard("c", others, {start, start + 1})]
+    merged = merge_results(paths, tmp_path / "merged.json")
+    assert merged["episodes"] == full["episodes"] and merged["summary"] == full["summary"]
+    assert merged["settings"] == full["settings"] and json.loads((tmp_path / "merged.json").read_text()) == merged
+    with pytest.raises(ValueError, match="is in both"):
+        merge_results([paths[0], paths[0]], tmp_path / "x.json")
+    with pytest.raises(ValueError, match="do not have the episode seeds"):
+        merge_results([paths[0], paths[2]], tmp_path / "x.json")
+    other = json.loads(paths[1].read_text())
+    other["policy"]["checkpoint"] = "/elsewhere"
+    paths[1].write_text(json.dumps(other))
+    with pytest.raises(ValueError, match="another policy or checkpoint"):
+        merge_results(paths, tmp_path / "x.json")

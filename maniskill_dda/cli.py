@@ -171,12 +171,16 @@ def eval_(
     print(f"results: {out}")
 
 
-def merge_results(shards: tyro.conf.Positional[tuple[Path, ...]], out: Path) -> None:
+def merge_results(shards: tyro.conf.Positional[tuple[Path, ...]], out: Path,
+                  allow_mixed_commits: bool = False) -> None:
     """Merge result shards of one evaluation (same checkpoint and settings; other tasks or episode
-    seeds, e.g. run by parallel `mdda eval --seed S --episodes N` processes) into --out."""
+    seeds, e.g. run by parallel `mdda eval --seed S --episodes N` processes) into --out.
+
+    Shards from different git commits are refused unless --allow-mixed-commits (the merged
+    provenance lists every shard's commit)."""
     from maniskill_dda.evaluation import merge_results as merge
 
-    merged = merge(shards, out)
+    merged = merge(shards, out, allow_mixed_commits=allow_mixed_commits)
     print(f"merged {len(shards)} shards: {len(merged['episodes'])} episodes, tasks {merged['settings']['tasks']}, "
           f"{merged['settings']['episodes']} per task -> {out}")
 

@@ -310,6 +310,12 @@ def test_merged_shards_equal_the_single_run(oracle_result, tmp_path):
     with pytest.raises(ValueError, match="do not have the episode seeds"):
         merge_results([paths[0], paths[2]], tmp_path / "x.json")
     other = json.loads(paths[1].read_text())
+    other["provenance"]["git_commit"] = "0" * 40
+    paths[1].write_text(json.dumps(other))
+    with pytest.raises(ValueError, match="rerun one of them at the same commit"):
+        merge_results(paths, tmp_path / "x.json")
+    mixed = merge_results(paths, tmp_path / "mixed.json", allow_mixed_commits=True)
+    assert mixed["episodes"] == full["episodes"] and "0" * 40 in mixed["provenance"]["merged_commits"]
     other["policy"]["checkpoint"] = "/elsewhere"
     paths[1].write_text(json.dumps(other))
     with pytest.raises(ValueError, match="another policy or checkpoint"):

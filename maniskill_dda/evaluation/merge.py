@@ -24,8 +24,14 @@ __all__ = ["merge_results"]
 _SHARED_SETTINGS = ("depth_noise", "sampler", "steps", "reconfigure_each_episode")
 
 
-def merge_results(paths: Sequence[str | os.PathLike], out: str | os.PathLike) -> dict:
-    """Merge the result shards at ``paths`` into ``out`` (written atomically); returns the merged result."""
+def merge_results(paths: Sequence[str | os.PathLike], out: str | os.PathLike,
+                  allow_mixed_commits: bool = False) -> dict:
+    """Merge the result shards at ``paths`` into ``out`` (written atomically); returns the merged result.
+
+    Shards made at different git commits are refused unless ``allow_mixed_commits`` (for
+    commits whose evaluation code is known to be the same); the merged provenance then lists
+    every shard's commit under ``merged_commits``.
+    """
     if len(paths) < 2:
         raise ValueError("give at least two result files to merge")
     shards = [(Path(p), validate_result(p)) for p in paths]
@@ -38,9 +44,10 @@ def merge_results(paths: Sequence[str | os.PathLike], out: str | os.PathLike) ->
             if res["settings"][key] != first["settings"][key]:
                 raise ValueError(f"{path} has {key}={res['settings'][key]!r}, {first_path} has "
                                  f"{first['settings'][key]!r}")
-        if res["provenance"]["git_commit"] != first["provenance"]["git_commit"]:
+        if res["provenance"]["git_commit"] != first["provenance"]["git_commit"] and not allow_mixed_commits:
             raise ValueError(f"{path} was made at commit {res['provenance']['git_commit']}, {first_path} at "
-                             f"{first['provenance']['git_commit']}: rerun one of them at the same commit")
+                             f"{first['provenance']['git_commit']}: rerun one of them at the same commit "
+                             "(or allow mixed commits when their evaluation code is the same)")
     episodes, origin = [], {}
     for path, res in shards:
         for ep in res["episodes"]:
@@ -64,7 +71,8 @@ def merge_results(paths: Sequence[str | os.PathLike], out: str | os.PathLike) ->
         ep["episode"] = ep["seed"] - start
     merged = {**first, "settings": {**first["settings"], "tasks": tasks, "episodes": n,
                                     "seed": start - EVAL_SEED_START, "seed_start": start},
-              "provenance": {**first["provenance"], "merged_from": [str(p) for p, _ in shards]},
+              "provenance": {**first["provenance"], "merged_from": [str(p) for p, _ in shards],
+                             "merged_commits": [r["provenance"]["git_commit"] for _, r in shards]},
               "created": min(r["created"] for _, r in shards), "updated": max(r["updated"] for _, r in shards),
               "episodes": episodes, "summary": summarize(episodes)}
     validate_result(merged)

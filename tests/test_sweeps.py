@@ -242,3 +242,20 @@ def test_leaderboard_file_errors_name_the_problem(tmp_path):
     bad("[entries.a]\ncheckpoint_of = 'b'\neval_suite = 'foundation5'\n", "checkpoint_of must name")
     bad("[entries.a]\npolicy = 'oracle'\neval_suite = 'nope'\n", "unknown suite 'nope'")
     bad("[protocol]\nepisodez = 3\n[entries.a]\npolicy = 'oracle'\neval_suite = 'foundation5'\n", "episodez")
+
+
+def test_leaderboard_installs_a_finished_run_as_its_checkpoint(tmp_path):
+    from maniskill_dda.sweeps.leaderboard import _install
+
+    run = tmp_path / "runs" / "x"
+    (run / "best").mkdir(parents=True)
+    (run / "best" / "model.safetensors").write_bytes(b"weights")
+    (run / "run.json").write_text('{"steps": 5}')
+    (run / "validation.json").write_text("[]")
+    (run / "last").mkdir()  # the resume state stays in the run folder
+    dest = tmp_path / "checkpoints" / "x"
+    dest.parent.mkdir()
+    _install({"run_dir": str(run), "install_to": str(dest)})
+    assert (dest / "best" / "model.safetensors").read_bytes() == b"weights"
+    assert (dest / "run.json").read_text() == '{"steps": 5}' and (dest / "validation.json").is_file()
+    assert not (dest / "last").exists() and [p.name for p in dest.parent.iterdir()] == ["x"]

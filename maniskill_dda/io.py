@@ -83,3 +83,21 @@ def check_writable_dir(path: str | os.PathLike) -> Path:
     except OSError as e:
         raise ValueError(f"output directory {path} cannot be written ({e.strerror or e}); choose another --out") from e
     return path
+
+
+def read_toml(path: str | os.PathLike, what: str = "file") -> dict[str, Any]:
+    """A TOML file as a dict, with a clear error naming `what` when it is missing or not valid TOML."""
+    import sys
+
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover
+        import tomli as tomllib
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{what} not found: {path}")
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path} is not valid TOML: {e}") from e

@@ -36,16 +36,10 @@ from __future__ import annotations
 
 import os
 import shutil
-import sys
 from pathlib import Path
 from typing import Any
 
-from maniskill_dda.io import read_json
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from maniskill_dda.io import read_json, read_toml
 
 __all__ = ["load_leaderboard", "leaderboard_jobs", "run_leaderboard"]
 
@@ -61,12 +55,7 @@ def load_leaderboard(path: str | os.PathLike) -> dict[str, Any]:
     from maniskill_dda.tasks import get_suite
 
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"leaderboard file not found: {path}")
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path} is not valid TOML: {e}") from e
+    raw = read_toml(path, "leaderboard file")
     protocol, entries = raw.get("protocol", {}), raw.get("entries", {})
     unknown = sorted(set(raw) - {"protocol", "entries"}) + sorted(set(protocol) - _PROTOCOL_KEYS)
     if unknown:

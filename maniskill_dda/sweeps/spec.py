@@ -37,15 +37,11 @@ import itertools
 import json
 import os
 import re
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from maniskill_dda.io import read_toml
 
 __all__ = ["SweepSpec", "TrainPoint", "EvalPoint", "load_sweep", "parse_sampler", "EVAL_AXES"]
 
@@ -270,10 +266,5 @@ def validate_spec(raw: dict[str, Any], where: str = "sweep") -> SweepSpec:
 def load_sweep(path: str | os.PathLike) -> SweepSpec:
     """Read and validate a sweep file."""
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"sweep file not found: {path}")
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path} is not valid TOML: {e}") from e
+    raw = read_toml(path, "sweep file")
     return validate_spec(raw, str(path))

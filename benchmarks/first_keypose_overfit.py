@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from maniskill_dda.data.keypose_dataset import collate
-from maniskill_dda.policies.base import get_policy_entry, make_config
+from maniskill_dda.policies.base import get_policy_entry, make_configs
 from maniskill_dda.train import final_position, keypose_indices, load_datasets, predict_sample
 
 
@@ -65,7 +65,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     overrides = {k.strip(): json.loads(v) for k, _, v in (s.partition("=") for s in args.set)}
-    config = make_config("3dda", args.preset, augment=False, **overrides)
+    config, train_config = make_configs("3dda", args.preset, augment=False, **overrides)
     train_set, stats, _ = load_datasets([args.data], "train", config, augment=False)
     val_set, _, _ = load_datasets([args.data], "val", config, augment=False)
     train = first_keypose_samples(train_set, args.episodes)
@@ -78,7 +78,7 @@ def main() -> None:
     print(f"# {len(train)} first-keypose train samples, {len(val)} val; overrides {overrides}", flush=True)
     t0 = time.perf_counter()
     for step in range(1, args.steps + 1):
-        batch = collate([train[i] for i in rng.randint(0, len(train), config.batch_size)])
+        batch = collate([train[i] for i in rng.randint(0, len(train), train_config.batch_size)])
         loss, metrics = policy.compute_loss(batch)
         opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -97,7 +97,7 @@ def run_one(args: argparse.Namespace, num_cameras: int) -> dict:
 
     from maniskill_dda.data.stats import DatasetStats
     from maniskill_dda.nn.text import TextEncoder
-    from maniskill_dda.policies.base import get_policy_entry, make_config
+    from maniskill_dda.policies.base import get_policy_entry, make_configs
 
     threads = args.threads if args.threads is not None else (1 if args.device == "cpu" else 0)
     if threads > 0:
@@ -114,8 +114,8 @@ def run_one(args: argparse.Namespace, num_cameras: int) -> dict:
         overrides[key.strip()] = json.loads(value)
     if args.image_size:
         overrides["image_size"] = args.image_size
-    config = make_config(args.policy, args.preset, **overrides)
-    bs = args.batch_size or config.batch_size
+    config, train_config = make_configs(args.policy, args.preset, **overrides)
+    bs = args.batch_size or train_config.batch_size
     stats = DatasetStats(workspace_min=WORKSPACE_MIN, workspace_max=WORKSPACE_MAX)
     text = TextEncoder(max_length=config.text_max_length)
     text.encode_batch([INSTRUCTION])  # load MiniLM and cache the instruction before the baseline

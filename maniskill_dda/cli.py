@@ -186,15 +186,17 @@ def merge_results(shards: tyro.conf.Positional[tuple[Path, ...]], out: Path,
 
 
 def report(results: tuple[Path, ...], out: Path | None = None, readme: Path | None = None,
-           plot: Path | None = None) -> None:
+           plot: Path | None = None, paper: Path | None = None) -> None:
     """Markdown table (success %, 95% interval, episodes per task and policy) from result JSONs or folders of them.
 
     --out FILE writes the table; --readme README.md replaces the README's leaderboard block;
-    --plot FILE.png (or .svg, .pdf) draws success per task with the intervals.
+    --plot FILE.png (or .svg, .pdf) draws success per task with the intervals; --paper
+    leaderboard/paper_figures.toml adds our per-task success next to the published figures
+    (and fills the README's paper block).
     """
     from maniskill_dda.report import report as make_report
 
-    text = make_report(results, out, readme, plot)
+    text = make_report(results, out, readme, plot, paper)
     print(text, end="")
     for target in (out, readme, plot):
         if target is not None:
@@ -222,22 +224,25 @@ def train(
     steps: int | None = None,
     attention: Literal["relative", "absolute"] | None = None,
     resume: bool = False,
-    seed: int = 0,
+    seed: int | None = None,
     set: tuple[str, ...] = (),  # noqa: A002  (the flag is --set)
-    device: Literal["cpu", "cuda", "auto"] = "cpu",
+    device: Literal["cpu", "cuda", "auto"] | None = None,
 ) -> None:
     """Train --policy on --data (training sets from `mdda build-dataset`, or demo folders) into --out RUN.
 
     Demo folders are turned into RUN/dataset.h5 first (reused on --resume). Checkpoints go
     to RUN/last and RUN/best, TensorBoard scalars to RUN/tb. --set KEY=VALUE overrides any
-    field of the policy's config (values parsed as JSON; an unknown key is an error that lists
-    the known ones); --attention X is shorthand for --set attention=X (the "w/o relative
-    attention" ablation) and works for every policy whose config has that key. --resume
-    continues RUN exactly where it stopped. --device cuda trains on the GPU; started by
+    field of the policy's config or of the training config (batch_size, val_every, augment,
+    first_keypose_weight, ...; values parsed as JSON; an unknown key is an error that lists
+    the known ones); --steps, --seed and --device set those training keys (seed 0 and the cpu
+    unless given; a resumed run keeps its own). --attention X is shorthand for --set
+    attention=X (the "w/o relative attention" ablation) and works for every policy whose
+    config has that key. --resume continues RUN exactly where it stopped. --device cuda trains
+    on the GPU; started by
     `torchrun --nproc_per_node N "$(which mdda)" train ...`, N processes train data-parallel
     (the batch is split over them, gradients averaged; rank 0 writes RUN).
     """
-    from maniskill_dda.policies.base import make_config
+    from maniskill_dda.policies.base import make_configs
     from maniskill_dda.train import check_trainable, resolve_training_data
     from maniskill_dda.train import train as run_training
 
@@ -247,7 +252,7 @@ def train(
     check_trainable(policy)
     if not resume:
         # An unknown policy, preset or key fails here, before demo folders are built into a dataset.
-        make_config(policy, preset, **overrides)
+        make_configs(policy, preset, **overrides)
     paths = resolve_training_data(list(data), out)
     result = run_training(policy, paths, out, preset=preset, steps=steps, resume=resume, seed=seed,
                           overrides=overrides, device=device)

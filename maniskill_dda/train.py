@@ -21,16 +21,18 @@ from tqdm import tqdm
 from maniskill_dda.actions import Keypose, Trajectory
 from maniskill_dda.data.stats import DatasetStats
 from maniskill_dda.geometry import quat_angle
-from maniskill_dda.io import read_json, write_json_atomic
-from maniskill_dda.policies.base import POLICIES, Policy, PolicyEntry, get_policy_entry, make_config
+from maniskill_dda.io import write_json_atomic
+from maniskill_dda.policies.base import POLICIES, Policy, PolicyEntry, get_policy_entry, make_configs
 from maniskill_dda.policies.checkpoint import (
     CONFIG_FILE,
     load_train_state,
     load_trained_state,
+    read_configs,
     rng_state,
     save_checkpoint,
     set_rng_state,
 )
+from maniskill_dda.train_config import TrainConfig, split_values
 
 
 @dataclass
@@ -214,42 +216,54 @@ def train(
     preset: str | None = "cpu",
     steps: int | None = None,
     resume: bool = False,
-    seed: int = 0,
+    seed: int | None = None,
     overrides: dict[str, Any] | None = None,
     progress: bool = True,
-    device: str = "cpu",
+    device: str | None = None,
 ) -> TrainResult:
-    """Train (or resume) a policy on ``device``; checkpoints go to `out/last` and `out/best`.
+    """Train (or resume) a policy; checkpoints go to `out/last` and `out/best`.
 
-    Started by torchrun, every process trains on its shard of each global batch and the
-    gradients are averaged (see :mod:`maniskill_dda.distributed`); rank 0 alone validates
-    and writes the run folder.
+    The policy config and the :class:`~maniskill_dda.train_config.TrainConfig` come from the
+    preset and the flat `overrides` (each key to the config that has it); `steps`, `seed` and
+    `device`, when given, set those training keys. A resumed run starts from the configs saved
+    in `out/last` and applies the overrides on top. Started by torchrun, every process trains
+    on its shard of each global batch and the gradients are averaged (see
+    :mod:`maniskill_dda.distributed`); rank 0 alone validates and writes the run folder.
     """
     from maniskill_dda.distributed import average_gradients, broadcast_parameters, init_distributed, shard_indices
 
-    ctx = init_distributed(device)
     out = Path(out)
     entry = check_trainable(policy)
     overrides = dict(overrides or {})
-    if steps is not None:
-        # the step count is part of the config so a resume (and a cosine LR horizon) needs no flag
-        overrides["train_steps"] = int(steps)
+    # The step count is part of the train config, so a resume (and a cosine LR horizon) needs no flag.
+    for key, value in (("train_steps", steps), ("seed", seed), ("device", device)):
+        if value is not None:
+            overrides[key] = value
     if resume:
         if not (out / "last" / CONFIG_FILE).is_file():
             raise ValueError(f"nothing to resume in {out} (no last/ checkpoint); drop --resume to start")
-        saved = read_json(out / "last" / CONFIG_FILE, "checkpoint config")
-        if saved.get("policy") != policy:
-            raise ValueError(f"{out} holds a '{saved.get('policy')}' run, not '{policy}'")
-        entry = get_policy_entry(policy)
-        config = entry.config_cls.from_dict({**saved, **overrides})
+        saved_config, saved_train = read_configs(out / "last")
+        if saved_config.name != policy:
+            raise ValueError(f"{out} holds a '{saved_config.name}' run, not '{policy}'")
+        policy_over, train_over = split_values(overrides)
+        config = entry.config_cls.from_dict({**saved_config.to_dict(), **policy_over})
+        base_train = saved_train.to_dict() if saved_train is not None else dict(entry.config_cls.train_defaults)
+        tcfg = TrainConfig.from_dict({**base_train, **train_over})
     else:
         if (out / "last").exists():
             raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
-        config = make_config(policy, preset, **overrides)
-    total_steps, base_lr, lr_schedule = config.train_steps, config.lr, config.lr_schedule
-    train_set, stats, collate = load_datasets(list(data), "train", config, augment=config.augment)
+        config, tcfg = make_configs(policy, preset, **overrides)
+    ctx = init_distributed(tcfg.device)
+    if tcfg.processes not in (1, ctx.world_size):
+        raise ValueError(f"train config asks for processes={tcfg.processes} but {ctx.world_size} process(es) run; "
+                         f"start with `torchrun --nproc-per-node {tcfg.processes} ...`")
+    tcfg.processes = ctx.world_size
+    tcfg.validate()
+    total_steps, base_lr, lr_schedule = tcfg.train_steps, config.lr, config.lr_schedule
+    train_set, stats, collate = load_datasets(list(data), "train", config, augment=tcfg.augment)
     val_set, _, _ = load_datasets(list(data), "val", config, augment=False)
 
+    seed = tcfg.seed
     torch.manual_seed(seed)
     model = entry.policy_cls(config, stats).to(ctx.device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr,
@@ -272,13 +286,13 @@ def train(
 
     from tensorboardX import SummaryWriter
 
-    batch_size, val_every = config.batch_size, config.val_every
-    shard_indices(np.arange(batch_size), ctx.rank, ctx.world_size)  # an uneven split fails before any step
+    batch_size, val_every = tcfg.batch_size, tcfg.val_every
     writer = SummaryWriter(str(out / "tb")) if ctx.is_main else _NullWriter()
-    draw_p = sample_weights(train_set, config.first_keypose_weight)
+    draw_p = sample_weights(train_set, tcfg.first_keypose_weight)
     run_record = {"policy": policy, "preset": config.preset, "data": [str(d) for d in data], "seed": seed,
                   "steps": total_steps, "processes": ctx.world_size, "device": str(ctx.device),
-                  "steps_done": start, "train_seconds": seconds_before, "config": config.to_dict()}
+                  "steps_done": start, "train_seconds": seconds_before, "config": config.to_dict(),
+                  "train": tcfg.to_dict()}
     if ctx.is_main:
         write_json_atomic(out / "run.json", run_record)
     model.train()
@@ -319,10 +333,11 @@ def train(
             improved = best is None or selection_error(val) < best
             if improved:
                 best = selection_error(val)
-                save_checkpoint(out / "best", model, stats)
+                save_checkpoint(out / "best", model, stats, train_config=tcfg)
             save_checkpoint(out / "last", model, stats, {
                 "optimizer": optimizer.state_dict(), "step": done, "losses": losses, "best": best,
-                "rng": rng_state(), "seconds": val["time/train_seconds"], "validation": history})
+                "rng": rng_state(), "seconds": val["time/train_seconds"], "validation": history},
+                train_config=tcfg)
             # The budget actually spent (steps and wall time) is part of the run record.
             write_json_atomic(out / "run.json", {**run_record, "steps_done": done,
                                                  "train_seconds": val["time/train_seconds"]})

@@ -101,8 +101,8 @@ def test_config_errors() -> None:
 
 
 def test_dp3_trains_without_3d_augmentation_unless_asked() -> None:
-    from maniskill_dda.policies.base import make_config
+    from maniskill_dda.policies.base import make_train_config
 
     for preset in ("cpu", "paper"):
-        assert make_config("dp3", preset).augment is False
-    assert make_config("dp3", "cpu", augment=True).augment is True
+        assert make_train_config("dp3", preset).augment is False
+    assert make_train_config("dp3", "cpu", augment=True).augment is True

@@ -29,9 +29,7 @@ class ToyConfig(PolicyConfig):
     lr: float = 1e-2
     lr_schedule: str = "constant"
     weight_decay: float = 0.0
-    batch_size: int = 4
-    val_every: int = 3
-    train_steps: int = 6
+    train_defaults = {"batch_size": 4, "val_every": 3, "train_steps": 6}
 
     def validate(self) -> None:
         super().validate()
@@ -208,3 +206,48 @@ def test_first_keyposes_are_drawn_more_often_when_weighted():
     p = train_mod.sample_weights(Indexed(), 3.0)
     assert p.sum() == pytest.approx(1.0)
     assert p[0] == pytest.approx(3 * p[1]) and p[4] == p[0] and p[1] == p[2] == p[3]
+
+
+def test_training_keys_live_in_the_train_config_and_resume_from_it(tmp_path, synthetic):
+    """The checkpoint's config.json holds the policy only; a resumed run keeps its saved training settings."""
+    from maniskill_dda.policies.checkpoint import read_configs
+
+    overrides = {"cameras": ("front",), "image_size": 16, "batch_size": 2, "val_every": 2}
+    full = _train(tmp_path / "a", steps=4, overrides=overrides)
+    _train(tmp_path / "b", steps=2, overrides=overrides)
+    resumed = _train(tmp_path / "b", steps=4, resume=True, overrides={})  # batch 2, every 2: from the checkpoint
+    assert resumed.losses == full.losses
+    run = tmp_path / "b" / "run"
+    saved = json.loads((run / "last" / "config.json").read_text())
+    assert not set(saved) & {"batch_size", "train_steps", "val_every", "seed", "augment"}
+    config, tcfg = read_configs(run / "last")
+    assert config.hidden == 8 and (tcfg.batch_size, tcfg.val_every, tcfg.train_steps) == (2, 2, 4)
+    record = json.loads((run / "run.json").read_text())
+    assert record["train"]["batch_size"] == 2 and "batch_size" not in record["config"]
+    assert [h["step"] for h in json.loads((run / "validation.json").read_text())] == [2, 4]
+
+
+def test_a_checkpoint_from_before_the_split_loads_and_yields_its_train_config(tmp_path, synthetic):
+    """Old config.json files kept every training key; they are split off on load, not rejected."""
+    from maniskill_dda.policies.checkpoint import read_configs
+
+    _train(tmp_path, steps=3)
+    folder = tmp_path / "run" / "best"
+    (folder / "train_config.json").unlink()
+    cfg = json.loads((folder / "config.json").read_text())
+    legacy = {**cfg, "batch_size": 3, "train_steps": 9, "val_every": 3, "seed": 5, "augment": False,
+              "first_keypose_weight": 2.0}
+    (folder / "config.json").write_text(json.dumps(legacy))
+    policy = load_policy(folder)
+    assert policy.config.hidden == 8
+    _, tcfg = read_configs(folder)
+    assert (tcfg.batch_size, tcfg.train_steps, tcfg.seed, tcfg.augment, tcfg.first_keypose_weight) == \
+        (3, 9, 5, False, 2.0)
+
+
+def test_processes_must_match_the_world_size(tmp_path, synthetic):
+    with pytest.raises(ValueError, match="torchrun --nproc-per-node 2"):
+        _train(tmp_path, steps=1, overrides={"cameras": ("front",), "image_size": 16, "processes": 2})
+    with pytest.raises(ValueError, match="does not split evenly"):
+        _train(tmp_path / "b", steps=1, overrides={"cameras": ("front",), "image_size": 16, "processes": 3,
+                                                   "batch_size": 4})

@@ -29,7 +29,7 @@ _BACKBONES = ("efficientnet_lite0", "resnet", "clip_rn50")
 
 @dataclass
 class Act3DConfig(PolicyConfig):
-    """Act3D's fields (see the module docstring); observation and training fields from PolicyConfig.
+    """Act3D's fields (see the module docstring); observation fields and the optimiser from PolicyConfig.
 
     Scene: ``backbone`` (as 3D Diffuser Actor's), ``coarse_stride`` / ``fine_stride`` (FPN
     levels of the coarse and fine scene tokens), ``workspace_mask``, ``token_colour``,

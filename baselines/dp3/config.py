@@ -23,12 +23,13 @@ SAMPLERS = ("ddim", "ddpm")
 
 @dataclass
 class DP3Config(PolicyConfig):
-    """DP3's fields (see the module docstring); observation and training fields from PolicyConfig.
+    """DP3's fields (see the module docstring); observation fields and the optimiser from PolicyConfig.
 
     ``down_dims``: U-Net widths (DP3 512, 1024, 2048; "simple DP3" 128, 256, 384).
     ``loss_weight_gripper``: weight of the gripper BCE next to the action MSE.
-    ``augment``: off by default, as DP3 trains without 3D augmentation; ``--set augment=true``
-    turns on the dataset's random rescale-and-crop that 3DDA trains with.
+    Training default: ``augment`` is off (``train_defaults``), as DP3 trains without 3D
+    augmentation; ``--set augment=true`` turns on the dataset's random rescale-and-crop that
+    3DDA trains with.
     """
 
     name: ClassVar[str] = "dp3"
@@ -45,7 +46,7 @@ class DP3Config(PolicyConfig):
     sampler: str = "ddim"
     ddim_steps: int = 10
     loss_weight_gripper: float = 1.0
-    augment: bool = False
+    train_defaults: ClassVar[dict[str, Any]] = {"augment": False}
 
     def __post_init__(self) -> None:
         self.down_dims = tuple(int(d) for d in self.down_dims)

@@ -28,6 +28,7 @@ from torch import nn
 from maniskill_dda.actions import Keypose, Trajectory
 from maniskill_dda.data.stats import DatasetStats
 from maniskill_dda.observation import PosedObservation
+from maniskill_dda.train_config import TRAIN_KEYS, TrainConfig, split_values
 
 #: The action modes: one keypose per prediction, or a trajectory of ``traj_len`` poses.
 MODES: tuple[str, ...] = ("keypose", "trajectory")
@@ -43,12 +44,12 @@ class PolicyConfig:
     and ``nhist`` (proprioception history length). ``mode`` picks keypose or trajectory
     targets, ``traj_len`` the poses per trajectory (1 in keypose mode).
 
-    Training fields, read by the shared loop for every policy: ``lr``, ``lr_schedule``
-    (``"constant"``, or ``"cosine"`` decay to 0 over ``train_steps``), ``weight_decay``
-    (AdamW), ``batch_size``, ``train_steps``, ``val_every`` (steps between validations and
-    checkpoints), ``first_keypose_weight`` (how much likelier an episode's first keypose is
-    than any other sample when batches are drawn; 1 = uniform), ``augment`` (the dataset's
-    random rescale-and-crop) and ``seed``.
+    Optimiser preset, read by the shared loop for every policy: ``lr``, ``lr_schedule``
+    (``"constant"``, or ``"cosine"`` decay to 0 over the run's steps) and ``weight_decay``
+    (AdamW). Everything else about a run (steps, batch size, seed, validation cadence,
+    sampling, augmentation, device, processes) is a
+    :class:`~maniskill_dda.train_config.TrainConfig`; ``train_defaults`` holds a policy's own
+    defaults for it, and presets may set its keys too (:func:`make_configs` routes them).
     """
 
     name: ClassVar[str] = ""
@@ -61,12 +62,8 @@ class PolicyConfig:
     lr: float = 1e-4
     lr_schedule: str = "constant"
     weight_decay: float = 5e-4
-    batch_size: int = 8
-    train_steps: int = 1000
-    val_every: int = 250
-    first_keypose_weight: float = 1.0
-    augment: bool = True
-    seed: int = 0
+    #: This policy's defaults for the TrainConfig keys, below its presets and overrides.
+    train_defaults: ClassVar[dict[str, Any]] = {}
 
     def __post_init__(self) -> None:
         self.cameras = tuple(self.cameras)
@@ -94,11 +91,6 @@ class PolicyConfig:
             raise ValueError(f"config.lr must be > 0, got {self.lr}")
         if self.weight_decay < 0:
             raise ValueError(f"config.weight_decay must be >= 0, got {self.weight_decay}")
-        for key in ("batch_size", "train_steps", "val_every"):
-            if getattr(self, key) < 1:
-                raise ValueError(f"config.{key} must be >= 1, got {getattr(self, key)}")
-        if not self.first_keypose_weight > 0:
-            raise ValueError(f"config.first_keypose_weight must be > 0, got {self.first_keypose_weight}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (tuples become lists), including the policy name."""
@@ -110,9 +102,14 @@ class PolicyConfig:
         """Rebuild from `to_dict` output; an unknown key is a ValueError naming it."""
         data = {k: v for k, v in data.items() if k != "policy"}
         known = {f.name for f in dataclasses.fields(cls)}
+        training = sorted(set(data) & TRAIN_KEYS)
+        if training:
+            raise ValueError(f"{training} are training settings, not fields of the '{cls.name}' policy config: "
+                             "give them to the TrainConfig (make_configs splits a flat dict)")
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ValueError(f"unknown config key(s) for policy '{cls.name}': {unknown}; known: {sorted(known)}")
+            raise ValueError(f"unknown config key(s) for policy '{cls.name}': {unknown}; known: "
+                             f"{sorted(known | TRAIN_KEYS)}")
         return cls(**data)
 
 
@@ -212,9 +209,9 @@ def register_policy(config_cls: type[PolicyConfig], presets: dict[str, dict[str,
         if not issubclass(policy_cls, Policy):
             raise TypeError(f"{policy_cls.__name__} must subclass Policy")
         policy_cls.config_cls = config_cls
-        for preset, values in (presets or {}).items():  # a bad preset fails at import, not at first use
-            config_cls.from_dict({**values, "preset": preset})
         POLICIES[config_cls.name] = PolicyEntry(config_cls, policy_cls, dict(presets or {}))
+        for preset in presets or {}:  # a bad preset fails at import, not at first use
+            make_configs(config_cls.name, preset)
         return policy_cls
 
     return wrap
@@ -227,8 +224,13 @@ def get_policy_entry(name: str) -> PolicyEntry:
     return POLICIES[name]
 
 
-def make_config(name: str, preset: str | None = None, **overrides: Any) -> PolicyConfig:
-    """A validated config of policy `name`: its preset's values, then `overrides`."""
+def make_configs(name: str, preset: str | None = None, **overrides: Any) -> tuple[PolicyConfig, TrainConfig]:
+    """The validated (policy config, train config) of policy `name`: its preset's values, then `overrides`.
+
+    Presets and overrides are flat: each key goes to the config that has it (see
+    :func:`maniskill_dda.train_config.split_values`). The train config starts from the
+    policy's ``train_defaults``. An unknown key is a ValueError listing the known ones.
+    """
     entry = get_policy_entry(name)
     values: dict[str, Any] = {}
     if preset is not None:
@@ -236,4 +238,16 @@ def make_config(name: str, preset: str | None = None, **overrides: Any) -> Polic
             raise ValueError(f"policy '{name}' has no preset '{preset}'; presets: {sorted(entry.presets)}")
         values.update(entry.presets[preset], preset=preset)
     values.update(overrides)
-    return entry.config_cls.from_dict(values)
+    policy_values, train_values = split_values(values)
+    config = entry.config_cls.from_dict(policy_values)
+    return config, TrainConfig.from_dict({**entry.config_cls.train_defaults, **train_values})
+
+
+def make_config(name: str, preset: str | None = None, **overrides: Any) -> PolicyConfig:
+    """The validated policy config of `name` (preset, then `overrides`); training keys are checked and set aside."""
+    return make_configs(name, preset, **overrides)[0]
+
+
+def make_train_config(name: str, preset: str | None = None, **overrides: Any) -> TrainConfig:
+    """The validated train config of `name`: its ``train_defaults``, its preset's training keys, then `overrides`."""
+    return make_configs(name, preset, **overrides)[1]

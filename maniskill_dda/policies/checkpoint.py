@@ -1,4 +1,9 @@
-"""Checkpoint folders: `model.safetensors`, `config.json`, `stats.json`, and the train state.
+"""Checkpoint folders: `model.safetensors`, `config.json`, `stats.json`, `train_config.json`, and the train state.
+
+`config.json` is the policy config (what rebuilds the model), `train_config.json` the
+:class:`~maniskill_dda.train_config.TrainConfig` of the run that wrote it. Checkpoints from
+before that split have no `train_config.json` and keep the training keys in `config.json`;
+:func:`read_configs` splits them, so they load as they are.
 
 Layout of a run folder `RUN/`:
     RUN/last/   the latest checkpoint (with `train_state.safetensors` + `train_state.json`)
@@ -23,11 +28,13 @@ from safetensors.torch import load_file, save_file
 
 from maniskill_dda.data.stats import DatasetStats
 from maniskill_dda.io import read_json, replace_dir, write_json_atomic
-from maniskill_dda.policies.base import Policy, get_policy_entry
+from maniskill_dda.policies.base import Policy, PolicyConfig, get_policy_entry
+from maniskill_dda.train_config import TrainConfig, split_values
 
 MODEL_FILE = "model.safetensors"
 CONFIG_FILE = "config.json"
 STATS_FILE = "stats.json"
+TRAIN_CONFIG_FILE = "train_config.json"
 STATE_TENSORS = "train_state.safetensors"
 STATE_JSON = "train_state.json"
 
@@ -80,8 +87,8 @@ def set_rng_state(state: dict[str, Any]) -> None:
 
 
 def save_checkpoint(folder: str | Path, policy: Policy, stats: DatasetStats,
-                    train_state: dict[str, Any] | None = None) -> Path:
-    """Write a checkpoint folder atomically (replacing an existing one)."""
+                    train_state: dict[str, Any] | None = None, train_config: TrainConfig | None = None) -> Path:
+    """Write a checkpoint folder atomically (replacing an existing one); `train_config` is recorded beside it."""
     folder = Path(folder)
     tmp = folder.with_name(f".{folder.name}.tmp")
     if tmp.exists():
@@ -92,6 +99,8 @@ def save_checkpoint(folder: str | Path, policy: Policy, stats: DatasetStats,
     save_file(trained_state(policy), str(tmp / MODEL_FILE))
     write_json_atomic(tmp / CONFIG_FILE, policy.config.to_dict())
     write_json_atomic(tmp / STATS_FILE, stats.to_dict())
+    if train_config is not None:
+        write_json_atomic(tmp / TRAIN_CONFIG_FILE, train_config.to_dict())
     if train_state is not None:
         tensors: dict[str, torch.Tensor] = {}
         structure = _split_state(train_state, "s", tensors)
@@ -147,14 +156,37 @@ def _load_tensors(path: Path) -> dict[str, torch.Tensor]:
         raise ValueError(f"checkpoint file {path} is corrupt ({e}); retrain or restore it") from e
 
 
-def load_policy(path: str | Path, which: str = "best", device: str = "cpu") -> Policy:
-    """Restore a policy for inference from a checkpoint folder alone (eval mode)."""
-    folder = resolve_checkpoint(path, which)
+def read_configs(folder: str | Path) -> tuple[PolicyConfig, TrainConfig | None]:
+    """The (policy config, train config) saved in a checkpoint folder.
+
+    The train config is None for a checkpoint that records none (written outside the training
+    loop). A checkpoint from before the split keeps its training keys in ``config.json``; they
+    are split off here into the train config, on top of the policy's ``train_defaults``.
+    """
+    folder = Path(folder)
     config_data = read_json(folder / CONFIG_FILE, "checkpoint config")
     if "policy" not in config_data:
         raise ValueError(f"{folder / CONFIG_FILE} does not name its policy")
     entry = get_policy_entry(config_data["policy"])
-    config = entry.config_cls.from_dict(config_data)
+    policy_values, legacy_train = split_values(config_data)
+    config = entry.config_cls.from_dict(policy_values)
+    if (folder / TRAIN_CONFIG_FILE).is_file():
+        train_values = read_json(folder / TRAIN_CONFIG_FILE, "checkpoint train config")
+    elif legacy_train:
+        train_values = {**entry.config_cls.train_defaults, **legacy_train}
+    else:
+        return config, None
+    try:
+        return config, TrainConfig.from_dict(train_values)
+    except ValueError as e:
+        raise ValueError(f"{folder}: its train config is invalid ({e})") from e
+
+
+def load_policy(path: str | Path, which: str = "best", device: str = "cpu") -> Policy:
+    """Restore a policy for inference from a checkpoint folder alone (eval mode)."""
+    folder = resolve_checkpoint(path, which)
+    config, _ = read_configs(folder)
+    entry = get_policy_entry(config.name)
     stats = DatasetStats.from_dict(read_json(folder / STATS_FILE, "checkpoint dataset statistics"))
     policy = entry.policy_cls(config, stats)
     load_trained_state(policy, _load_tensors(folder / MODEL_FILE), folder)

@@ -196,7 +196,7 @@ def _check_grid(grid: Any, where: str) -> None:
 
 def validate_spec(raw: dict[str, Any], where: str = "sweep") -> SweepSpec:
     """Check a loaded sweep file and return its :class:`SweepSpec`; every problem is a ValueError naming it."""
-    from maniskill_dda.policies.base import get_policy_entry, make_config
+    from maniskill_dda.policies.base import get_policy_entry, make_configs
 
     _check_keys(raw, _TOP_KEYS, where)
     if not isinstance(raw.get("name"), str) or not re.fullmatch(r"[A-Za-z0-9_.-]+", raw["name"]):
@@ -253,7 +253,7 @@ def validate_spec(raw: dict[str, Any], where: str = "sweep") -> SweepSpec:
         check_trainable(tr["policy"])
         # An unknown config key or a bad value fails now, not hours into the sweep.
         for values in itertools.product(*tr.get("grid", {}).values()):
-            make_config(tr["policy"], tr.get("preset", "cpu"),
+            make_configs(tr["policy"], tr.get("preset", "cpu"),
                         **{**tr.get("set", {}), **dict(zip(tr.get("grid", {}), values, strict=True))})
         if "data" in tr:
             tr = {**tr, "data": [os.path.expanduser(str(d)) for d in tr["data"]]}

@@ -1,8 +1,9 @@
 """Configuration of 3D Diffuser Actor (policy name ``3dda``) and its presets.
 
-One config fully describes a run: the model, the diffusion, the loss and the training
-hyper-parameters read by the shared training loop (``lr``, ``weight_decay``,
-``batch_size``, ``train_steps``, ``val_every``, ``augment``).
+The config describes the model, the diffusion, the loss and the optimiser (``lr``,
+``lr_schedule``, ``weight_decay``). The presets also give the run's training keys
+(``batch_size``, ``train_steps``, ``val_every``, ``augment``, ...), which go to the
+:class:`~maniskill_dda.train_config.TrainConfig` (see ``make_configs``).
 
 Heads and the rotary encoding. The shared relative attention applies the 3D rotary
 encoding per head, so the head dimension must split into three even per-axis blocks
@@ -123,9 +124,9 @@ class DiffuserActorConfig(PolicyConfig):
             invariant: the scores depend on token content only). Not in the paper.
         noise_samples: noise draws and timesteps per encoded scene in one training step (the
             scene encoding is computed once and shared by them).
-    Training: the fields of :class:`~maniskill_dda.policies.base.PolicyConfig` (lr, a constant LR
-        schedule as in the paper, uniform draws, ...), read by the shared loop; here
-        ``train_steps`` defaults to 100 000 and ``val_every`` to 1000.
+    Optimiser: the fields of :class:`~maniskill_dda.policies.base.PolicyConfig` (lr, a constant LR
+        schedule as in the paper, weight decay). Training defaults (``train_defaults``, for the
+        TrainConfig): 100 000 steps, validation every 1000.
     """
 
     name: ClassVar[str] = "3dda"
@@ -173,9 +174,7 @@ class DiffuserActorConfig(PolicyConfig):
     target_head: str = "linear"
     target_attention_bias: bool = False
     noise_samples: int = 1
-    # training (the other fields: PolicyConfig)
-    train_steps: int = 100_000
-    val_every: int = 1000
+    train_defaults: ClassVar[dict[str, Any]] = {"train_steps": 100_000, "val_every": 1000}
 
     def __post_init__(self) -> None:
         self.backbone_blocks = tuple(int(b) for b in self.backbone_blocks)

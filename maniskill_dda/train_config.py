@@ -1,0 +1,101 @@
+"""How a policy is trained, apart from what the policy is: :class:`TrainConfig`.
+
+A run is described by two configs. The policy config (a registered
+:class:`~maniskill_dda.policies.base.PolicyConfig`) holds the model and its optimiser preset
+(``lr``, ``lr_schedule``, ``weight_decay``); it is what a checkpoint needs to rebuild the
+model, and it is saved as ``config.json``. The :class:`TrainConfig` holds the budget and the
+mechanics of the shared loop: steps, batch size, seed, validation cadence, data sampling and
+augmentation, device and number of processes. It is saved next to it as
+``train_config.json`` and in ``run.json``.
+
+Presets stay flat dicts: :func:`split_values` routes each key to the config that owns it, so
+``--set batch_size=4`` and ``--set attention=absolute`` are written the same way, and a
+sweep's grid may range over either kind of key. A policy declares its own training defaults
+in ``PolicyConfig.train_defaults`` (3DDA: 100 000 steps, validation every 1000).
+
+Checkpoints written before the split kept every field in ``config.json``;
+:func:`split_values` also splits those (``migrate`` in :mod:`maniskill_dda.policies.checkpoint`),
+so they load unchanged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = ["TrainConfig", "TRAIN_KEYS", "DEVICES", "split_values"]
+
+#: Devices the loop accepts (``auto``: cuda when available, else cpu).
+DEVICES: tuple[str, ...] = ("cpu", "cuda", "auto")
+
+
+@dataclass
+class TrainConfig:
+    """The shared training loop's settings, validated on construction.
+
+    Attributes:
+        train_steps: optimiser steps of the run (also the horizon of a cosine LR decay).
+        batch_size: samples per global batch; under data parallelism it is split evenly over
+            the processes, so the run's batches do not depend on their number.
+        val_every: steps between validations and checkpoints (and always at the last step).
+        seed: seeds the batch draws, the diffusion noise and the initial weights.
+        first_keypose_weight: how much likelier an episode's first keypose is than any other
+            sample when batches are drawn (1 = uniform).
+        augment: the dataset's random rescale-and-crop of rgb and xyz together.
+        device: ``"cpu"``, ``"cuda"`` or ``"auto"``.
+        processes: data-parallel processes; more than 1 needs ``torchrun --nproc-per-node N``
+            (the loop checks that the world size agrees).
+    """
+
+    train_steps: int = 1000
+    batch_size: int = 8
+    val_every: int = 250
+    seed: int = 0
+    first_keypose_weight: float = 1.0
+    augment: bool = True
+    device: str = "cpu"
+    processes: int = 1
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad field."""
+        for key in ("train_steps", "batch_size", "val_every", "processes"):
+            if int(getattr(self, key)) < 1:
+                raise ValueError(f"train config: {key} must be >= 1, got {getattr(self, key)}")
+        if self.seed < 0:
+            raise ValueError(f"train config: seed must be >= 0, got {self.seed}")
+        if not self.first_keypose_weight > 0:
+            raise ValueError(f"train config: first_keypose_weight must be > 0, got {self.first_keypose_weight}")
+        if self.device not in DEVICES:
+            raise ValueError(f"train config: device must be one of {list(DEVICES)}, got {self.device!r}")
+        if self.batch_size % self.processes:
+            raise ValueError(f"train config: batch_size {self.batch_size} does not split evenly over "
+                             f"{self.processes} processes; choose a multiple of {self.processes}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict of every field."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        """Rebuild from :meth:`to_dict` output; an unknown key is a ValueError naming it."""
+        unknown = sorted(set(data) - TRAIN_KEYS)
+        if unknown:
+            raise ValueError(f"unknown training key(s) {unknown}; known: {sorted(TRAIN_KEYS)}")
+        return cls(**data)
+
+
+#: The keys that belong to :class:`TrainConfig` rather than to a policy config.
+TRAIN_KEYS: frozenset[str] = frozenset(f.name for f in dataclasses.fields(TrainConfig))
+
+
+def split_values(values: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Split a flat dict (a preset, ``--set`` overrides, a pre-split ``config.json``) into
+    (policy keys, training keys). Keys that neither config knows stay on the policy side,
+    where the policy config's ``from_dict`` names them in its error."""
+    policy = {k: v for k, v in values.items() if k not in TRAIN_KEYS}
+    train = {k: v for k, v in values.items() if k in TRAIN_KEYS}
+    return policy, train

@@ -89,3 +89,61 @@ def test_comparison_table_shows_each_cell_the_mean_and_the_worst_task():
     assert lines[0] == "| policy | OpenDrawer | TurnTap | **mean** | worst task |"
     assert lines[2] == "| a | 80.0 (60.0-90.0) | 20.0 (10.0-40.0) | **50.0 (40.0-60.0)** | TurnTap 20.0 |"
     assert lines[3] == "| b | - | 100.0 (90.0-100.0) | **100.0 (90.0-100.0)** | TurnTap 100.0 |"
+
+
+def test_paper_figures_agree_with_the_papers_averages():
+    """A transcription check: each method's per-task figures average to the paper's reported mean."""
+    from maniskill_dda.paper_figures import load_paper_figures
+
+    settings = load_paper_figures(ROOT / "leaderboard" / "paper_figures.toml")
+    reported = {("peract", "3dda"): (81.3, 18), ("peract", "act3d"): (63.2, 18), ("gnfactor", "3dda"): (78.4, 10),
+                ("gnfactor", "act3d"): (65.3, 10)}
+    for (setting, method), (mean, count) in reported.items():
+        figures = settings[setting]["methods"][method]
+        assert len(figures) == count
+        assert abs(sum(figures.values()) / count - mean) < 0.2, (setting, method)
+
+
+def test_readme_paper_block_is_generated_from_the_committed_results():
+    from maniskill_dda.paper_figures import load_paper_figures, paper_comparison
+    from maniskill_dda.report import PAPER_END, PAPER_START
+
+    results = _committed()
+    if not results:
+        pytest.skip("no committed results")
+    expected = paper_comparison(results, load_paper_figures(ROOT / "leaderboard" / "paper_figures.toml"))
+    assert readme_table((ROOT / "README.md").read_text(), PAPER_START, PAPER_END) == expected, \
+        "README's paper block is stale: run `mdda report --results leaderboard/results --paper " \
+        "leaderboard/paper_figures.toml --readme README.md`"
+
+
+def _fake_result(policy: str, cameras: list[str], outcomes: dict[str, list[bool]]) -> dict:
+    episodes = [{"task": t, "seed": i, "success": s} for t, o in outcomes.items() for i, s in enumerate(o)]
+    return {"policy": {"name": policy, "preset": "cpu", "checkpoint": "", "config": {"cameras": cameras}},
+            "settings": {"depth_noise": 0.0}, "episodes": episodes}
+
+
+def test_paper_comparison_matches_by_method_tasks_and_views(tmp_path):
+    from maniskill_dda.paper_figures import load_paper_figures, paper_comparison
+
+    figures = tmp_path / "figures.toml"
+    figures.write_text('[settings.multi]\nsource = "a table"\nviews = "multi"\n'
+                       '[settings.multi.methods.3dda]\n"RLB-OpenDrawer-v1" = 90.0\n"RLB-TurnTap-v1" = 50.0\n')
+    settings = load_paper_figures(figures)
+    ours = _fake_result("3dda", ["front", "wrist"], {"RLB-OpenDrawer-v1": [True, True, False, False],
+                                                     "RLB-TurnTap-v1": [True, False, False, False]})
+    text = paper_comparison([ours], settings)
+    assert "| OpenDrawer | 50.0 (15.0-85.0) | 90.0 | -40.0 |" in text
+    assert "| TurnTap | 25.0 (4.6-69.9) | 50.0 | -25.0 |" in text
+    assert "| **mean of these 2** | **37.5** | **70.0** | **-32.5** |" in text
+    assert paper_comparison([_fake_result("3dda", ["front"], {"RLB-OpenDrawer-v1": [True]})], settings) == ""
+    assert paper_comparison([_fake_result("act3d", ["front", "wrist"], {"RLB-OpenDrawer-v1": [True]})],
+                            settings) == ""
+    assert paper_comparison([_fake_result("3dda", ["front", "wrist"], {"RLB-CloseJar-v1": [True]})],
+                            settings) == ""  # a task without a figure
+    figures.write_text('[settings.x]\nsource = "t"\nviews = "multi"\n[settings.x.methods.3dda]\n"RLB-Nope-v1" = 1\n')
+    with pytest.raises(ValueError, match="unknown task id 'RLB-Nope-v1'"):
+        load_paper_figures(figures)
+    figures.write_text('[settings.x]\nsource = "t"\nviews = "both"\n[settings.x.methods.3dda]\n')
+    with pytest.raises(ValueError, match="views"):
+        load_paper_figures(figures)

@@ -50,7 +50,7 @@ _ENTRY_KEYS = {"policy", "preset", "train_suite", "demos_per_task", "steps", "se
 
 def load_leaderboard(path: str | os.PathLike) -> dict[str, Any]:
     """Read and check ``leaderboard.toml``; returns ``{"protocol": {...}, "entries": {name: {...}}}``."""
-    from maniskill_dda.policies.base import get_policy_entry, make_config
+    from maniskill_dda.policies.base import get_policy_entry, make_configs
     from maniskill_dda.sweeps.spec import parse_sampler
     from maniskill_dda.tasks import get_suite
 
@@ -83,7 +83,7 @@ def load_leaderboard(path: str | os.PathLike) -> dict[str, Any]:
                 if key not in e:
                     raise ValueError(f"{where}: a trained policy needs '{key}'")
             get_suite(e["train_suite"])
-            make_config(e["policy"], e.get("preset", "cpu"), **e.get("set", {}))
+            make_configs(e["policy"], e.get("preset", "cpu"), **e.get("set", {}))
     return {"protocol": {"episodes": 25, "seed": 0, "runs": "~/mdda-runs/leaderboard", **protocol},
             "entries": entries}
 
@@ -132,7 +132,7 @@ def leaderboard_jobs(board: dict[str, Any], root: Path, only: str | None = None)
     return train_jobs, eval_jobs
 
 
-def _prepare_suite_data(job: dict[str, Any]) -> None:
+def _prepare_suite_data(job: dict[str, Any], jobs: int = 1) -> None:
     from maniskill_dda.data.collect import collect_suite
     from maniskill_dda.data.training_set import build_training_set
     from maniskill_dda.tasks import get_suite
@@ -141,7 +141,7 @@ def _prepare_suite_data(job: dict[str, Any]) -> None:
     if built.is_file():
         return
     demos = built.with_suffix("")
-    collect_suite(job["train_suite"], demos, episodes=job["demos_per_task"])
+    collect_suite(job["train_suite"], demos, episodes=job["demos_per_task"], jobs=jobs)
     build_training_set([demos / t for t in get_suite(job["train_suite"]).tasks], built, progress=False)
 
 
@@ -178,7 +178,7 @@ def run_leaderboard(path: str | os.PathLike, policy: str | None = None, jobs: in
         return run_local(batch, workers=jobs)
 
     for job in train_jobs:
-        _prepare_suite_data(job)
+        _prepare_suite_data(job, jobs)
     records = execute(train_jobs)
     failed = {r["name"] for r in records if not r["ok"]}
     for job in train_jobs:
@@ -187,6 +187,8 @@ def run_leaderboard(path: str | os.PathLike, policy: str | None = None, jobs: in
     runnable = [j for j in eval_jobs if j["checkpoint"] is None or Path(j["checkpoint"]).name not in failed]
     records += execute(runnable)
     if any((root / "results").glob("*.json")):
-        report([root / "results"], root / "table.md", readme, root / "plots" / "success.png")
+        paper = root / "paper_figures.toml"
+        report([root / "results"], root / "table.md", readme, root / "plots" / "success.png",
+               paper if paper.is_file() else None)
     return {"train": len(train_jobs), "eval": len(runnable),
             "failed": [{"name": r["name"], "kind": r["kind"], "error": r["error"]} for r in records if not r["ok"]]}

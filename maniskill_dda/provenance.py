@@ -1,4 +1,12 @@
-"""Where a result came from: package version, git commit, library versions."""
+"""Where a result came from: package version, git commit, library versions, CPU and renderer.
+
+The CPU and the renderer are part of it because closed-loop outcomes depend on them: SAPIEN
+renders on the CPU through Mesa's llvmpipe, whose generated code follows the CPU's vector
+width ("256 bits" with AVX2, "512 bits" with AVX-512), so two machines render slightly
+different pixels and a policy can take a different action from them. The same seed,
+checkpoint, code and platform give the same episodes; another platform gives a statistically
+equivalent but not identical set.
+"""
 
 from __future__ import annotations
 
@@ -32,5 +40,34 @@ def provenance() -> dict:
         "maniskill_dda": version("maniskill-dda"),
         "mani_skill": version("mani-skill"),
         "sapien": version("sapien"),
+        "torch": version("torch"),
         "git_commit": git_commit(),
+        "platform": {"cpu": cpu_model(), "renderer": renderer()},
     }
+
+
+def cpu_model() -> str:
+    """The CPU's model name (from /proc/cpuinfo on Linux, else ``platform.processor()``)."""
+    import platform
+
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def renderer() -> str | None:
+    """SAPIEN's render device, e.g. ``llvmpipe (LLVM 15.0.6, 256 bits)``; None if it cannot be queried."""
+    try:
+        import sapien
+
+        summary = sapien.render.get_device_summary()
+    except Exception:  # noqa: BLE001  (no renderer is a fact to record, not an error)
+        return None
+    for line in summary.splitlines():
+        if line.strip().startswith("GPU:"):
+            return line.split(":", 1)[1].strip()
+    return summary.strip().splitlines()[0] if summary.strip() else None

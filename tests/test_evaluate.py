@@ -53,6 +53,8 @@ def test_oracle_eval_writes_a_valid_result_and_succeeds(oracle_result):
     data = validate_result(out)
     assert data["policy"]["name"] == "oracle" and data["policy"]["config"]["policy"] == "oracle"
     assert data["provenance"]["maniskill_dda"] and "git_commit" in data["provenance"]
+    # outcomes depend on the renderer's CPU code path, so the platform is recorded with them
+    assert data["provenance"]["platform"]["cpu"] and data["provenance"]["platform"]["renderer"]
     assert set(data["summary"]["tasks"]) == set(TASK_IDS)
     for task in TASK_IDS:
         s = data["summary"]["tasks"][task]

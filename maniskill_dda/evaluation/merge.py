@@ -72,7 +72,8 @@ def merge_results(paths: Sequence[str | os.PathLike], out: str | os.PathLike,
     merged = {**first, "settings": {**first["settings"], "tasks": tasks, "episodes": n,
                                     "seed": start - EVAL_SEED_START, "seed_start": start},
               "provenance": {**first["provenance"], "merged_from": [str(p) for p, _ in shards],
-                             "merged_commits": [r["provenance"]["git_commit"] for _, r in shards]},
+                             "merged_commits": [r["provenance"]["git_commit"] for _, r in shards],
+                             "merged_platforms": [r["provenance"].get("platform") for _, r in shards]},
               "created": min(r["created"] for _, r in shards), "updated": max(r["updated"] for _, r in shards),
               "episodes": episodes, "summary": summarize(episodes)}
     validate_result(merged)

@@ -189,14 +189,6 @@ def completed_summary(folder: Path, req: CollectRequest) -> dict | None:
     return summary if matches else None
 
 
-def _collect_in_worker(req: CollectRequest, out: Path) -> dict:
-    os.environ["OMP_NUM_THREADS"] = "1"
-    import torch
-
-    torch.set_num_threads(1)
-    return collect_task(req, out, progress=False)
-
-
 def collect_suite(suite_name: str, out: str | os.PathLike, episodes: int | None = None, seed: int = 0,
                   image_size: int = 128, progress: bool = True, jobs: int = 1) -> list[dict]:
     """Collect every task of a suite into `out/<task>/`, skipping tasks already completed there.
@@ -228,12 +220,12 @@ def collect_suite(suite_name: str, out: str | os.PathLike, episodes: int | None 
             summaries[req.task] = collect_task(req, out, progress)
             bar.update(1)
     else:
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-        from multiprocessing import get_context
+        from concurrent.futures import as_completed
 
-        with ProcessPoolExecutor(max_workers=min(jobs, max(1, len(todo))), mp_context=get_context("spawn"),
-                                 max_tasks_per_child=1) as pool:
-            futures = {pool.submit(_collect_in_worker, req, out): req for req in todo}
+        from maniskill_dda.workers import process_pool
+
+        with process_pool(min(jobs, max(1, len(todo)))) as pool:
+            futures = {pool.submit(collect_task, req, out, False): req for req in todo}
             for fut in as_completed(futures):
                 summaries[futures[fut].task] = fut.result()
                 bar.update(1)

@@ -13,10 +13,11 @@ import os
 import time
 import traceback
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from multiprocessing import get_context
+from concurrent.futures import as_completed
 from pathlib import Path
 from typing import Any
+
+from maniskill_dda.workers import process_pool
 
 __all__ = ["run_job", "run_local", "run_ray", "BACKENDS"]
 
@@ -86,8 +87,7 @@ def run_local(jobs: Sequence[dict[str, Any]], workers: int = 1,
     if not jobs:
         return []
     records = []
-    ctx = get_context("spawn")  # SAPIEN and torch threads do not survive fork
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx, max_tasks_per_child=1) as pool:
+    with process_pool(min(workers, len(jobs))) as pool:
         futures = {pool.submit(run_job, job): job for job in jobs}
         for fut in as_completed(futures):
             job = futures[fut]

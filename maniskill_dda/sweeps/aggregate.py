@@ -98,12 +98,19 @@ def _fmt(x: float) -> str:
     return f"{100 * x:.1f}"
 
 
+def _order(value: Any) -> tuple:
+    """Sort key of an axis value: numbers by value (0.0 < 0.01 < 0.03), before anything else by its text."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return (0, float(value), "")
+    return (1, 0.0, str(value))
+
+
 def _axis_table(configs: list[dict], axis: str, tasks: list[str]) -> str:
     others = sorted({k for c in configs for k in c["axes"] if k != axis})
     head = f"| {axis} | " + "".join(f"{o} | " for o in others) + "".join(f"{short_task(t)} | " for t in tasks) + \
         "overall (95% Wilson) | mean ± std over seeds | seeds | episodes |"
     lines = [head, "| --- |" + " --- |" * len(others) + " ---: |" * (len(tasks) + 4)]
-    for c in sorted(configs, key=lambda c: (_key({o: c["axes"].get(o) for o in others}), str(c["axes"].get(axis)))):
+    for c in sorted(configs, key=lambda c: ([_order(c["axes"].get(o)) for o in others], _order(c["axes"].get(axis)))):
         cells = [f"{c['axes'].get(axis)}", *(str(c["axes"].get(o)) for o in others)]
         for t in tasks:
             r = c["tasks"].get(t)
@@ -121,8 +128,8 @@ def _verdicts(configs: list[dict], axis: str) -> list[str]:
     for c in configs:
         if axis in c["axes"]:
             by_rest.setdefault(_key({k: v for k, v in c["axes"].items() if k != axis}), []).append(c)
-    for rest, group in sorted(by_rest.items()):
-        for a, b in itertools.combinations(sorted(group, key=lambda c: str(c["axes"][axis])), 2):
+    for rest, group in sorted(by_rest.items(), key=lambda kv: [_order(v) for v in json.loads(kv[0]).values()]):
+        for a, b in itertools.combinations(sorted(group, key=lambda c: _order(c["axes"][axis])), 2):
             d, lo, hi = bootstrap_difference(a, b)
             if lo > 0:
                 word = f"**{a['axes'][axis]}** is better"
@@ -182,8 +189,20 @@ def sweep_report(folder: str | os.PathLike, out: str | os.PathLike | None = None
         lines.append(f"Training: policy `{train['policy']}`, preset `{train['preset']}`, {train['steps']} steps per "
                      f"run, data {', '.join(Path(d).name for d in train['data'])}.")
     ev = results[0]["sweep"]["eval"]
-    lines += [f"Evaluation: {ev['episodes']} held-out episodes per task and point, evaluation seed {ev['seed']}.", ""]
-    for axis in axes or ["(none)"]:
+    what = f" of checkpoint `{results[0]['sweep']['checkpoint']}`" if results[0]["sweep"].get("checkpoint") else ""
+    lines += [f"Evaluation{what}: {ev['episodes']} held-out episodes per task and point, evaluation seed "
+              f"{ev['seed']}.", ""]
+    platforms = sorted({json.dumps(r["provenance"].get("platform"), sort_keys=True) for r in results})
+    if platforms != ["null"]:
+        lines += ["Platform (CPU, renderer): " + "; ".join(
+            ", ".join(str(v) for v in json.loads(p).values()) if p != "null" else "not recorded" for p in platforms)
+            + ".", ""]
+    fixed = {a: configs[0]["axes"][a] for a in axes
+             if len({json.dumps(c["axes"].get(a)) for c in configs}) == 1}
+    if fixed:
+        lines += ["Fixed across the sweep: " + ", ".join(f"{a} = {v}" for a, v in fixed.items()) + ".", ""]
+    varied = [a for a in axes if a not in fixed]
+    for axis in varied or ["(none)"]:
         lines += [f"## {axis}", "", _axis_table(configs, axis, tasks)]
         lines += _verdicts(configs, axis) or ["- one value only: nothing to compare."]
         lines.append("")

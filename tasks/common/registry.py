@@ -4,7 +4,11 @@ from __future__ import annotations
 
 from mani_skill.utils.registration import register_env
 
+#: the single-instruction (RLBench-protocol) tasks: what `mdda tasks`, collection and evaluation offer
 TASKS: dict[str, type] = {}
+#: every registered task by family ("rlbench", "calvin"); families other than "rlbench" follow
+#: their own protocol (CALVIN: chains of instructions) and are kept out of `TASKS`
+FAMILIES: dict[str, dict[str, type]] = {}
 
 # Module prefix for env ids written into trajectory files, so that
 # `python -m mani_skill.trajectory.replay_trajectory` imports this package (and so
@@ -12,20 +16,25 @@ TASKS: dict[str, type] = {}
 GYM_MODULE_PREFIX = "maniskill_dda:"
 
 
-def register_task(uid: str, max_episode_steps: int = 1500):
-    """Class decorator: `@register_env` plus an entry in this project's task table."""
+def register_task(uid: str, max_episode_steps: int = 1500, family: str = "rlbench"):
+    """Class decorator: `@register_env` plus an entry in this project's task table of `family`."""
 
     def wrap(cls):
         cls = register_env(uid, max_episode_steps=max_episode_steps)(cls)
         cls.task_id = uid
-        TASKS[uid] = cls
+        cls.task_family = family
+        FAMILIES.setdefault(family, {})[uid] = cls
+        if family == "rlbench":
+            TASKS[uid] = cls
         return cls
 
     return wrap
 
 
 def get_task(uid: str) -> type:
-    """The task class registered under `uid`, or a ValueError that lists the known ids."""
-    if uid not in TASKS:
-        raise ValueError(f"unknown task '{uid}'. Known tasks: {', '.join(sorted(TASKS))} (see `mdda tasks`)")
-    return TASKS[uid]
+    """The task class registered under `uid` (any family), or a ValueError that lists the known ids."""
+    for tasks in FAMILIES.values():
+        if uid in tasks:
+            return tasks[uid]
+    known = sorted(u for tasks in FAMILIES.values() for u in tasks)
+    raise ValueError(f"unknown task '{uid}'. Known tasks: {', '.join(known)} (see `mdda tasks`)")

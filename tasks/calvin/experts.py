@@ -1,0 +1,292 @@
+"""Scripted experts of the CALVIN play desk: keypose generators computed from the current state.
+
+Each expert yields `Keypose`s (world position, wxyz quaternion, gripper open) one by one,
+like the RLBench tasks' `expert_keyposes`; the keypose executor reaches each and then the
+gripper actuates. The moves approach every fixture and block from above, so that the
+long-move planner, which knows nothing of the scene, never sweeps the arm through it.
+
+Expert success over 20 seeds (0-19) is in `tasks/calvin/README.md`; measure it with
+`python -m maniskill_dda.tasks.calvin.experts --variant A --seeds 20`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from typing import TYPE_CHECKING
+
+import numpy as np
+from maniskill_dda.tasks.calvin.constants import (
+    BLOCK_HALF,
+    BLOCK_NAMES,
+    BUTTON_CAP_HALF_LENGTH,
+    BUTTON_TRAVEL,
+    DOOR_KNOB_Z,
+    DOOR_THICKNESS,
+    DRAWER_KNOB_Z,
+    DRAWER_TRAVEL,
+    KNOB_HALF,
+    SLIDER_TRAVEL,
+    SWITCH_KNOB_HALF,
+    SWITCH_TRAVEL,
+)
+from maniskill_dda.tasks.calvin.fixtures import block_extent
+from maniskill_dda.tasks.common.poses import down_quat, nearest_symmetric_yaw, yaw_of
+
+from maniskill_dda.actions import Keypose
+
+if TYPE_CHECKING:
+    from maniskill_dda.tasks.calvin.play_table import PlayTableEnv
+
+Expert = Callable[["PlayTableEnv"], Iterator[Keypose]]
+
+HOVER = 0.08  # TCP height above a knob, cap or block before descending onto it
+FINGERTIP_BELOW_TCP = 0.0085  # closed Panda fingertips reach this far below the TCP
+GRASP_DEPTH = 0.015  # TCP below a block's top when grasping
+LIFT = 0.10  # how far a lifted block is raised
+PUSH_TCP_Z = 0.02  # TCP height while pushing a block (fingertips ~1 cm above the desk)
+PUSH_GAP = 0.03  # TCP starts this far behind the block's face
+PUSH_STROKE = 0.17  # TCP travel while pushing (the block moves ~0.14 m)
+SAFE_Z = 0.19  # approach height over the button: clear of the cabinet walls and the switch
+STACK_CLEARANCE = 0.03  # held block bottom above the lower block's top while carrying
+RELEASE_GAP = 0.004
+HAND_HALF_LONG = 0.11  # half the Panda hand's length along its fingers' closing axis, with a margin
+HAND_HALF_SHORT = 0.04  # held block bottom above its resting level when the gripper opens
+
+
+def _grasp_slide(knob: np.ndarray, yaw: float, delta: np.ndarray) -> Iterator[Keypose]:
+    """Grasp a knob from above (fingers across yaw + 90 deg), move it by `delta`, let go and rise."""
+    q = down_quat(yaw)
+    up = np.array([0.0, 0.0, HOVER])
+    yield Keypose(knob + up, q, True)
+    yield Keypose(knob, q, False)
+    yield Keypose(knob + delta, q, False)
+    yield Keypose(knob + delta, q, True)
+    yield Keypose(knob + delta + up, q, True)
+
+
+def _drawer_knob(env: PlayTableEnv) -> np.ndarray:
+    pos, _ = env.pose_of(env.tray_link)
+    return pos + np.array([-KNOB_HALF[0] - 0.003, 0.0, DRAWER_KNOB_Z])
+
+
+def _door_knob(env: PlayTableEnv) -> np.ndarray:
+    pos, _ = env.pose_of(env.door_link)
+    return pos + np.array([-DOOR_THICKNESS / 2 - KNOB_HALF[0] - 0.003, 0.0, DOOR_KNOB_Z])
+
+
+def open_drawer(env: PlayTableEnv) -> Iterator[Keypose]:
+    """Grasp the drawer knob (fingers across it) and pull the drawer out to 0.01 m short of its stop."""
+    target = DRAWER_TRAVEL - 0.01
+    yield from _grasp_slide(_drawer_knob(env), 0.0, np.array([-(target - env.drawer_q), 0.0, 0.0]))
+
+
+def close_drawer(env: PlayTableEnv) -> Iterator[Keypose]:
+    """Grasp the drawer knob and push the drawer in to its stop."""
+    yield from _grasp_slide(_drawer_knob(env), 0.0, np.array([env.drawer_q + 0.003, 0.0, 0.0]))
+
+
+def move_slider(direction: float) -> Expert:
+    """Expert for the sliding door: grasp its knob and slide it to the left (+1) or right (-1) end."""
+
+    def expert(env: PlayTableEnv) -> Iterator[Keypose]:
+        target = SLIDER_TRAVEL - 0.005 if direction > 0 else 0.005
+        yield from _grasp_slide(_door_knob(env), 0.0, np.array([0.0, target - env.slider_q, 0.0]))
+
+    return expert
+
+
+def press_button(env: PlayTableEnv) -> Iterator[Keypose]:
+    """Press the button once with the closed gripper (toggles the LED), hand turned to keep clear of neighbours."""
+    pos, _ = env.pose_of(env.cap_link)
+    top = pos + np.array([0.0, 0.0, BUTTON_CAP_HALF_LENGTH])
+    q = down_quat(np.pi / 2)
+    above = np.array([top[0], top[1], max(top[2] + 0.05, SAFE_Z)])
+    yield Keypose(above, q, False)
+    yield Keypose(top - np.array([0.0, 0.0, BUTTON_TRAVEL + 0.002 - FINGERTIP_BELOW_TCP]), q, False)
+    yield Keypose(above, q, False)
+
+
+def flip_switch(on: bool) -> Expert:
+    """Expert for the light switch: grasp the knob and slide it to the on (+y) or off end of its slot."""
+
+    def expert(env: PlayTableEnv) -> Iterator[Keypose]:
+        pos, _ = env.pose_of(env.knob_link)
+        knob = pos + np.array([0.0, 0.0, SWITCH_KNOB_HALF[2] + 0.006])
+        target = SWITCH_TRAVEL if on else 0.0
+        yield from _grasp_slide(knob, 0.0, np.array([0.0, target - env.switch_q + (0.004 if on else -0.004), 0.0]))
+
+    return expert
+
+
+def hand_clear(env: PlayTableEnv, centre: np.ndarray, yaw: float) -> bool:
+    """Whether a top-down hand at `centre` turned by `yaw` keeps clear of the slider cabinet and the drawer unit.
+
+    The hand is a rectangle `HAND_HALF_LONG` along its fingers' closing axis (yaw + 90 deg) by
+    `HAND_HALF_SHORT` across; the two fixtures stand taller than a low hand's palm.
+    """
+    long_axis = np.array([-np.sin(yaw), np.cos(yaw)])
+    short_axis = np.array([np.cos(yaw), np.sin(yaw)])
+    tall = env.footprints()[:2]
+    for a in np.linspace(-HAND_HALF_LONG, HAND_HALF_LONG, 9):
+        for b in (-HAND_HALF_SHORT, 0.0, HAND_HALF_SHORT):
+            x, y = np.asarray(centre[:2]) + a * long_axis + b * short_axis
+            if any(x0 <= x <= x1 and y0 <= y <= y1 for x0, x1, y0, y1 in tall):
+                return False
+    return True
+
+
+def _block_grasp(env: PlayTableEnv, name: str, reference: float = 0.0,
+                 turn: float = 0.0) -> tuple[np.ndarray, float]:
+    """(TCP grasp position, grasp yaw) for a top-down grasp across a pair of the block's faces.
+
+    Of the grasp yaws (every quarter turn) the one nearest `reference` whose hand keeps clear of the
+    tall fixtures, at the grasp and, if `turn` is not 0, after turning by `turn`.
+    """
+    pos, quat = env.pose_of(env.blocks[name])
+    top = pos[2] + BLOCK_HALF[name][2]
+    grasp = np.array([pos[0], pos[1], top - GRASP_DEPTH])
+    base = nearest_symmetric_yaw(yaw_of(quat), np.pi / 2, reference)
+    options = [base, base + np.pi / 2, base - np.pi / 2] if turn == 0 else [base, base - turn]
+    for yaw in options:
+        if hand_clear(env, grasp, yaw) and (turn == 0 or hand_clear(env, grasp, yaw + turn)):
+            return grasp, float(yaw)
+    return grasp, float(base)
+
+
+def lift_block(name: str) -> Expert:
+    """Expert for lift_<name>_block_*: grasp the block from above and raise it by 0.10 m (it stays held)."""
+
+    def expert(env: PlayTableEnv) -> Iterator[Keypose]:
+        grasp, yaw = _block_grasp(env, name)
+        q = down_quat(yaw)
+        yield Keypose(grasp + [0.0, 0.0, HOVER], q, True)
+        yield Keypose(grasp, q, False)
+        yield Keypose(grasp + [0.0, 0.0, LIFT], q, False)
+
+    return expert
+
+
+def _push_yaw(env: PlayTableEnv, start: np.ndarray, end: np.ndarray) -> float:
+    """Hand yaw for a push along y from `start` to `end`: the hand's long side (its fingers' closing axis,
+    ~0.21 m) along x, so that both fingers' flat side meets the block, unless that sweeps the hand into the
+    slider cabinet or the drawer unit; then along y (one finger pushes)."""
+    for yaw in (np.pi / 2, 0.0):
+        if all(hand_clear(env, start + t * (end - start), yaw) for t in np.linspace(0.0, 1.0, 6)):
+            return yaw
+    return 0.0
+
+
+def push_block(name: str, direction: float) -> Expert:
+    """Expert for push_<name>_block_<side>: closed fingers down beside the block, a straight push along +-y, rise."""
+
+    def expert(env: PlayTableEnv) -> Iterator[Keypose]:
+        pos, quat = env.pose_of(env.blocks[name])
+        ext = block_extent(BLOCK_HALF[name], quat)
+        start = np.array([pos[0], pos[1] - direction * (ext[1] + PUSH_GAP), PUSH_TCP_Z])
+        end = start + np.array([0.0, direction * PUSH_STROKE, 0.0])
+        q = down_quat(_push_yaw(env, start, end))
+        yield Keypose(start + [0.0, 0.0, HOVER], q, False)
+        yield Keypose(start, q, False)
+        yield Keypose(end, q, False)
+        yield Keypose(end + [0.0, 0.0, HOVER], q, False)
+
+    return expert
+
+
+def rotate_block(name: str, direction: float) -> Expert:
+    """Expert for rotate_<name>_block_<side>: grasp, raise 1.5 cm, turn the hand 90 deg, set down, let go."""
+
+    def expert(env: PlayTableEnv) -> Iterator[Keypose]:
+        # Start a quarter turn to the other side of the rest yaw, so the wrist stays mid-range.
+        grasp, yaw = _block_grasp(env, name, reference=-direction * np.pi / 4, turn=direction * np.pi / 2)
+        q0, q1 = down_quat(yaw), down_quat(yaw + direction * np.pi / 2)
+        up = grasp + [0.0, 0.0, 0.015]
+        yield Keypose(grasp + [0.0, 0.0, HOVER], q0, True)
+        yield Keypose(grasp, q0, False)
+        yield Keypose(up, q0, False)
+        yield Keypose(up, q1, False)
+        yield Keypose(grasp + [0.0, 0.0, 0.003], q1, True)
+        yield Keypose(grasp + [0.0, 0.0, HOVER], q1, True)
+
+    return expert
+
+
+def stack_block(env: PlayTableEnv) -> Iterator[Keypose]:
+    """Put the block nearest the red cube on top of it (or the pink square on the blue bar if red is away)."""
+    snap = env.snapshot()
+    on_table = [n for n in BLOCK_NAMES if snap.blocks[n].support == "table"]
+    base = "red" if "red" in on_table else on_table[0]
+    others = [n for n in on_table if n != base]
+    base_pos = np.asarray(snap.blocks[base].position)
+    top_name = min(others, key=lambda n: np.linalg.norm(np.asarray(snap.blocks[n].position)[:2] - base_pos[:2]))
+    grasp, yaw = _block_grasp(env, top_name)
+    q = down_quat(yaw)
+    yield Keypose(grasp + [0.0, 0.0, HOVER], q, True)
+    yield Keypose(grasp, q, False)
+    base_top = base_pos[2] + BLOCK_HALF[base][2]
+    below_tcp = grasp[2] - env.pose_of(env.blocks[top_name])[0][2]  # block centre below the TCP
+    carry_z = base_top + STACK_CLEARANCE + 2 * BLOCK_HALF[top_name][2] + below_tcp
+    yield Keypose([grasp[0], grasp[1], carry_z], q, False)
+    # Place by where the block actually sits in the hand.
+    offset = env.pose_of(env.blocks[top_name])[0] - env.tcp_position()
+    level = np.array([base_pos[0], base_pos[1], base_top + BLOCK_HALF[top_name][2] + RELEASE_GAP])
+    release = level - offset
+    yield Keypose([release[0], release[1], carry_z], q, False)
+    yield Keypose(release, q, True)
+    yield Keypose(release + [0.0, 0.0, HOVER], q, True)
+
+
+#: the subtasks that have a scripted expert, each mapped to its keypose generator
+EXPERTS: dict[str, Expert] = {
+    "open_drawer": open_drawer,
+    "close_drawer": close_drawer,
+    "move_slider_left": move_slider(1.0),
+    "move_slider_right": move_slider(-1.0),
+    "turn_on_led": press_button,
+    "turn_off_led": press_button,
+    "turn_on_lightbulb": flip_switch(True),
+    "turn_off_lightbulb": flip_switch(False),
+    "stack_block": stack_block,
+}
+for _c in BLOCK_NAMES:
+    EXPERTS[f"lift_{_c}_block_table"] = lift_block(_c)
+    EXPERTS[f"push_{_c}_block_left"] = push_block(_c, 1.0)
+    EXPERTS[f"push_{_c}_block_right"] = push_block(_c, -1.0)
+    EXPERTS[f"rotate_{_c}_block_left"] = rotate_block(_c, 1.0)
+    EXPERTS[f"rotate_{_c}_block_right"] = rotate_block(_c, -1.0)
+
+
+def measure(variant: str, seeds: int, names: list[str] | None = None) -> dict[str, int]:
+    """Run each expert from `reset(seed=s, options={"subtask": name})` for s in [0, seeds); successes per subtask."""
+    import gymnasium as gym
+
+    from maniskill_dda.control import KeyposeExecutor
+    from maniskill_dda.data.expert import run_expert
+
+    env = gym.make("CALVIN-PlayTable-v1", env_variant=variant, obs_mode="state_dict", render_every_step=False)
+    executor = KeyposeExecutor(env)
+    results = {}
+    try:
+        for name in names or list(EXPERTS):
+            ok = 0
+            for seed in range(seeds):
+                env.reset(seed=seed, options={"subtask": name})
+                ok += bool(env.unwrapped.subtask_valid() and run_expert(env, executor).success)
+            results[name] = ok
+            print(f"{variant} {name}: {ok}/{seeds}", flush=True)
+    finally:
+        env.close()
+    return results
+
+
+if __name__ == "__main__":
+    import argparse
+
+    import maniskill_dda.tasks  # noqa: F401  (registers the task)
+
+    parser = argparse.ArgumentParser(description="Measure the CALVIN-mirror experts' success rates.")
+    parser.add_argument("--variant", default="A", choices=["A", "B", "C", "D"])
+    parser.add_argument("--seeds", type=int, default=20)
+    parser.add_argument("subtasks", nargs="*")
+    args = parser.parse_args()
+    measure(args.variant, args.seeds, args.subtasks or None)

@@ -1,0 +1,424 @@
+"""CALVIN-PlayTable-v1: the CALVIN play desk (environments A-D) with its 34 subtasks."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import sapien
+from maniskill_dda.tasks.calvin.base import CalvinMirrorEnv
+from maniskill_dda.tasks.calvin.constants import (
+    BLOCK_COLOR,
+    BLOCK_DENSITY,
+    BLOCK_HALF,
+    BLOCK_NAMES,
+    BLOCK_REGION,
+    BLOCK_SEPARATION,
+    BULB_OFF_COLOR,
+    BULB_OFFSET,
+    BULB_ON_COLOR,
+    BULB_POST_HEIGHT,
+    BULB_RADIUS,
+    BUTTON_HOUSING_HALF,
+    BUTTON_PRESS_THRESHOLD,
+    BUTTON_RELEASE_THRESHOLD,
+    BUTTON_SPRING,
+    DESK_Y,
+    DOOR_WIDTH,
+    DRAWER_DEPTH,
+    DRAWER_HEIGHT,
+    DRAWER_TRAVEL,
+    DRAWER_WIDTH,
+    HELD_DISTANCE,
+    KNOB_HALF,
+    LED_OFF_COLOR,
+    LED_OFFSET,
+    LED_ON_COLOR,
+    LED_RADIUS,
+    SLIDER_DEPTH,
+    SLIDER_FRONT_X,
+    SLIDER_TRAVEL,
+    SLIDER_WIDTH,
+    SUPPORT_TOL,
+    SWITCH_OFF_FRACTION,
+    SWITCH_ON_FRACTION,
+    SWITCH_TRAVEL,
+    VARIANTS,
+    VariantLayout,
+)
+from maniskill_dda.tasks.calvin.fixtures import (
+    block_extent,
+    build_button,
+    build_drawer_unit,
+    build_light,
+    build_slider_cabinet,
+    build_switch,
+    drawer_tray_interior,
+    slider_door_centre_y,
+    slider_interior,
+)
+from maniskill_dda.tasks.calvin.subtasks import (
+    SUBTASK_NAMES,
+    BlockState,
+    SceneSnapshot,
+    get_subtask,
+    subtask_success,
+    valid_subtasks,
+)
+from maniskill_dda.tasks.common.base import RLBenchMirrorEnv
+from maniskill_dda.tasks.common.builders import build_box_actor, sample_separated_xy, set_color
+from maniskill_dda.tasks.common.poses import place_block, to_local
+from maniskill_dda.tasks.common.registry import register_task
+
+from maniskill_dda.actions import Keypose
+
+# How often the reset redraws the block layout looking for one where a pinned subtask is valid.
+MAX_LAYOUT_TRIES = 30
+# Fixture footprints keep this clearance (m) from block centres at reset, besides 0.035 m for the block:
+# room for a top-down hand turned any way (its long side is ~0.21 m).
+FOOTPRINT_MARGIN = 0.065
+
+
+@register_task("CALVIN-PlayTable-v1", family="calvin")
+class PlayTableEnv(CalvinMirrorEnv):
+    """
+    **Task Description:**
+    The CALVIN play desk: a Franka Panda at a desk with a sliding door in front of a roofless
+    shelf, a drawer unit (with the light switch and its bulb on top), a push button with a
+    green LED, and three blocks (a red cube, a blue bar, a pink flat square). An episode is one
+    of CALVIN's 34 subtasks (open_drawer, move_slider_left, turn_on_led, lift_red_block_table,
+    push_blue_block_right, rotate_pink_block_left, stack_block, ...), named by its instruction.
+    The environment variant (`env_variant`, "A" to "D", a constructor argument) fixes the desk
+    colour and stripes and where the slider cabinet, the drawer unit, the switch and the button
+    stand; D is the held-out environment of CALVIN's ABC->D protocol.
+
+    **Randomizations:**
+    - the subtask (the variation; one of those whose precondition holds in the drawn scene) and
+      its instruction paraphrase, from the episode seed
+    - the drawer closed or open by 0.13-0.17 m, the sliding door at the right (0-0.03 m) or the left
+      (0.17-0.20 m), the LED on or off, the switch (and so the bulb) on or off
+    - the three blocks' positions on the desk, x in [-0.30, -0.11] m and y in [-0.17, 0.17] m, at least
+      0.10 m apart and clear of the fixtures, and their yaws
+    - with a pinned subtask (reset option `subtask` or `variation`) the fixture state its precondition
+      needs is set, and the block layout is redrawn (up to 30 times) until the precondition holds
+
+    **Success Conditions:**
+    - CALVIN's task oracle for the current subtask holds between the snapshot taken when the subtask
+      started and the current state (`subtasks.py`): e.g. the drawer moved out by more than 0.12 m,
+      the door by more than 0.15 m to the left, the LED turned from off to on, the block lifted
+      by more than 0.05 m and held, pushed by more than 0.1 m, turned by more than 60 degrees
+    """
+
+    num_variations = len(SUBTASK_NAMES)
+
+    def __init__(self, *args, env_variant: str = "A", **kwargs) -> None:
+        if env_variant not in VARIANTS:
+            raise ValueError(f"unknown env_variant {env_variant!r}; choose from {sorted(VARIANTS)}")
+        self.env_variant = env_variant
+        self.layout: VariantLayout = VARIANTS[env_variant]
+        self.subtask = SUBTASK_NAMES[0]
+        self.variation = 0
+        self.template = 0
+        self.start_snapshot: SceneSnapshot | None = None
+        self.led_on = False
+        self.bulb_on = False
+        self._button_latched = False
+        super().__init__(*args, **kwargs)
+
+    # ------------------------------------------------------------- variations
+    @classmethod
+    def instructions(cls, variation: int) -> list[str]:
+        """The paraphrases of subtask number `variation`."""
+        return list(get_subtask(SUBTASK_NAMES[variation]).instructions)
+
+    @classmethod
+    def variation_name(cls, variation: int) -> str:
+        """The subtask name of a variation."""
+        return SUBTASK_NAMES[variation]
+
+    check_variation = RLBenchMirrorEnv.__dict__["check_variation"]
+
+    def desk_colors(self):
+        """(desktop colour, trim colour, stripe count) of the environment variant."""
+        return self.layout.desk_color, self.layout.trim_color, self.layout.stripes
+
+    # ------------------------------------------------------------- scene
+    def _load_objects(self, options: dict) -> None:
+        self.slider = build_slider_cabinet(self.scene)
+        self.drawer = build_drawer_unit(self.scene)
+        self.button = build_button(self.scene)
+        self.switch = build_switch(self.scene)
+        self.door_link = self.slider.links_map["slider_door"]
+        self.tray_link = self.drawer.links_map["drawer_tray"]
+        self.cap_link = self.button.links_map["button_cap"]
+        self.knob_link = self.switch.links_map["switch_knob"]
+        self.led = build_light(self.scene, "led", LED_RADIUS, LED_OFF_COLOR, post_height=0.004)
+        self.bulb = build_light(self.scene, "bulb", BULB_RADIUS, BULB_OFF_COLOR, post_height=BULB_POST_HEIGHT)
+        self.blocks = {
+            name: build_box_actor(self.scene, f"block_{name}", list(BLOCK_HALF[name]), BLOCK_COLOR[name],
+                                  density=BLOCK_DENSITY,
+                                  initial_pose=sapien.Pose(p=[-0.2, -0.1 + 0.1 * i, BLOCK_HALF[name][2]]))
+            for i, name in enumerate(BLOCK_NAMES)
+        }
+        self._place_fixtures()
+
+    def _place_fixtures(self) -> None:
+        lay = self.layout
+        self.slider.set_pose(sapien.Pose(p=[SLIDER_FRONT_X, lay.slider_y, 0.0]))
+        dx, dy = lay.drawer_xy
+        self.drawer.set_pose(sapien.Pose(p=[dx, dy, 0.0]))
+        sx, sy = dx + lay.switch_local[0], dy + lay.switch_local[1]
+        self.switch.set_pose(sapien.Pose(p=[sx, sy, DRAWER_HEIGHT]))
+        self.bulb.set_pose(sapien.Pose(p=[sx + BULB_OFFSET[0], sy + BULB_OFFSET[1], DRAWER_HEIGHT]))
+        bx, by = lay.button_xy
+        self.button.set_pose(sapien.Pose(p=[bx, by, 0.0]))
+        self.led.set_pose(sapien.Pose(p=[bx + LED_OFFSET[0], by + LED_OFFSET[1], 0.0]))
+
+    def fixture_positions(self) -> dict[str, np.ndarray]:
+        """World positions of the fixtures' frames: slider, drawer, button, switch, led, bulb."""
+        return {name: self.pose_of(actor)[0] for name, actor in (
+            ("slider", self.slider), ("drawer", self.drawer), ("button", self.button), ("switch", self.switch),
+            ("led", self.led), ("bulb", self.bulb))}
+
+    def footprints(self, drawer_q: float | None = None) -> list[tuple[float, float, float, float]]:
+        """Desk rectangles (x0, x1, y0, y1) the fixtures cover, the drawer's open tray and knobs included."""
+        lay = self.layout
+        q = self.drawer_q if drawer_q is None else drawer_q
+        knob = 2 * KNOB_HALF[0]
+        dx, dy = lay.drawer_xy
+        bx, by = lay.button_xy
+        h = BUTTON_HOUSING_HALF[0]
+        return [
+            (SLIDER_FRONT_X - knob, SLIDER_FRONT_X + SLIDER_DEPTH, lay.slider_y - SLIDER_WIDTH / 2,
+             lay.slider_y + SLIDER_WIDTH / 2),
+            (dx - q - knob, dx + DRAWER_DEPTH, dy - DRAWER_WIDTH / 2, dy + DRAWER_WIDTH / 2),
+            (bx - h, bx + LED_OFFSET[0] + LED_RADIUS, by - h, by + h),
+        ]
+
+    # ------------------------------------------------------------- fixture state
+    @property
+    def drawer_q(self) -> float:
+        """How far the drawer is open (m)."""
+        return float(self.drawer.get_qpos()[0, 0].item())
+
+    @property
+    def slider_q(self) -> float:
+        """The sliding door's position (m): 0 at the right, SLIDER_TRAVEL at the left."""
+        return float(self.slider.get_qpos()[0, 0].item())
+
+    @property
+    def switch_q(self) -> float:
+        """The switch knob's position (m) along its slot (towards +y turns the bulb on)."""
+        return float(self.switch.get_qpos()[0, 0].item())
+
+    @property
+    def button_depth(self) -> float:
+        """How far the button's cap is pushed down (m, 0 at rest)."""
+        return -float(self.button.get_qpos()[0, 0].item())
+
+    @staticmethod
+    def _set_joint(articulation, q: float) -> None:
+        articulation.set_qpos(np.full((1, 1), q, dtype=np.float32))
+        articulation.set_qvel(np.zeros((1, 1), dtype=np.float32))
+
+    def set_drawer(self, q: float) -> None:
+        """Put the drawer at opening `q` (m), at rest."""
+        self._set_joint(self.drawer, float(np.clip(q, 0.0, DRAWER_TRAVEL)))
+
+    def set_slider(self, q: float) -> None:
+        """Put the sliding door at `q` (m), at rest."""
+        self._set_joint(self.slider, float(np.clip(q, 0.0, SLIDER_TRAVEL)))
+
+    def set_switch(self, q: float) -> None:
+        """Put the switch knob at `q` (m) and the bulb in the state the position gives."""
+        self._set_joint(self.switch, float(np.clip(q, 0.0, SWITCH_TRAVEL)))
+        self._update_lights(force=True)
+
+    def set_led(self, on: bool) -> None:
+        """Turn the LED on or off directly (as if the button had been pressed)."""
+        self.led_on = bool(on)
+        set_color(self.led, LED_ON_COLOR if self.led_on else LED_OFF_COLOR)
+
+    def _update_lights(self, force: bool = False) -> None:
+        depth = self.button_depth
+        if not self._button_latched and depth > BUTTON_PRESS_THRESHOLD:
+            self._button_latched = True
+            self.set_led(not self.led_on)
+        elif self._button_latched and depth < BUTTON_RELEASE_THRESHOLD:
+            self._button_latched = False
+        frac = self.switch_q / SWITCH_TRAVEL
+        bulb = self.bulb_on
+        if frac > SWITCH_ON_FRACTION:
+            bulb = True
+        elif frac < SWITCH_OFF_FRACTION:
+            bulb = False
+        if force:
+            bulb = frac >= 0.5
+        if bulb != self.bulb_on or force:
+            self.bulb_on = bulb
+            set_color(self.bulb, BULB_ON_COLOR if bulb else BULB_OFF_COLOR)
+
+    def _after_control_step(self):
+        # The LED toggles once per press and the bulb follows the switch; tracked after every step.
+        self._update_lights()
+
+    # ------------------------------------------------------------- episodes
+    def _initialize_task(self, rng: np.random.RandomState, options: dict) -> None:
+        self._place_fixtures()
+        # Draw everything whether or not options pin it, so the rest of the episode is the same.
+        drawer_open = bool(rng.rand() < 0.5)
+        drawer_q = float(rng.uniform(0.13, DRAWER_TRAVEL))
+        slider_left = bool(rng.rand() < 0.5)
+        slider_q = float(rng.uniform(0.17, SLIDER_TRAVEL) if slider_left else rng.uniform(0.0, 0.03))
+        led = bool(rng.rand() < 0.5)
+        bulb = bool(rng.rand() < 0.5)
+        drawn_subtask = int(rng.randint(1 << 30))
+        drawn_template = int(rng.randint(1 << 30))
+        pinned = options.get("subtask", None)
+        if pinned is None and "variation" in options:
+            pinned = SUBTASK_NAMES[self.check_variation(options["variation"])]
+        if pinned is not None:
+            get_subtask(pinned)
+            # Put the fixtures in the state the pinned subtask starts from.
+            drawer_open = {"open_drawer": False, "close_drawer": True, "place_in_drawer": True,
+                           "push_into_drawer": True}.get(pinned, drawer_open) or "block_drawer" in pinned
+            slider_left = {"move_slider_left": False, "move_slider_right": True}.get(pinned, slider_left)
+            if pinned == "move_slider_left":
+                slider_q = min(slider_q, 0.03)
+            elif pinned == "move_slider_right":
+                slider_q = max(slider_q, 0.17)
+            led = {"turn_on_led": False, "turn_off_led": True}.get(pinned, led)
+            bulb = {"turn_on_lightbulb": False, "turn_off_lightbulb": True}.get(pinned, bulb)
+        self.set_drawer(drawer_q if drawer_open else 0.0)
+        self.set_slider(slider_q)
+        self.set_switch(SWITCH_TRAVEL if bulb else 0.0)
+        self.set_led(led)
+        self._button_latched = False
+        self._set_joint(self.button, 0.0)
+        joint = self.button.active_joints[0]
+        joint.set_drive_properties(*BUTTON_SPRING)
+        joint.set_drive_target(np.zeros((1, 1), dtype=np.float32))
+        for _ in range(MAX_LAYOUT_TRIES if pinned is not None else 1):
+            self._place_blocks(rng)
+            snap = self.snapshot()
+            if pinned is None or get_subtask(pinned).is_valid(snap):
+                break
+        valid = valid_subtasks(snap)
+        name = pinned if pinned is not None else valid[drawn_subtask % len(valid)]
+        template = options.get("template", None)
+        self.set_subtask(name, drawn_template % len(get_subtask(name).instructions) if template is None
+                         else int(template))
+
+    def _place_blocks(self, rng: np.random.RandomState) -> None:
+        """Draw the blocks' positions and yaws on the desk, clear of the fixtures (drawer opening included)."""
+        low, high = BLOCK_REGION
+        rects = self.footprints(drawer_q=DRAWER_TRAVEL)
+        m = FOOTPRINT_MARGIN + 0.035
+        for _ in range(500):
+            xy = sample_separated_xy(rng, len(BLOCK_NAMES), low, high, BLOCK_SEPARATION)
+            if all(not (x0 - m < p[0] < x1 + m and y0 - m < p[1] < y1 + m) for p in xy for (x0, x1, y0, y1) in rects):
+                break
+        else:
+            raise RuntimeError(f"could not place the blocks clear of the fixtures in environment {self.env_variant}")
+        yaws = rng.uniform(-np.pi, np.pi, size=len(BLOCK_NAMES))
+        for (name, block), (x, y), yaw in zip(self.blocks.items(), xy, yaws, strict=True):
+            place_block(block, np.array([x, y, BLOCK_HALF[name][2] + 0.0005]), float(yaw))
+
+    def set_subtask(self, name: str, template: int = 0) -> None:
+        """Start subtask `name` now: snapshot the state (the oracle's start) and set the instruction."""
+        sub = get_subtask(name)
+        if not 0 <= int(template) < len(sub.instructions):
+            raise ValueError(f"template {template} out of range: {name} has {len(sub.instructions)} paraphrases")
+        self.subtask = name
+        self.variation = SUBTASK_NAMES.index(name)
+        self.template = int(template)
+        self.instruction = sub.instructions[self.template]
+        self.start_snapshot = self.snapshot()
+
+    def subtask_valid(self) -> bool:
+        """Whether the current subtask's precondition held when it started."""
+        return bool(get_subtask(self.subtask).is_valid(self.start_snapshot))
+
+    # ------------------------------------------------------------- state snapshot
+    def gripper_openness(self) -> float:
+        """Finger opening in [0, 1] (1 = fully open)."""
+        return float(self.proprio_state()[7])
+
+    def _block_state(self, name: str, tops: dict[str, tuple[np.ndarray, np.ndarray, float]]) -> BlockState:
+        pos, quat = self.pose_of(self.blocks[name])
+        half = BLOCK_HALF[name]
+        ext = block_extent(half, quat)
+        bottom = pos[2] - ext[2]
+        support, under = None, None
+        lo, hi = drawer_tray_interior()
+        in_drawer = bool(np.all(to_local(self.tray_link, pos) >= lo) and np.all(to_local(self.tray_link, pos) <= hi))
+        slo, shi = slider_interior()
+        local_s = to_local(self.slider, pos)
+        in_slider = bool(np.all(local_s >= slo) and np.all(local_s <= shi))
+        if in_drawer:
+            support = "drawer"
+        elif in_slider and bottom < SUPPORT_TOL:
+            support = "slider"
+        else:
+            for other, (opos, oext, otop) in tops.items():
+                if other != name and abs(bottom - otop) < SUPPORT_TOL and np.all(
+                        np.abs(pos[:2] - opos[:2]) <= oext[:2] + 0.005):
+                    support, under = "block", other
+                    break
+            if support is None and bottom < SUPPORT_TOL and not in_slider:
+                support = "table"
+        tcp = self.tcp_position()
+        held = bool(np.linalg.norm(pos - tcp) < HELD_DISTANCE and self.gripper_openness() < 0.9)
+        door_y = slider_door_centre_y(self.slider_q)
+        behind = in_slider and abs(local_s[1] - door_y) < DOOR_WIDTH / 2
+        room_left = room_right = 0.0
+        if support == "table":
+            room_left, room_right = self._room(name, pos, ext)
+        return BlockState(tuple(float(v) for v in pos), tuple(float(v) for v in quat), support, under, held,
+                          bool(behind), room_left, room_right)
+
+    def _room(self, name: str, pos: np.ndarray, ext: np.ndarray) -> tuple[float, float]:
+        """Free distance (m) to the left (+y) and right (-y) of a block on the desk: fixtures, blocks, desk edge."""
+        rooms = []
+        for sign in (1.0, -1.0):
+            edge = pos[1] + sign * ext[1]
+            free = DESK_Y[1] - edge if sign > 0 else edge - DESK_Y[0]
+            obstacles = list(self.footprints())
+            for other, block in self.blocks.items():
+                if other != name:
+                    opos, oquat = self.pose_of(block)
+                    oext = block_extent(BLOCK_HALF[other], oquat)
+                    obstacles.append((opos[0] - oext[0], opos[0] + oext[0], opos[1] - oext[1], opos[1] + oext[1]))
+            for x0, x1, y0, y1 in obstacles:
+                # the block's x band plus a gripper's width
+                if x1 < pos[0] - ext[0] - 0.03 or x0 > pos[0] + ext[0] + 0.03:
+                    continue
+                gap = y0 - edge if sign > 0 else edge - y1
+                if gap >= 0:
+                    free = min(free, gap)
+            rooms.append(float(max(free, 0.0)))
+        return rooms[0], rooms[1]
+
+    def snapshot(self) -> SceneSnapshot:
+        """The state the subtask oracles compare: fixture joints, lights, block poses and supports."""
+        tops = {}
+        for name, block in self.blocks.items():
+            pos, quat = self.pose_of(block)
+            ext = block_extent(BLOCK_HALF[name], quat)
+            tops[name] = (pos, ext, pos[2] + ext[2])
+        blocks = {name: self._block_state(name, tops) for name in self.blocks}
+        return SceneSnapshot(self.drawer_q, self.slider_q, bool(self.led_on), bool(self.bulb_on), blocks)
+
+    # ------------------------------------------------------------- success
+    def _success(self) -> bool:
+        return subtask_success(self.subtask, self.start_snapshot, self.snapshot())
+
+    # ------------------------------------------------------------- expert
+    def expert_keyposes(self) -> Iterator[Keypose]:
+        """The scripted expert of the current subtask (see `experts.py` for which subtasks have one)."""
+        from maniskill_dda.tasks.calvin.experts import EXPERTS
+
+        if self.subtask not in EXPERTS:
+            raise NotImplementedError(f"no scripted expert for CALVIN subtask '{self.subtask}'")
+        return EXPERTS[self.subtask](self)
+

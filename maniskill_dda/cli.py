@@ -9,7 +9,7 @@ from typing import Annotated, Literal
 
 import tyro
 
-from maniskill_dda.tasks.common.base import RLBENCH_CAMERAS
+from maniskill_dda.tasks.rlbench.base import RLBENCH_CAMERAS
 
 
 def tasks(

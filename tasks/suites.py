@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from maniskill_dda.tasks.common.base import RLBENCH_CAMERAS
+from maniskill_dda.tasks.rlbench.base import RLBENCH_CAMERAS
 
 GNFACTOR10_TASKS: tuple[str, ...] = (
     "RLB-OpenDrawer-v1",

@@ -145,7 +145,7 @@ def test_tasks_command_lists_every_task_as_json():
 
 
 def test_cameras_render_only_where_observations_are_stored(tmp_path, monkeypatch):
-    from maniskill_dda.tasks.common.base import RLBenchMirrorEnv
+    from maniskill_dda.tasks.rlbench.base import RLBenchMirrorEnv
 
     calls = []
     original = RLBenchMirrorEnv._get_obs_sensor_data

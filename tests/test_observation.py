@@ -3,7 +3,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
-from maniskill_dda.tasks.common.base import RLBENCH_CAMERAS
+from maniskill_dda.tasks.rlbench.base import RLBENCH_CAMERAS
 
 from maniskill_dda.observation import ProprioHistory
 

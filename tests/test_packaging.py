@@ -17,7 +17,7 @@ def test_wheel_has_no_top_level_tasks_or_baselines(tmp_path):
     tops = {n.split("/")[0] for n in names}
     assert "tasks" not in tops and "baselines" not in tops, sorted(tops)
     assert "maniskill_dda/tasks/rlbench/open_drawer.py" in names
-    assert "maniskill_dda/tasks/common/base.py" in names
+    assert "maniskill_dda/tasks/common/panda_env.py" in names and "maniskill_dda/tasks/rlbench/base.py" in names
     assert "maniskill_dda/baselines/__init__.py" in names
     entry = [n for n in names if n.endswith("entry_points.txt")]
     text = zipfile.ZipFile(wheel).read(entry[0]).decode()

@@ -33,7 +33,7 @@ from maniskill_dda.io import check_writable_dir, replace_dir, write_json_atomic
 from maniskill_dda.provenance import provenance
 from maniskill_dda.seeds import check_demo_seeds
 from maniskill_dda.tasks import GYM_MODULE_PREFIX, get_suite, get_task
-from maniskill_dda.tasks.common.base import RLBENCH_CAMERAS
+from maniskill_dda.tasks.rlbench.base import RLBENCH_CAMERAS
 
 SUMMARY = "summary.json"
 
@@ -51,10 +51,11 @@ class CollectRequest:
 
     def validate(self) -> None:
         """Raise ValueError for an unknown task, camera, or a bad count/seed."""
-        get_task(self.task)
-        unknown = [c for c in self.cameras if c not in RLBENCH_CAMERAS]
+        available = get_task(self.task).available_cameras
+        unknown = [c for c in self.cameras if c not in available]
         if unknown or not self.cameras:
-            raise ValueError(f"unknown camera(s) {unknown or list(self.cameras)}; choose from {list(RLBENCH_CAMERAS)}")
+            raise ValueError(f"unknown camera(s) {unknown or list(self.cameras)} for {self.task}; "
+                             f"choose from {list(available)}")
         if self.episodes < 1:
             raise ValueError(f"--episodes must be at least 1, got {self.episodes}")
         if self.image_size < 16:

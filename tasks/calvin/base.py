@@ -1,22 +1,18 @@
 """The base class of the CALVIN-mirror tasks: a Panda at a play desk, a static and a gripper camera.
 
-The robot, its rest pose and the top-down TCP orientations are the RLBench mirror's
-(`tasks/common/base.py`), so that the keypose executor, the IK and the pose helpers of
-`tasks/common/` serve both families. What differs: the cameras (CALVIN's `static` and
-`gripper`, each with its own default size), the desk (its colour comes from the environment
-variant), and the episode (a play-table episode is not one fixed instruction; see
-`play_table.py`).
+The robot, its rest pose, rendering on demand and the observation contract are the shared
+:class:`~maniskill_dda.tasks.common.panda_env.PandaTableEnv`, as for the RLBench mirror, so
+that the keypose executor, the IK and the pose helpers of `tasks/common/` serve both
+families. What differs: the cameras (CALVIN's `static` and `gripper`, each with its own
+default size), the desk (its colour comes from the environment variant), and the episode (a
+play-table episode is not one fixed instruction; see `play_table.py`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 
-import numpy as np
 import sapien
-import torch
-from mani_skill.agents.robots import Panda
-from mani_skill.envs.sapien_env import BaseEnv
 from mani_skill.sensors.camera import CameraConfig
 from mani_skill.utils import sapien_utils
 from maniskill_dda.tasks.calvin.constants import (
@@ -29,18 +25,15 @@ from maniskill_dda.tasks.calvin.constants import (
     STATIC_SIZE,
     STATIC_TARGET,
 )
-from maniskill_dda.tasks.common.base import REST_QPOS, ROBOT_BASE, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import add_box
-
-from maniskill_dda.actions import Keypose
-from maniskill_dda.observation import PosedObservation, build_observation
+from maniskill_dda.tasks.common.panda_env import HAND_CAMERA_POSE, ROBOT_BASE, PandaTableEnv
 
 # The gripper camera sits where the RLBench mirror's wrist camera does: on the hand, looking
 # along the TCP's approach axis.
-GRIPPER_CAMERA_POSE = sapien.Pose(p=[0.04, 0.0, 0.02], q=[0.7071068, 0.0, -0.7071068, 0.0])
+GRIPPER_CAMERA_POSE = HAND_CAMERA_POSE
 
 
-class CalvinMirrorEnv(BaseEnv):
+class CalvinMirrorEnv(PandaTableEnv):
     """Base of the CALVIN-mirror tasks (not registered itself).
 
     Keyword arguments beyond ManiSkill's own:
@@ -52,8 +45,6 @@ class CalvinMirrorEnv(BaseEnv):
             render only when `posed_observation()` is called.
     """
 
-    SUPPORTED_ROBOTS = ["panda"]
-    agent: Panda
     #: the cameras a task can render (what the evaluator checks a policy's cameras against)
     available_cameras: tuple[str, ...] = CALVIN_CAMERAS
     #: which evaluation episode runner plays this task: chains of instructions, built later
@@ -64,35 +55,19 @@ class CalvinMirrorEnv(BaseEnv):
     def __init__(
         self,
         *args,
-        robot_uids: str = "panda",
         cameras: Sequence[str] = CALVIN_CAMERAS,
         static_size: int = STATIC_SIZE,
         gripper_size: int = GRIPPER_SIZE,
         image_size: int | None = None,
-        render_every_step: bool = True,
         **kwargs,
     ) -> None:
-        cameras = tuple(cameras)
-        unknown = [c for c in cameras if c not in CALVIN_CAMERAS]
-        if unknown or not cameras:
-            raise ValueError(f"unknown camera(s) {unknown or cameras}; choose from {list(CALVIN_CAMERAS)}")
         if image_size is not None:
             static_size = gripper_size = int(image_size)
         for name, size in (("static_size", static_size), ("gripper_size", gripper_size)):
             if int(size) < 16:
                 raise ValueError(f"{name} must be at least 16 pixels, got {size}")
-        if kwargs.get("num_envs", 1) != 1:
-            raise ValueError("CALVIN-mirror tasks run one environment per process (num_envs=1)")
-        self.cameras = cameras
         self.camera_sizes = {"static": int(static_size), "gripper": int(gripper_size)}
-        self.render_every_step = render_every_step
-        self.instruction = ""
-        # Set by the expert runner (maniskill_dda.data.expert.run_expert), as for RLBench tasks.
-        self.kinematics = None
-        self.joint_state = None
-        kwargs.setdefault("control_mode", "pd_joint_pos")
-        kwargs.setdefault("sim_backend", "physx_cpu")
-        super().__init__(*args, robot_uids=robot_uids, **kwargs)
+        super().__init__(*args, cameras=cameras, **kwargs)
 
     # ------------------------------------------------------------- scene
     @property
@@ -112,9 +87,6 @@ class CalvinMirrorEnv(BaseEnv):
     def _default_human_render_camera_configs(self):
         pose = sapien_utils.look_at([0.6, 0.7, 0.8], [-0.1, 0.0, 0.05])
         return CameraConfig("render_camera", pose, 384, 384, fov=1.0, near=0.01, far=10.0)
-
-    def _load_agent(self, options: dict):
-        super()._load_agent(options, sapien.Pose(p=list(ROBOT_BASE)))
 
     def desk_colors(self) -> tuple[Sequence[float], Sequence[float], int]:
         """(desktop colour, trim colour, number of trim stripes) of this environment."""
@@ -144,66 +116,10 @@ class CalvinMirrorEnv(BaseEnv):
                 pose=sapien.Pose(p=[ROBOT_BASE[0] - 0.05, 0.0, -DESK_THICKNESS / 2]))
         stand.initial_pose = sapien.Pose()
         self.stand = stand.build_static(name="robot_stand")
-        ground = self.scene.create_actor_builder()
-        add_box(ground, [3.0, 3.0, 0.01], [0.35, 0.35, 0.38], pose=sapien.Pose(p=[0, 0, -0.77]))
-        ground.initial_pose = sapien.Pose()
-        self.ground = ground.build_static(name="ground")
+        self._build_ground()
         self._load_objects(options)
 
-    def _load_objects(self, options: dict) -> None:
-        """Build the task's actors and articulations (once per reconfiguration)."""
-
     # ------------------------------------------------------------- episodes
-    @property
-    def rng(self) -> np.random.RandomState:
-        """The episode's numpy RNG (seeded by the reset seed)."""
-        return self._episode_rng
-
-    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
-        self.agent.robot.set_pose(sapien.Pose(p=list(ROBOT_BASE)))
-        self.agent.reset(torch.tensor(REST_QPOS, dtype=torch.float32)[None])
+    def _initialize_episode(self, env_idx, options: dict):
+        self._reset_robot()
         self._initialize_task(self._episode_rng, options)
-
-    def _initialize_task(self, rng: np.random.RandomState, options: dict) -> None:
-        """Randomise the scene from `rng` (seeded from the episode seed) and pick the instruction."""
-        raise NotImplementedError
-
-    # ------------------------------------------------------------- success
-    def _success(self) -> bool:
-        """Whether the current state solves the current instruction."""
-        raise NotImplementedError
-
-    def evaluate(self) -> dict:
-        return dict(success=torch.tensor([bool(self._success())], device=self.device))
-
-    def compute_dense_reward(self, obs, action, info):
-        return info["success"].float()
-
-    def compute_normalized_dense_reward(self, obs, action, info):
-        return info["success"].float()
-
-    # ------------------------------------------------------------- observations
-    def get_obs(self, info: dict | None = None, unflattened: bool = False):
-        if not self.render_every_step and self._obs_mode not in ("none", "state", "state_dict"):
-            # Skip the cameras between decision points; see `posed_observation`.
-            if info is None:
-                info = self.get_info()
-            return self._get_obs_state_dict(info)
-        return super().get_obs(info, unflattened)
-
-    # Not RLBench-specific: the RLBench base's own methods, shared rather than rewritten.
-    render_sensors = RLBenchMirrorEnv.render_sensors
-    proprio_state = RLBenchMirrorEnv.proprio_state
-    tcp_position = RLBenchMirrorEnv.tcp_position
-    pose_of = staticmethod(RLBenchMirrorEnv.pose_of)
-
-    def posed_observation(self, proprio_history: np.ndarray | None = None) -> PosedObservation:
-        """Render the cameras and build the posed RGB-D observation contract (as the RLBench base does)."""
-        data, params = self.render_sensors()
-        proprio = proprio_history if proprio_history is not None else self.proprio_state()[None]
-        return build_observation(data, params, proprio, self.instruction, self.cameras)
-
-    # ------------------------------------------------------------- expert
-    def expert_keyposes(self) -> Iterator[Keypose]:
-        """The scripted expert of the current instruction: keyposes computed from the current state."""
-        raise NotImplementedError

@@ -65,7 +65,6 @@ from maniskill_dda.tasks.calvin.subtasks import (
     subtask_success,
     valid_subtasks,
 )
-from maniskill_dda.tasks.common.base import RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import build_box_actor, sample_separated_xy, set_color
 from maniskill_dda.tasks.common.poses import place_block, to_local
 from maniskill_dda.tasks.common.registry import register_task
@@ -135,8 +134,6 @@ class PlayTableEnv(CalvinMirrorEnv):
     def variation_name(cls, variation: int) -> str:
         """The subtask name of a variation."""
         return SUBTASK_NAMES[variation]
-
-    check_variation = RLBenchMirrorEnv.__dict__["check_variation"]
 
     def desk_colors(self):
         """(desktop colour, trim colour, stripe count) of the environment variant."""

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import sapien
 import torch
-from maniskill_dda.tasks.common.base import REST_DOWN, ROBOT_BASE
 from maniskill_dda.tasks.common.builders import sample_separated_xy, yaw_quat
+from maniskill_dda.tasks.common.panda_env import REST_DOWN, ROBOT_BASE
 
 from maniskill_dda.geometry import grasp_quat, quat_multiply, quat_to_matrix
 

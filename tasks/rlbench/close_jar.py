@@ -7,7 +7,6 @@ from collections.abc import Iterator
 import numpy as np
 import sapien
 import torch
-from maniskill_dda.tasks.common.base import REST_DOWN, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import (
     add_box,
     add_vertical_cylinder,
@@ -16,9 +15,11 @@ from maniskill_dda.tasks.common.builders import (
 )
 from maniskill_dda.tasks.common.motion import straight_hops
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
+from maniskill_dda.tasks.common.panda_env import REST_DOWN
 from maniskill_dda.tasks.common.poses import MAX_REACH
 from maniskill_dda.tasks.common.poses import sample_reachable_xy as reachable_xy
 from maniskill_dda.tasks.common.registry import register_task
+from maniskill_dda.tasks.rlbench.base import RLBenchMirrorEnv
 
 from maniskill_dda.actions import Keypose
 from maniskill_dda.geometry import quat_to_matrix

@@ -7,11 +7,12 @@ from collections.abc import Iterator
 import numpy as np
 import sapien
 import torch
-from maniskill_dda.tasks.common.base import REST_DOWN, ROBOT_BASE, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import add_box, build_box_actor, build_zone, set_color, yaw_quat
 from maniskill_dda.tasks.common.motion import MAX_HOP
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
+from maniskill_dda.tasks.common.panda_env import REST_DOWN, ROBOT_BASE
 from maniskill_dda.tasks.common.registry import register_task
+from maniskill_dda.tasks.rlbench.base import RLBenchMirrorEnv
 
 from maniskill_dda.actions import Keypose
 from maniskill_dda.geometry import pose_to_matrix, quat_multiply, quat_to_matrix

@@ -5,7 +5,6 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import numpy as np
-from maniskill_dda.tasks.common.base import RLBenchMirrorEnv
 from maniskill_dda.tasks.common.cabinet import (
     DRAWER_NAMES,
     build_cabinet,
@@ -16,6 +15,7 @@ from maniskill_dda.tasks.common.cabinet import (
     place_cabinet,
 )
 from maniskill_dda.tasks.common.registry import register_task
+from maniskill_dda.tasks.rlbench.base import RLBenchMirrorEnv
 
 from maniskill_dda.actions import Keypose
 

@@ -6,7 +6,6 @@ from collections.abc import Iterator
 
 import numpy as np
 import sapien
-from maniskill_dda.tasks.common.base import ROBOT_BASE, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import add_box, add_vertical_cylinder, yaw_quat
 from maniskill_dda.tasks.common.cups import (
     GRASP_DEPTH,
@@ -17,8 +16,10 @@ from maniskill_dda.tasks.common.cups import (
 )
 from maniskill_dda.tasks.common.motion import straight_hops
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, rgba
+from maniskill_dda.tasks.common.panda_env import ROBOT_BASE
 from maniskill_dda.tasks.common.poses import down_quat, nearest_symmetric_yaw, place_actor, wrap_angle, yaw_of
 from maniskill_dda.tasks.common.registry import register_task
+from maniskill_dda.tasks.rlbench.base import RLBenchMirrorEnv
 
 from maniskill_dda.actions import Keypose
 from maniskill_dda.geometry import quat_to_matrix

@@ -10,12 +10,13 @@ import numpy as np
 import sapien
 import torch
 from mani_skill.utils.building.actor_builder import ActorBuilder
-from maniskill_dda.tasks.common.base import ROBOT_BASE, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import add_box, add_vertical_cylinder, material, yaw_quat
 from maniskill_dda.tasks.common.held_object import hold_still, pose_in_tcp, tcp_for_object
 from maniskill_dda.tasks.common.motion import straight_hops
+from maniskill_dda.tasks.common.panda_env import ROBOT_BASE
 from maniskill_dda.tasks.common.poses import down_quat, nearest_symmetric_yaw, place_actor, wrap_angle, yaw_of
 from maniskill_dda.tasks.common.registry import register_task
+from maniskill_dda.tasks.rlbench.base import RLBenchMirrorEnv
 
 from maniskill_dda.actions import Keypose
 from maniskill_dda.geometry import quat_to_matrix

@@ -6,7 +6,6 @@ from collections.abc import Iterator
 
 import numpy as np
 import sapien
-from maniskill_dda.tasks.common.base import REST_DOWN, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import (
     X_TO_Z,
     add_box,
@@ -15,7 +14,9 @@ from maniskill_dda.tasks.common.builders import (
     set_color,
 )
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
+from maniskill_dda.tasks.common.panda_env import REST_DOWN
 from maniskill_dda.tasks.common.registry import register_task
+from maniskill_dda.tasks.rlbench.base import RLBenchMirrorEnv
 
 from maniskill_dda.actions import Keypose
 

@@ -8,12 +8,13 @@ from dataclasses import dataclass
 import numpy as np
 import sapien
 import torch
-from maniskill_dda.tasks.common.base import ROBOT_BASE, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import add_box, add_vertical_cylinder, yaw_quat
 from maniskill_dda.tasks.common.held_object import hold_still, pose_in_tcp
 from maniskill_dda.tasks.common.motion import straight_hops
+from maniskill_dda.tasks.common.panda_env import ROBOT_BASE
 from maniskill_dda.tasks.common.poses import pitched_down_quat, place_actor
 from maniskill_dda.tasks.common.registry import register_task
+from maniskill_dda.tasks.rlbench.base import RLBenchMirrorEnv
 
 from maniskill_dda.actions import Keypose
 from maniskill_dda.geometry import quat_slerp, quat_to_matrix

@@ -7,7 +7,6 @@ from collections.abc import Iterator
 import numpy as np
 import sapien
 import torch
-from maniskill_dda.tasks.common.base import ROBOT_BASE, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import build_box_actor, yaw_quat
 from maniskill_dda.tasks.common.cabinet import (
     DRAWER_NAMES,
@@ -26,8 +25,10 @@ from maniskill_dda.tasks.common.cabinet import (
 )
 from maniskill_dda.tasks.common.motion import straight_hops
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, rgba
+from maniskill_dda.tasks.common.panda_env import ROBOT_BASE
 from maniskill_dda.tasks.common.poses import pitched_down_quat
 from maniskill_dda.tasks.common.registry import register_task
+from maniskill_dda.tasks.rlbench.base import RLBenchMirrorEnv
 
 from maniskill_dda.actions import Keypose
 from maniskill_dda.geometry import quat_angle, quat_slerp, quat_to_matrix

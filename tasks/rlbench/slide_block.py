@@ -7,10 +7,11 @@ from collections.abc import Iterator
 import numpy as np
 import sapien
 import torch
-from maniskill_dda.tasks.common.base import TOP_DOWN, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import build_box_actor, build_zone, yaw_quat
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, rgba
+from maniskill_dda.tasks.common.panda_env import TOP_DOWN
 from maniskill_dda.tasks.common.registry import register_task
+from maniskill_dda.tasks.rlbench.base import RLBenchMirrorEnv
 
 from maniskill_dda.actions import Keypose
 from maniskill_dda.geometry import quat_angle, quat_multiply

@@ -7,12 +7,13 @@ from collections.abc import Iterator
 import numpy as np
 import sapien
 import torch
-from maniskill_dda.tasks.common.base import ROBOT_BASE, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import build_box_actor, set_color
 from maniskill_dda.tasks.common.motion import straight_hops
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
+from maniskill_dda.tasks.common.panda_env import ROBOT_BASE
 from maniskill_dda.tasks.common.poses import down_quat, nearest_symmetric_yaw, place_block, yaw_of
 from maniskill_dda.tasks.common.registry import register_task
+from maniskill_dda.tasks.rlbench.base import RLBenchMirrorEnv
 
 from maniskill_dda.actions import Keypose
 

@@ -6,7 +6,6 @@ from collections.abc import Iterator
 
 import numpy as np
 import torch
-from maniskill_dda.tasks.common.base import ROBOT_BASE, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import sample_separated_xy, set_color, yaw_quat
 from maniskill_dda.tasks.common.cups import (
     GRASP_DEPTH,
@@ -16,8 +15,10 @@ from maniskill_dda.tasks.common.cups import (
 )
 from maniskill_dda.tasks.common.motion import straight_hops
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
+from maniskill_dda.tasks.common.panda_env import ROBOT_BASE
 from maniskill_dda.tasks.common.poses import nearest_symmetric_yaw, place_actor, tilt_of, yaw_of
 from maniskill_dda.tasks.common.registry import register_task
+from maniskill_dda.tasks.rlbench.base import RLBenchMirrorEnv
 
 from maniskill_dda.actions import Keypose
 

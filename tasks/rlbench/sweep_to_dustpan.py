@@ -8,10 +8,11 @@ from dataclasses import dataclass
 import numpy as np
 import sapien
 import torch
-from maniskill_dda.tasks.common.base import REST_DOWN, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import add_box, material, sample_separated_xy, yaw_quat
 from maniskill_dda.tasks.common.motion import straight_hops
+from maniskill_dda.tasks.common.panda_env import REST_DOWN
 from maniskill_dda.tasks.common.registry import register_task
+from maniskill_dda.tasks.rlbench.base import RLBenchMirrorEnv
 
 from maniskill_dda.actions import Keypose
 from maniskill_dda.geometry import quat_angle, quat_multiply, quat_to_matrix

@@ -7,9 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import sapien
-from maniskill_dda.tasks.common.base import ROBOT_BASE, TOP_DOWN, RLBenchMirrorEnv
 from maniskill_dda.tasks.common.builders import X_TO_Z, add_box, add_vertical_cylinder, material, yaw_quat
+from maniskill_dda.tasks.common.panda_env import ROBOT_BASE, TOP_DOWN
 from maniskill_dda.tasks.common.registry import register_task
+from maniskill_dda.tasks.rlbench.base import RLBenchMirrorEnv
 
 from maniskill_dda.actions import Keypose
 from maniskill_dda.geometry import axis_angle_to_quat, quat_multiply, quat_to_matrix

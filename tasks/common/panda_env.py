@@ -1,8 +1,11 @@
-"""The base class of every RLBench-mirror task: a Panda on a table, four cameras, variations.
+"""The shared base of every task family: a Panda at a table, one env per process, posed observations on demand.
 
-A task subclass provides the scene (`_load_objects`), the per-episode randomisation
-(`_initialize_task`), the success test (`_success`), its variations (`num_variations`,
-`instructions`) and a scripted expert (`expert_keyposes`). Everything else lives here.
+:class:`PandaTableEnv` holds what the RLBench mirror (`tasks/rlbench/base.py`) and the CALVIN
+mirror (`tasks/calvin/base.py`) have in common: the robot and its rest pose, camera-name
+validation against the family's ``available_cameras``, rendering only when
+``posed_observation()`` asks (``render_every_step=False``), the proprioception layout,
+success as the reward, and the pose helpers. A family adds its cameras, its scene and how an
+episode starts; a task adds its objects, randomisation, success test and expert.
 """
 
 from __future__ import annotations
@@ -14,15 +17,11 @@ import sapien
 import torch
 from mani_skill.agents.robots import Panda
 from mani_skill.envs.sapien_env import BaseEnv
-from mani_skill.sensors.camera import CameraConfig
-from mani_skill.utils import sapien_utils
-from maniskill_dda.tasks.common.builders import add_box
 
 from maniskill_dda.actions import Keypose
 from maniskill_dda.geometry import grasp_quat
 from maniskill_dda.observation import PosedObservation, build_observation
 
-RLBENCH_CAMERAS: tuple[str, ...] = ("front", "left_shoulder", "right_shoulder", "wrist")
 ROBOT_BASE = (-0.615, 0.0, 0.0)
 REST_QPOS = np.array([0.0, np.pi / 8, 0.0, -5 * np.pi / 8, 0.0, 3 * np.pi / 4, np.pi / 4, 0.04, 0.04])
 # A TCP pointing straight down with the fingers closing along world y.
@@ -30,37 +29,27 @@ TOP_DOWN = grasp_quat(np.array([0.0, 0.0, -1.0]), np.array([0.0, 1.0, 0.0]))
 # The same grasp turned half a turn about z: the rest pose's own TCP orientation, which
 # keeps joint 7 mid-range (TOP_DOWN sits pi away from it in joint 7).
 REST_DOWN = grasp_quat(np.array([0.0, 0.0, -1.0]), np.array([0.0, -1.0, 0.0]))
-
-_CAMERA_POSES = {
-    # eye, look-at target (world frame); the robot stands at x = -0.615 facing +x.
-    "front": ([0.75, 0.0, 0.85], [-0.1, 0.0, 0.1]),  # high enough to see over the cabinet
-    "left_shoulder": ([-0.35, 0.55, 0.6], [0.1, 0.0, 0.05]),
-    "right_shoulder": ([-0.35, -0.55, 0.6], [0.1, 0.0, 0.05]),
-}
+#: Where a hand-mounted camera sits on ``panda_hand``, looking along the TCP's approach axis.
+HAND_CAMERA_POSE = sapien.Pose(p=[0.04, 0.0, 0.02], q=[0.7071068, 0.0, -0.7071068, 0.0])
 
 
-class RLBenchMirrorEnv(BaseEnv):
-    """Base of the RLBench-mirror tasks (not registered itself).
+class PandaTableEnv(BaseEnv):
+    """Base of every task family (not registered itself).
 
     Keyword arguments beyond ManiSkill's own:
-        cameras: which of `front`, `left_shoulder`, `right_shoulder`, `wrist` to render.
-        image_size: square resolution of every camera (default 128).
+        cameras: which of the family's ``available_cameras`` to render (default: all).
         render_every_step: if False, `step` returns only the proprio state and cameras
             render only when `posed_observation()` is called (collection and evaluation
             set it False; a camera render costs ~50 ms on a CPU).
-
-    Reset options: `variation` (int) and `template` (int) pin the variation and the
-    instruction paraphrase; otherwise both are drawn from the episode seed.
     """
 
     SUPPORTED_ROBOTS = ["panda"]
     agent: Panda
     num_variations: int = 1
-    #: predictions allowed per evaluation episode (and the expert's keypose budget): the
-    #: RLBench protocol's 25 for every RLBench-mirror task
+    #: predictions allowed per evaluation episode (and the expert's keypose budget)
     max_keyposes: int = 25
     #: the cameras a task can render (what the evaluator checks a policy's cameras against)
-    available_cameras: tuple[str, ...] = RLBENCH_CAMERAS
+    available_cameras: tuple[str, ...] = ()
     #: which evaluation episode runner plays this task (maniskill_dda.evaluation.episode.EPISODE_RUNNERS)
     episode_kind: str = "single_instruction"
 
@@ -68,24 +57,18 @@ class RLBenchMirrorEnv(BaseEnv):
         self,
         *args,
         robot_uids: str = "panda",
-        cameras: Sequence[str] = RLBENCH_CAMERAS,
-        image_size: int = 128,
+        cameras: Sequence[str] | None = None,
         render_every_step: bool = True,
         **kwargs,
     ) -> None:
-        cameras = tuple(cameras)
-        unknown = [c for c in cameras if c not in RLBENCH_CAMERAS]
+        cameras = tuple(self.available_cameras if cameras is None else cameras)
+        unknown = [c for c in cameras if c not in self.available_cameras]
         if unknown or not cameras:
-            raise ValueError(f"unknown camera(s) {unknown or cameras}; choose from {list(RLBENCH_CAMERAS)}")
-        if int(image_size) < 16:
-            raise ValueError(f"image_size must be at least 16 pixels, got {image_size}")
+            raise ValueError(f"unknown camera(s) {unknown or cameras}; choose from {list(self.available_cameras)}")
         if kwargs.get("num_envs", 1) != 1:
-            raise ValueError("RLBench-mirror tasks run one environment per process (num_envs=1)")
+            raise ValueError(f"{type(self).__name__} runs one environment per process (num_envs=1)")
         self.cameras = cameras
-        self.image_size = int(image_size)
         self.render_every_step = render_every_step
-        self.variation = 0
-        self.template = 0
         self.instruction = ""
         # Set by the expert runner: robot kinematics (PandaIK) and a joint-state getter, so an
         # expert can choose among equivalent grasps the one the arm can actually execute.
@@ -94,17 +77,6 @@ class RLBenchMirrorEnv(BaseEnv):
         kwargs.setdefault("control_mode", "pd_joint_pos")
         kwargs.setdefault("sim_backend", "physx_cpu")
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
-
-    # ------------------------------------------------------------- variations
-    @classmethod
-    def instructions(cls, variation: int) -> list[str]:
-        """The paraphrase templates of a variation (filled in)."""
-        raise NotImplementedError
-
-    @classmethod
-    def variation_name(cls, variation: int) -> str:
-        """A short human-readable name of a variation."""
-        return str(variation)
 
     @classmethod
     def check_variation(cls, variation: int) -> int:
@@ -117,42 +89,25 @@ class RLBenchMirrorEnv(BaseEnv):
         return int(variation)
 
     # ------------------------------------------------------------- scene
-    @property
-    def _default_sensor_configs(self):
-        s = self.image_size
-        configs = []
-        for name in self.cameras:
-            if name == "wrist":
-                pose = sapien.Pose(p=[0.04, 0.0, 0.02], q=[0.7071068, 0.0, -0.7071068, 0.0])
-                configs.append(CameraConfig("wrist", pose, s, s, fov=1.2, near=0.01, far=3.0,
-                                            mount=self.agent.robot.links_map["panda_hand"]))
-            else:
-                eye, target = _CAMERA_POSES[name]
-                configs.append(CameraConfig(name, sapien_utils.look_at(eye, target), s, s, fov=1.0,
-                                            near=0.01, far=3.0))
-        return configs
-
-    @property
-    def _default_human_render_camera_configs(self):
-        pose = sapien_utils.look_at([0.9, 0.7, 0.75], [0.0, 0.0, 0.15])
-        return CameraConfig("render_camera", pose, 384, 384, fov=1.0, near=0.01, far=10.0)
-
     def _load_agent(self, options: dict):
         super()._load_agent(options, sapien.Pose(p=list(ROBOT_BASE)))
 
-    def _load_scene(self, options: dict):
-        table = self.scene.create_actor_builder()
-        add_box(table, [0.7, 0.8, 0.025], [0.72, 0.62, 0.48], pose=sapien.Pose(p=[-0.1, 0, -0.025]))
-        table.initial_pose = sapien.Pose()
-        self.table = table.build_static(name="table")
+    def _load_objects(self, options: dict) -> None:
+        """Build the task's actors and articulations (once per reconfiguration)."""
+
+    def _build_ground(self) -> None:
+        """The floor, well below any table top."""
+        from maniskill_dda.tasks.common.builders import add_box
+
         ground = self.scene.create_actor_builder()
         add_box(ground, [3.0, 3.0, 0.01], [0.35, 0.35, 0.38], pose=sapien.Pose(p=[0, 0, -0.77]))
         ground.initial_pose = sapien.Pose()
         self.ground = ground.build_static(name="ground")
-        self._load_objects(options)
 
-    def _load_objects(self, options: dict) -> None:
-        """Build the task's actors and articulations (once per reconfiguration)."""
+    def _reset_robot(self) -> None:
+        """Put the Panda at its base pose and rest configuration."""
+        self.agent.robot.set_pose(sapien.Pose(p=list(ROBOT_BASE)))
+        self.agent.reset(torch.tensor(REST_QPOS, dtype=torch.float32)[None])
 
     # ------------------------------------------------------------- episodes
     @property
@@ -160,31 +115,13 @@ class RLBenchMirrorEnv(BaseEnv):
         """The episode's numpy RNG (seeded by the reset seed)."""
         return self._episode_rng
 
-    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
-        rng = self._episode_rng
-        # Draw both numbers whether or not options pin them, so the rest of the episode's
-        # randomness is identical either way.
-        drawn_variation = int(rng.randint(self.num_variations))
-        drawn_template = int(rng.randint(1 << 30))
-        variation = options.get("variation", drawn_variation)
-        self.variation = self.check_variation(variation)
-        templates = self.instructions(self.variation)
-        template = options.get("template", drawn_template % len(templates))
-        if not 0 <= int(template) < len(templates):
-            raise ValueError(f"template {template} out of range: variation {self.variation} has {len(templates)}")
-        self.template = int(template)
-        self.instruction = templates[self.template]
-        self.agent.robot.set_pose(sapien.Pose(p=list(ROBOT_BASE)))
-        self.agent.reset(torch.tensor(REST_QPOS, dtype=torch.float32)[None])
-        self._initialize_task(rng, options)
-
     def _initialize_task(self, rng: np.random.RandomState, options: dict) -> None:
-        """Randomise object poses and colours for the current `self.variation`."""
+        """Randomise the scene from `rng` (seeded from the episode seed)."""
         raise NotImplementedError
 
     # ------------------------------------------------------------- success
     def _success(self) -> bool:
-        """Whether the current state solves the current variation."""
+        """Whether the current state solves the current instruction."""
         raise NotImplementedError
 
     def evaluate(self) -> dict:

@@ -42,7 +42,7 @@ from maniskill_dda.tasks.calvin.constants import (
     TRAY_FLOOR,
     TRAY_WALL_TOP,
 )
-from maniskill_dda.tasks.common.builders import X_TO_Z, add_box, add_vertical_cylinder
+from maniskill_dda.tasks.common.builders import add_box, build_push_button
 
 from maniskill_dda.geometry import quat_to_matrix
 
@@ -154,26 +154,9 @@ def build_drawer_unit(scene, name: str = "drawer"):
 
 
 def build_button(scene, name: str = "button"):
-    """A push button: a box housing and a round cap on a sprung vertical prismatic joint."""
-    ab = scene.create_articulation_builder()
-    ab.initial_pose = sapien.Pose()
-    housing = ab.create_link_builder()
-    housing.set_name(f"{name}_housing")
-    add_box(housing, list(BUTTON_HOUSING_HALF), HOUSING_COLOR, sapien.Pose(p=[0, 0, BUTTON_HOUSING_HALF[2]]))
-    cap = ab.create_link_builder(housing)
-    cap.set_name(f"{name}_cap")
-    add_vertical_cylinder(cap, BUTTON_CAP_RADIUS, BUTTON_CAP_HALF_LENGTH, CAP_COLOR, density=200.0)
-    cap.set_joint_name(f"{name}_joint")
-    cap.set_joint_properties(
-        "prismatic",
-        limits=[[-BUTTON_TRAVEL, 0.0]],
-        # Both frames carry X_TO_Z: the joint axis (local x) points up, so pressing makes q negative.
-        pose_in_parent=sapien.Pose(p=[0, 0, BUTTON_CAP_REST_Z], q=X_TO_Z),
-        pose_in_child=sapien.Pose(q=X_TO_Z),
-        friction=0.0,
-        damping=0.0,
-    )
-    return ab.build(name=name, fix_root_link=True)
+    """The play table's push button: a box housing and a round cap on a sprung vertical prismatic joint."""
+    return build_push_button(scene, name, BUTTON_HOUSING_HALF, HOUSING_COLOR, BUTTON_CAP_RADIUS,
+                             BUTTON_CAP_HALF_LENGTH, CAP_COLOR, BUTTON_CAP_REST_Z, BUTTON_TRAVEL)
 
 
 def build_switch(scene, name: str = "switch"):

@@ -42,6 +42,34 @@ def add_vertical_cylinder(builder, radius, half_length, color, pose: sapien.Pose
     builder.add_cylinder_visual(pose=pose, radius=radius, half_length=half_length, material=material(color))
 
 
+def build_push_button(scene, name: str, housing_half, housing_color, cap_radius: float, cap_half_length: float,
+                      cap_color, cap_rest_z: float, travel: float, initial_pose: sapien.Pose | None = None):
+    """A push button: a fixed box housing and a cylindrical cap on a sprung vertical prismatic joint.
+
+    The joint's position is 0 at rest and goes down to ``-travel`` when the cap is pressed.
+    """
+    ab = scene.create_articulation_builder()
+    ab.initial_pose = initial_pose or sapien.Pose()
+    housing = ab.create_link_builder()
+    housing.set_name(f"{name}_housing")
+    add_box(housing, list(housing_half), housing_color, sapien.Pose(p=[0, 0, housing_half[2]]))
+    cap = ab.create_link_builder(housing)
+    cap.set_name(f"{name}_cap")
+    add_vertical_cylinder(cap, cap_radius, cap_half_length, cap_color, density=200.0)
+    cap.set_joint_name(f"{name}_joint")
+    cap.set_joint_properties(
+        "prismatic",
+        limits=[[-travel, 0.0]],
+        # Both frames carry X_TO_Z: the cap frame stays parallel to the housing and the
+        # joint axis (local x) points up, so pressing makes q negative.
+        pose_in_parent=sapien.Pose(p=[0, 0, cap_rest_z], q=X_TO_Z),
+        pose_in_child=sapien.Pose(q=X_TO_Z),
+        friction=0.0,
+        damping=0.0,
+    )
+    return ab.build(name=name, fix_root_link=True)
+
+
 def build_box_actor(scene, name: str, half_size, color, kind: str = "dynamic", density: float = 500.0,
                     initial_pose: sapien.Pose | None = None):
     """A box actor: `kind` is 'dynamic', 'kinematic' or 'static'."""

@@ -6,13 +6,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import sapien
-from maniskill_dda.tasks.common.builders import (
-    X_TO_Z,
-    add_box,
-    add_vertical_cylinder,
-    sample_separated_xy,
-    set_color,
-)
+from maniskill_dda.tasks.common.builders import build_push_button, sample_separated_xy, set_color
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
 from maniskill_dda.tasks.common.panda_env import REST_DOWN
 from maniskill_dda.tasks.common.registry import register_task
@@ -74,27 +68,9 @@ def sequence_of(variation: int) -> tuple[int, ...]:
 
 
 def build_button(scene, name: str):
-    """A push button: a fixed box housing and a cylindrical cap on a sprung vertical prismatic joint."""
-    ab = scene.create_articulation_builder()
-    ab.initial_pose = sapien.Pose(p=[0.3, 0, 0])
-    housing = ab.create_link_builder()
-    housing.set_name(f"{name}_housing")
-    add_box(housing, list(HOUSING_HALF), HOUSING_COLOR, sapien.Pose(p=[0, 0, HOUSING_HALF[2]]))
-    cap = ab.create_link_builder(housing)
-    cap.set_name(f"{name}_cap")
-    add_vertical_cylinder(cap, CAP_RADIUS, CAP_HALF_LENGTH, rgba(0), density=200.0)
-    cap.set_joint_name(f"{name}_joint")
-    cap.set_joint_properties(
-        "prismatic",
-        limits=[[-TRAVEL, 0.0]],
-        # Both frames carry X_TO_Z: the cap frame stays parallel to the housing and the
-        # joint axis (local x) points up, so pressing makes q negative.
-        pose_in_parent=sapien.Pose(p=[0, 0, CAP_REST_Z], q=X_TO_Z),
-        pose_in_child=sapien.Pose(q=X_TO_Z),
-        friction=0.0,
-        damping=0.0,
-    )
-    return ab.build(name=name, fix_root_link=True)
+    """One of the task's buttons (cap colour set per episode)."""
+    return build_push_button(scene, name, HOUSING_HALF, HOUSING_COLOR, CAP_RADIUS, CAP_HALF_LENGTH, rgba(0),
+                             CAP_REST_Z, TRAVEL, initial_pose=sapien.Pose(p=[0.3, 0, 0]))
 
 
 @register_task("RLB-PushButtons-v1")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import tyro
 
@@ -136,6 +136,20 @@ def demo(episodes: int = 3, checkpoint: Path = DEMO_CHECKPOINT, reference: Path 
     print(f"results: {out}")
 
 
+def parse_env_kwargs(items: tuple[str, ...]) -> dict[str, Any]:
+    """`KEY=VALUE` strings as a dict; a VALUE that parses as JSON (a number, true, a list) is that value."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--env-kwargs takes KEY=VALUE items, got '{item}' (e.g. --env-kwargs env_variant=D)")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
 def eval_(
     task: tuple[str, ...],
     out: Path,
@@ -148,6 +162,7 @@ def eval_(
     depth_noise: float = 0.0,
     sampler: Literal["ddpm", "ddim"] | None = None,
     sampler_steps: int | None = None,
+    env_kwargs: tuple[str, ...] = (),
 ) -> None:
     """Closed-loop evaluation of --checkpoint RUN (or a registered --policy such as `oracle`) on --task T...
 
@@ -155,10 +170,12 @@ def eval_(
     --out is rewritten after every episode; rerunning with the same --out resumes, skipping
     finished episodes. --video DIR writes an mp4 per episode; --depth-noise SIGMA adds
     Gaussian noise (metres) to every observed xyz point; --sampler/--sampler-steps pick a diffusion
-    policy's sampler and its number of denoising steps.
+    policy's sampler and its number of denoising steps; --env-kwargs KEY=VALUE... go to the task's
+    constructor (e.g. `env_variant=D`, the CALVIN play table's held-out environment). A CALVIN task's
+    episodes are chains of 5 instructions.
     """
     from maniskill_dda.evaluation import evaluate, make_policy
-    from maniskill_dda.report import markdown_table, table_rows
+    from maniskill_dda.report import chain_table, markdown_table, table_rows
 
     if (checkpoint is None) == (policy is None):
         raise ValueError("give exactly one of --checkpoint RUN or --policy NAME (e.g. --policy oracle)")
@@ -166,8 +183,10 @@ def eval_(
         raise ValueError("--preset applies to --policy only (a checkpoint carries its own config)")
     target = checkpoint if checkpoint is not None else make_policy(policy, preset)
     result = evaluate(target, list(task), episodes, seed, out, video_dir=video, depth_noise=depth_noise,
-                      sampler=sampler, sampler_steps=sampler_steps, progress=True)
-    print(markdown_table(table_rows([result])), end="")
+                      sampler=sampler, sampler_steps=sampler_steps, progress=True,
+                      env_kwargs=parse_env_kwargs(env_kwargs))
+    rows = table_rows([result])
+    print((markdown_table(rows) if rows else "") + chain_table([result]), end="")
     print(f"results: {out}")
 
 

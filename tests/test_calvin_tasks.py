@@ -17,7 +17,7 @@ from maniskill_dda.tasks.calvin.constants import (
     SWITCH_TRAVEL,
     VARIANTS,
 )
-from maniskill_dda.tasks.calvin.experts import EXPERTS
+from maniskill_dda.tasks.calvin.experts import EXPERTS, prepare_subtask
 from maniskill_dda.tasks.calvin.fixtures import drawer_tray_interior, slider_door_centre_y
 from maniskill_dda.tasks.calvin.play_table import PlayTableEnv
 from maniskill_dda.tasks.calvin.subtasks import SUBTASK_NAMES, SUBTASKS, valid_subtasks
@@ -275,10 +275,12 @@ def test_valid_subtasks_follow_the_state(envs):
                 "place_in_slider", "lift_red_block_drawer", "push_into_drawer"} & set(valid)
     base.set_drawer(DRAWER_TRAVEL)
     base.set_slider(SLIDER_TRAVEL)
-    _hold(base, "red")
     valid = valid_subtasks(base.snapshot())
-    assert {"close_drawer", "move_slider_right", "place_in_slider", "place_in_drawer", "push_into_drawer"} <= set(valid)
-    assert "lift_red_block_table" not in valid and "open_drawer" not in valid
+    assert {"close_drawer", "move_slider_right", "push_into_drawer", "lift_red_block_table"} <= set(valid)
+    assert not {"open_drawer", "move_slider_left", "place_in_slider", "place_in_drawer"} & set(valid)
+    # As in CALVIN, a held block must be put down before anything else.
+    _hold(base, "red")
+    assert valid_subtasks(base.snapshot()) == ["place_in_slider", "place_in_drawer", "stack_block"]
 
 
 def test_button_press_toggles_the_led_once(envs):
@@ -295,11 +297,15 @@ def test_button_press_toggles_the_led_once(envs):
 # ----------------------------------------------------------------------------- experts
 @pytest.mark.parametrize("name", sorted(EXPERTS))
 def test_expert_succeeds(name, envs):
-    """Every scripted expert solves its subtask (one seed, the experts spread over the four variants)."""
+    """Every scripted expert solves its subtask (one seed, the experts spread over the four variants).
+
+    A subtask a reset cannot start (placing a held block, lifting one from the drawer or the shelf,
+    unstacking) is first set up by the experts of the shortest chain that leads to it."""
     variant = "ABCD"[sorted(EXPERTS).index(name) % 4]  # spread the experts over the four layouts
     env, executor = envs(variant)
-    env.reset(seed=100, options={"subtask": name})
-    assert env.unwrapped.subtask_valid()
-    run = run_expert(env, executor)
+    setup = prepare_subtask(env, executor, name, 100)
+    assert setup is not None, f"could not set up {name}"
+    assert setup or env.unwrapped.subtask_valid()
+    run = run_expert(env, executor, mid_episode=bool(setup))
     assert run.success, f"{name} on {variant}: {run.failure}"
     assert 1 <= len(run.keyposes) <= env.unwrapped.max_keyposes

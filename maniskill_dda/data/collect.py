@@ -67,10 +67,11 @@ class CollectRequest:
         return self.max_attempts if self.max_attempts is not None else 2 * self.episodes + 10
 
 
-def make_env(task: str, cameras: tuple[str, ...], image_size: int) -> gym.Env:
-    """A task env set up for keypose-level work: cameras render only on request."""
+def make_env(task: str, cameras: tuple[str, ...], image_size: int, **env_kwargs) -> gym.Env:
+    """A task env set up for keypose-level work: cameras render only on request. `env_kwargs` go to the
+    task's constructor (e.g. `env_variant="D"` for the CALVIN play table)."""
     return gym.make(task, obs_mode="rgb+depth+segmentation", render_every_step=False,
-                    cameras=tuple(cameras), image_size=image_size)
+                    cameras=tuple(cameras), image_size=image_size, **env_kwargs)
 
 
 def collect_task(req: CollectRequest, out: str | os.PathLike, progress: bool = True) -> dict:

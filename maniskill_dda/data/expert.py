@@ -28,14 +28,18 @@ def run_expert(
     env: gym.Env,
     executor: KeyposeExecutor,
     on_keypose: Callable[[int], None] | None = None,
+    mid_episode: bool = False,
 ) -> ExpertRun:
     """Execute the expert of the (already reset) `env` keypose by keypose.
 
     `on_keypose(k)` is called after keypose k is executed (e.g. to render an observation).
     The attempt stops at the first planning failure or after the task's `max_keyposes`.
+    `mid_episode=True` continues an episode (the next subtask of a chain): the executor keeps its
+    gripper command instead of starting a new episode (a held block's width reads as half open).
     """
     base = env.unwrapped
-    executor.reset()
+    if not mid_episode:
+        executor.reset()
     base.kinematics, base.joint_state = executor.ik, executor.qpos
     start = time.perf_counter()
     run = ExpertRun(success=False)

@@ -30,11 +30,13 @@ file against `RESULT_SCHEMA` (a JSON Schema, checked with the `jsonschema` libra
 summary against the episodes.
 
 Modules: `runner` (`evaluate()`, resuming), `episode` (the single-instruction episode runner
-and the `EPISODE_RUNNERS` seam that a task's `episode_kind` selects), `policies` (building
+and the `EPISODE_RUNNERS` seam that a task's `episode_kind` selects), `chain_episode` (CALVIN's
+chains of instructions), `policies` (building
 and checking the evaluated policy), `schema`, `statistics` (Wilson intervals, summaries),
 `video`, `merge` (shards of one evaluation into one result).
 """
 
+from maniskill_dda.evaluation.chain_episode import ChainRunner
 from maniskill_dda.evaluation.episode import EPISODE_RUNNERS, TaskRunner, add_depth_noise
 from maniskill_dda.evaluation.merge import merge_results
 from maniskill_dda.evaluation.policies import check_policy_fits, load_checkpoint_policy, make_policy
@@ -42,6 +44,6 @@ from maniskill_dda.evaluation.runner import evaluate
 from maniskill_dda.evaluation.schema import RESULT_KIND, RESULT_SCHEMA, SAMPLERS, SCHEMA_VERSION, validate_result
 from maniskill_dda.evaluation.statistics import Z95, summarize, wilson_interval
 
-__all__ = ["EPISODE_RUNNERS", "TaskRunner", "add_depth_noise", "check_policy_fits", "load_checkpoint_policy",
-           "make_policy", "merge_results", "evaluate", "RESULT_KIND", "RESULT_SCHEMA", "SAMPLERS", "SCHEMA_VERSION",
-           "validate_result", "Z95", "summarize", "wilson_interval"]
+__all__ = ["ChainRunner", "EPISODE_RUNNERS", "TaskRunner", "add_depth_noise", "check_policy_fits",
+           "load_checkpoint_policy", "make_policy", "merge_results", "evaluate", "RESULT_KIND", "RESULT_SCHEMA",
+           "SAMPLERS", "SCHEMA_VERSION", "validate_result", "Z95", "summarize", "wilson_interval"]

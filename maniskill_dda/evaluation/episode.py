@@ -22,6 +22,7 @@ from maniskill_dda.evaluation.statistics import zero_timings
 from maniskill_dda.evaluation.video import VideoRecorder
 from maniskill_dda.observation import CameraView, PosedObservation, ProprioHistory
 from maniskill_dda.policies.base import Policy
+from maniskill_dda.tasks import get_task
 
 
 class _StepClock(gym.Wrapper):
@@ -62,13 +63,15 @@ class TaskRunner:
     """One task's env, executors and policy binding; runs episodes."""
 
     def __init__(self, task: str, policy: Policy, depth_noise: float, video_dir: Path | None,
-                 reconfigure: bool) -> None:
+                 reconfigure: bool, env_kwargs: dict[str, Any] | None = None) -> None:
         from maniskill_dda.data.collect import make_env
 
         cfg = policy.config
         self.task, self.policy, self.depth_noise, self.video_dir = task, policy, depth_noise, video_dir
         self.reconfigure = reconfigure
-        self.env = _StepClock(make_env(task, tuple(cfg.cameras), cfg.image_size))
+        # A policy that reads no cameras (the oracle) gets the task's first one, whatever its config names.
+        cameras = tuple(cfg.cameras) if policy.needs_cameras else tuple(get_task(task).available_cameras[:1])
+        self.env = _StepClock(make_env(task, cameras, cfg.image_size, **(env_kwargs or {})))
         self.base = self.env.unwrapped
         self.keypose_executor = KeyposeExecutor(self.env)
         self.trajectory_executor = TrajectoryExecutor(self.env, keypose_executor=self.keypose_executor)
@@ -87,11 +90,82 @@ class TaskRunner:
             return "trajectory", self.trajectory_executor.execute(action)
         raise TypeError(f"policy.act returned {type(action).__name__}; expected Keypose, Trajectory or None")
 
+    def begin_episode(self, seed: int) -> tuple[ProprioHistory, np.random.Generator]:
+        """Reset the env and policy for an episode with `seed`; returns the proprio history and the
+        episode's noise RNG. Also seeds torch, so that an episode's outcome does not depend on the ones
+        run before it (a diffusion policy draws its noise from torch's global RNG)."""
+        env, base, policy = self.env, self.base, self.policy
+        env.reset(seed=seed, options={"reconfigure": True} if self.reconfigure else {})
+        self.keypose_executor.reset()
+        policy.reset()
+        if self.needs_env:
+            policy.attach_env(env, self.keypose_executor)
+        history = ProprioHistory(policy.config.nhist)
+        history.push(base.proprio_state())
+        torch.manual_seed(seed)
+        return history, np.random.default_rng(seed)
+
+    def start_video(self, name: str, instruction: str) -> VideoRecorder | None:
+        """The episode's video recorder (None without a video folder), hooked to the env's steps."""
+        if self.video_dir is None:
+            return None
+        recorder = VideoRecorder(self.base, self.video_dir / f"{name}.mp4", instruction)
+        self.env.recorder = recorder
+        return recorder
+
+    def predict_and_execute(self, k: int, history: ProprioHistory, rng: np.random.Generator, timings: dict,
+                            rec: dict, recorder: VideoRecorder | None) -> ExecutionOutcome | None:
+        """Prediction `k`: render, add depth noise, check, `act`, execute; appends the step (and any failure)
+        to `rec` and the time to `timings`. Returns the execution outcome, or None when the policy stops."""
+        env, base = self.env, self.base
+        t0 = time.perf_counter()
+        obs = _render_observation(base, history.array(), self.with_cameras)
+        obs = add_depth_noise(obs, self.depth_noise, rng)
+        obs.validate()
+        timings["render_s"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            action = self.policy.act(obs)
+        timings["inference_s"] += time.perf_counter() - t0
+        if action is None:
+            return None
+        phys0, video0 = env.physics_s, recorder.seconds if recorder else 0.0
+        t0 = time.perf_counter()
+        if recorder is not None:
+            recorder.prediction = k + 1
+        kind, outcome = self.execute(action)
+        elapsed = time.perf_counter() - t0
+        physics = env.physics_s - phys0
+        video = (recorder.seconds if recorder else 0.0) - video0
+        timings["physics_s"] += physics
+        timings["planning_s"] += max(0.0, elapsed - physics - video)
+        rec["num_predictions"] = k + 1
+        rec["steps"].append({"prediction": k, "action": kind, "reached": outcome.reached,
+                             "failure": outcome.failure, "detail": outcome.detail,
+                             "planner": outcome.planner, "position_error": round(outcome.position_error, 5),
+                             "rotation_error": round(outcome.rotation_error, 5), "steps": outcome.steps})
+        if outcome.failure is not None:
+            rec["failures"].append({"prediction": k, "reason": outcome.failure, "detail": outcome.detail})
+        history.push(base.proprio_state())
+        return outcome
+
+    def finish_episode(self, rec: dict, recorder: VideoRecorder | None, timings: dict, t_start: float) -> dict:
+        """Close the video (a broken one never loses the result) and put the timings on the record."""
+        if recorder is not None:
+            try:
+                rec["video"] = recorder.finish(rec["success"], _episode_reason(rec))
+            except Exception as e:
+                rec["error"] = rec["error"] or f"video: {type(e).__name__}: {e}"
+            timings["video_s"] = recorder.seconds
+        timings["total_s"] = time.perf_counter() - t_start
+        rec["timings"] = {k: round(v, 5) for k, v in timings.items()}
+        return rec
+
     def run_episode(self, index: int, seed: int) -> dict:
         """Play episode `index` with `seed` to success, the keypose budget or a stop; returns its record."""
         t_start = time.perf_counter()
         timings = zero_timings()
-        env, base, policy = self.env, self.base, self.policy
+        base = self.base
         rec: dict[str, Any] = {"task": self.task, "episode": index, "seed": seed, "variation": None,
                                "instruction": None, "success": False, "num_predictions": 0, "failures": [],
                                "steps": [], "error": None, "ended_by": "max_keyposes", "video": None}
@@ -99,53 +173,14 @@ class TaskRunner:
         k = 0
         try:
             t0 = time.perf_counter()
-            env.reset(seed=seed, options={"reconfigure": True} if self.reconfigure else {})
-            self.keypose_executor.reset()
-            policy.reset()
-            if self.needs_env:
-                policy.attach_env(env, self.keypose_executor)
+            history, rng = self.begin_episode(seed)
             timings["reset_s"] = time.perf_counter() - t0
             rec["variation"], rec["instruction"] = int(base.variation), str(base.instruction)
-            if self.video_dir is not None:
-                recorder = VideoRecorder(base, self.video_dir / f"{self.task}_seed{seed}.mp4", base.instruction)
-                env.recorder = recorder
-            history = ProprioHistory(policy.config.nhist)
-            history.push(base.proprio_state())
-            rng = np.random.default_rng(seed)
-            # a stochastic policy (diffusion noise) draws from torch's global RNG: seeding it per
-            # episode makes an episode's outcome independent of the episodes run before it
-            torch.manual_seed(seed)
+            recorder = self.start_video(f"{self.task}_seed{seed}", base.instruction)
             for k in range(base.max_keyposes):
-                t0 = time.perf_counter()
-                obs = _render_observation(base, history.array(), self.with_cameras)
-                obs = add_depth_noise(obs, self.depth_noise, rng)
-                obs.validate()
-                timings["render_s"] += time.perf_counter() - t0
-                t0 = time.perf_counter()
-                with torch.no_grad():
-                    action = policy.act(obs)
-                timings["inference_s"] += time.perf_counter() - t0
-                if action is None:
+                if self.predict_and_execute(k, history, rng, timings, rec, recorder) is None:
                     rec["ended_by"] = "policy_done"
                     break
-                phys0, video0 = env.physics_s, recorder.seconds if recorder else 0.0
-                t0 = time.perf_counter()
-                if recorder is not None:
-                    recorder.prediction = k + 1
-                kind, outcome = self.execute(action)
-                elapsed = time.perf_counter() - t0
-                physics = env.physics_s - phys0
-                video = (recorder.seconds if recorder else 0.0) - video0
-                timings["physics_s"] += physics
-                timings["planning_s"] += max(0.0, elapsed - physics - video)
-                rec["num_predictions"] = k + 1
-                rec["steps"].append({"prediction": k, "action": kind, "reached": outcome.reached,
-                                     "failure": outcome.failure, "detail": outcome.detail,
-                                     "planner": outcome.planner, "position_error": round(outcome.position_error, 5),
-                                     "rotation_error": round(outcome.rotation_error, 5), "steps": outcome.steps})
-                if outcome.failure is not None:
-                    rec["failures"].append({"prediction": k, "reason": outcome.failure, "detail": outcome.detail})
-                history.push(base.proprio_state())
                 if bool(base.evaluate()["success"][0]):
                     rec["success"], rec["ended_by"] = True, "success"
                     break
@@ -154,16 +189,8 @@ class TaskRunner:
             rec["ended_by"] = "exception"
             rec["failures"].append({"prediction": k, "reason": "exception", "detail": rec["error"]})
         finally:
-            env.recorder = None
-        if recorder is not None:
-            try:
-                rec["video"] = recorder.finish(rec["success"], _episode_reason(rec))
-            except Exception as e:  # a broken video never loses the episode's result
-                rec["error"] = rec["error"] or f"video: {type(e).__name__}: {e}"
-            timings["video_s"] = recorder.seconds
-        timings["total_s"] = time.perf_counter() - t_start
-        rec["timings"] = {k: round(v, 5) for k, v in timings.items()}
-        return rec
+            self.env.recorder = None
+        return self.finish_episode(rec, recorder, timings, t_start)
 
 
 def _episode_reason(rec: dict) -> str:
@@ -173,9 +200,11 @@ def _episode_reason(rec: dict) -> str:
         return rec["error"]
     if rec["ended_by"] == "policy_done":
         return "policy stopped without solving the task"
+    if "chain" in rec:
+        return f"chain ended after {rec['chain']['completed']} of {len(rec['chain']['subtasks'])} subtasks"
     last = rec["failures"][-1]["reason"] if rec["failures"] else "task not solved"
     return f"{last} after {rec['num_predictions']} predictions"
 
 
-#: the episode runner of each task ``episode_kind``
+#: the episode runner of each task ``episode_kind`` (the chained runner adds itself: `chain_episode.py`)
 EPISODE_RUNNERS: dict[str, type] = {"single_instruction": TaskRunner}

@@ -31,9 +31,10 @@ def load_checkpoint_policy(run_dir: str | os.PathLike) -> Policy:
 
 
 def check_policy_fits(policy: Policy, tasks: Sequence[str], source: str) -> None:
-    """Raise ValueError when the policy was not trained on a task or asks for cameras the data lacks."""
+    """Raise ValueError when the policy was not trained on a task or asks for cameras the task or the data
+    lacks (a policy that reads no cameras, such as the oracle, is not checked for them)."""
     config = policy.config
-    for task in tasks:
+    for task in tasks if policy.needs_cameras else ():
         offered = tuple(get_task(task).available_cameras)
         unknown = [c for c in config.cameras if c not in offered]
         if unknown:

@@ -7,7 +7,9 @@ import os
 from collections.abc import Sequence
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Any
 
+from maniskill_dda.evaluation import chain_episode  # noqa: F401  (adds the chained runner to EPISODE_RUNNERS)
 from maniskill_dda.evaluation.episode import EPISODE_RUNNERS
 from maniskill_dda.evaluation.policies import check_policy_fits, load_checkpoint_policy, policy_record
 from maniskill_dda.evaluation.schema import RESULT_KIND, SAMPLERS, SCHEMA_VERSION, validate_result
@@ -19,7 +21,7 @@ from maniskill_dda.seeds import EVAL_SEED_START
 from maniskill_dda.tasks import get_task
 
 # Settings that must agree between a result file and a run resuming it.
-MATCHED_SETTINGS = ("seed", "depth_noise", "sampler", "steps", "reconfigure_each_episode")
+MATCHED_SETTINGS = ("seed", "depth_noise", "sampler", "steps", "reconfigure_each_episode", "env_kwargs")
 
 
 def _now() -> str:
@@ -54,9 +56,14 @@ def evaluate(
     sampler_steps: int | None = None,
     reconfigure_each_episode: bool = True,
     progress: bool = False,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> dict:
     """Evaluate a policy instance, or the checkpoint in a run folder, on `tasks` for `episodes`
-    held-out episodes each; returns the result (also in `out_json`, rewritten after every episode)."""
+    held-out episodes each; returns the result (also in `out_json`, rewritten after every episode).
+
+    `env_kwargs` go to every task's constructor and are recorded (e.g. ``{"env_variant": "D"}``,
+    the held-out CALVIN environment); an episode is a chain of instructions for a task whose
+    ``episode_kind`` says so (`chain_episode.py`)."""
     tasks = list(dict.fromkeys(tasks))
     if not tasks:
         raise ValueError("give at least one task (see `mdda tasks`)")
@@ -95,7 +102,8 @@ def evaluate(
     settings = {"tasks": tasks, "episodes": episodes, "seed": seed, "seed_start": EVAL_SEED_START + seed,
                 "depth_noise": float(depth_noise), "sampler": sampler, "steps": sampler_steps,
                 "reconfigure_each_episode": bool(reconfigure_each_episode),
-                "video_dir": str(video) if video is not None else None}
+                "video_dir": str(video) if video is not None else None,
+                "env_kwargs": dict(env_kwargs) if env_kwargs else None}
     if out_json.exists():
         result = validate_result(out_json)
         _check_resume(result, policy_rec, settings, out_json)
@@ -119,7 +127,7 @@ def evaluate(
             if not todo:
                 continue
             runner_cls = EPISODE_RUNNERS[get_task(task).episode_kind]
-            runner = runner_cls(task, policy, depth_noise, video, reconfigure_each_episode)
+            runner = runner_cls(task, policy, depth_noise, video, reconfigure_each_episode, env_kwargs)
             try:
                 for i, s in todo:
                     rec = runner.run_episode(i, s)

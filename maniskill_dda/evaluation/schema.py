@@ -30,6 +30,23 @@ _STEP = {"type": "object", "required": ["prediction", "action", "reached", "fail
                         "position_error": {"type": "number"},
                         "rotation_error": {"type": "number"},
                         "steps": {"type": "integer", "minimum": 0}}}
+_ENDED_BY = ["success", "max_keyposes", "policy_done", "exception", "step_budget"]
+_CHAIN = {
+    "type": "object",
+    "required": ["subtasks", "instructions", "completed", "length", "max_subtask_steps", "results"],
+    "properties": {
+        "subtasks": {"type": "array", "items": {"type": "string"}},
+        "instructions": {"type": "array", "items": {"type": "string"}},
+        "completed": {"type": "integer", "minimum": 0},
+        "length": {"type": "integer", "minimum": 1},
+        "max_subtask_steps": {"type": "integer", "minimum": 1},
+        "results": {"type": "array", "items": {
+            "type": "object", "required": ["subtask", "success", "predictions", "env_steps", "ended_by"],
+            "properties": {"subtask": {"type": "string"}, "success": {"type": "boolean"},
+                           "predictions": {"type": "integer", "minimum": 0},
+                           "env_steps": {"type": "integer", "minimum": 0}, "ended_by": {"enum": _ENDED_BY}}}},
+    },
+}
 _EPISODE = {
     "type": "object",
     "required": ["task", "episode", "seed", "variation", "instruction", "success", "num_predictions",
@@ -48,9 +65,10 @@ _EPISODE = {
                            "detail": {"type": "string"}}}},
         "steps": {"type": "array", "items": _STEP},
         "error": {"type": ["string", "null"]},
-        "ended_by": {"enum": ["success", "max_keyposes", "policy_done", "exception"]},
+        "ended_by": {"enum": _ENDED_BY},
         "timings": _TIMINGS,
         "video": {"type": ["string", "null"]},
+        "chain": _CHAIN,
     },
 }
 _TASK_SUMMARY = {
@@ -69,6 +87,12 @@ _TASK_SUMMARY = {
         "errors": {"type": "integer", "minimum": 0},
         "seconds_per_episode": {"type": "number", "minimum": 0},
         "timings_mean": _TIMINGS,
+        "chain": {"type": "object", "required": ["length", "chains", "success_at", "avg_len"],
+                  "properties": {"length": {"type": "integer", "minimum": 1},
+                                 "chains": {"type": "integer", "minimum": 1},
+                                 "success_at": {"type": "array", "items": {"type": "number", "minimum": 0,
+                                                                           "maximum": 1}},
+                                 "avg_len": {"type": "number", "minimum": 0}}},
     },
 }
 RESULT_SCHEMA: dict[str, Any] = {

@@ -31,8 +31,22 @@ def zero_timings() -> dict[str, float]:
     return dict.fromkeys(_TIMING_KEYS, 0.0)
 
 
+def chain_metrics(episodes: Sequence[dict]) -> dict:
+    """CALVIN's metrics of chained episodes: the rate of chains that completed at least 1, 2, ..., L
+    subtasks (`success_at`, with 95% Wilson intervals) and the average number completed (`avg_len`,
+    with the std over chains)."""
+    length = max(int(e["chain"]["length"]) for e in episodes)
+    done = np.array([int(e["chain"]["completed"]) for e in episodes])
+    n = len(done)
+    at = [int((done >= i).sum()) for i in range(1, length + 1)]
+    return {"length": length, "chains": n, "success_at": [k / n for k in at],
+            "success_at_ci95": [list(wilson_interval(k, n)) for k in at],
+            "avg_len": float(done.mean()), "avg_len_std": float(done.std())}
+
+
 def summarize(episodes: Sequence[dict]) -> dict:
-    """Per-task success, 95% Wilson interval, std, seeds and mean timings; the mean over tasks."""
+    """Per-task success, 95% Wilson interval, std, seeds and mean timings (and the chain metrics of
+    chained tasks); the mean over tasks."""
     by_task: dict[str, list[dict]] = {}
     for ep in episodes:
         by_task.setdefault(ep["task"], []).append(ep)
@@ -50,6 +64,8 @@ def summarize(episodes: Sequence[dict]) -> dict:
             "errors": sum(e["error"] is not None for e in eps),
             "seconds_per_episode": mean_t["total_s"], "timings_mean": mean_t,
         }
+        if any("chain" in e for e in eps):
+            tasks[task]["chain"] = chain_metrics(eps)
     total = zero_timings()
     for ep in episodes:
         for key in _TIMING_KEYS:

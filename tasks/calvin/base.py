@@ -47,10 +47,14 @@ class CalvinMirrorEnv(PandaTableEnv):
 
     #: the cameras a task can render (what the evaluator checks a policy's cameras against)
     available_cameras: tuple[str, ...] = CALVIN_CAMERAS
-    #: which evaluation episode runner plays this task: chains of instructions, built later
+    #: which evaluation episode runner plays this task: chains of instructions (`evaluation/chain_episode.py`)
     episode_kind: str = "calvin_chain"
     #: predictions allowed per subtask (the expert's keypose budget)
     max_keyposes: int = 25
+    #: subtasks per evaluated chain (CALVIN: 5)
+    chain_length: int = 5
+    #: env steps allowed per subtask of a chain (CALVIN: 360)
+    max_subtask_steps: int = 360
 
     def __init__(
         self,

@@ -18,6 +18,7 @@ import numpy as np
 from maniskill_dda.tasks.calvin.constants import (
     BLOCK_HALF,
     BLOCK_NAMES,
+    BLOCK_REGION,
     BUTTON_CAP_HALF_LENGTH,
     BUTTON_TRAVEL,
     DOOR_KNOB_Z,
@@ -25,12 +26,16 @@ from maniskill_dda.tasks.calvin.constants import (
     DRAWER_KNOB_Z,
     DRAWER_TRAVEL,
     KNOB_HALF,
+    SLIDER_HEIGHT,
     SLIDER_TRAVEL,
     SWITCH_KNOB_HALF,
     SWITCH_TRAVEL,
+    TRAY_FLOOR,
+    TRAY_WALL_TOP,
 )
-from maniskill_dda.tasks.calvin.fixtures import block_extent
-from maniskill_dda.tasks.common.poses import down_quat, nearest_symmetric_yaw, yaw_of
+from maniskill_dda.tasks.calvin.fixtures import block_extent, drawer_tray_interior, slider_interior
+from maniskill_dda.tasks.common.panda_env import REST_DOWN
+from maniskill_dda.tasks.common.poses import down_quat, nearest_symmetric_yaw, wrap_angle, yaw_of
 
 from maniskill_dda.actions import Keypose
 
@@ -50,7 +55,13 @@ SAFE_Z = 0.19  # approach height over the button: clear of the cabinet walls and
 STACK_CLEARANCE = 0.03  # held block bottom above the lower block's top while carrying
 RELEASE_GAP = 0.004
 HAND_HALF_LONG = 0.11  # half the Panda hand's length along its fingers' closing axis, with a margin
-HAND_HALF_SHORT = 0.04  # held block bottom above its resting level when the gripper opens
+HAND_HALF_SHORT = 0.04  # half the hand's width across its fingers' closing axis, with a margin
+CARRY_Z = 0.25  # TCP height for carrying a block between places: above the shelf walls and the bulb
+PALM_ABOVE_TCP = 0.045  # the hand's underside is this far above the TCP (the fingers are below it)
+DROP_CLEARANCE = 0.012  # a block is let go with its bottom this far above where it lands
+FIXTURE_MARGIN = 0.03  # a drop point keeps this far from the tray's ends
+SHELF_HALF_OFFSET = 0.095  # drop point's y offset from the shelf's middle (inside the open half)
+FREE_SPOT_MARGIN = 0.09  # a free desk spot keeps this far from the fixtures' footprints
 
 
 def _grasp_slide(knob: np.ndarray, yaw: float, delta: np.ndarray) -> Iterator[Keypose]:
@@ -211,22 +222,40 @@ def rotate_block(name: str, direction: float) -> Expert:
     return expert
 
 
+def _hand_yaw(env: PlayTableEnv) -> float:
+    """The yaw of the (top-down) hand now, in `down_quat`'s convention."""
+    return wrap_angle(yaw_of(env.pose_of(env.agent.tcp)[1]) - yaw_of(REST_DOWN))
+
+
 def stack_block(env: PlayTableEnv) -> Iterator[Keypose]:
-    """Put the block nearest the red cube on top of it (or the pink square on the blue bar if red is away)."""
+    """Put a block on the red cube (on the first other block on the desk if red is away).
+
+    The held block if there is one (CALVIN's stack_block places the grasped block); otherwise
+    the block on the desk nearest the base is grasped first.
+    """
     snap = env.snapshot()
     on_table = [n for n in BLOCK_NAMES if snap.blocks[n].support == "table"]
     base = "red" if "red" in on_table else on_table[0]
-    others = [n for n in on_table if n != base]
     base_pos = np.asarray(snap.blocks[base].position)
-    top_name = min(others, key=lambda n: np.linalg.norm(np.asarray(snap.blocks[n].position)[:2] - base_pos[:2]))
-    grasp, yaw = _block_grasp(env, top_name)
-    q = down_quat(yaw)
-    yield Keypose(grasp + [0.0, 0.0, HOVER], q, True)
-    yield Keypose(grasp, q, False)
     base_top = base_pos[2] + BLOCK_HALF[base][2]
-    below_tcp = grasp[2] - env.pose_of(env.blocks[top_name])[0][2]  # block centre below the TCP
-    carry_z = base_top + STACK_CLEARANCE + 2 * BLOCK_HALF[top_name][2] + below_tcp
-    yield Keypose([grasp[0], grasp[1], carry_z], q, False)
+    held = snap.held()
+    if held:
+        top_name, yaw = held[0], _hand_yaw(env)
+        q = down_quat(yaw)
+        tcp = env.tcp_position()
+        below_tcp = tcp[2] - env.pose_of(env.blocks[top_name])[0][2]
+        carry_z = max(base_top + STACK_CLEARANCE + 2 * BLOCK_HALF[top_name][2] + below_tcp, CARRY_Z)
+        yield Keypose([tcp[0], tcp[1], carry_z], q, False)
+    else:
+        others = [n for n in on_table if n != base]
+        top_name = min(others, key=lambda n: np.linalg.norm(np.asarray(snap.blocks[n].position)[:2] - base_pos[:2]))
+        grasp, yaw = _block_grasp(env, top_name)
+        q = down_quat(yaw)
+        yield Keypose(grasp + [0.0, 0.0, HOVER], q, True)
+        yield Keypose(grasp, q, False)
+        below_tcp = grasp[2] - env.pose_of(env.blocks[top_name])[0][2]  # block centre below the TCP
+        carry_z = base_top + STACK_CLEARANCE + 2 * BLOCK_HALF[top_name][2] + below_tcp
+        yield Keypose([grasp[0], grasp[1], carry_z], q, False)
     # Place by where the block actually sits in the hand.
     offset = env.pose_of(env.blocks[top_name])[0] - env.tcp_position()
     level = np.array([base_pos[0], base_pos[1], base_top + BLOCK_HALF[top_name][2] + RELEASE_GAP])
@@ -234,6 +263,112 @@ def stack_block(env: PlayTableEnv) -> Iterator[Keypose]:
     yield Keypose([release[0], release[1], carry_z], q, False)
     yield Keypose(release, q, True)
     yield Keypose(release + [0.0, 0.0, HOVER], q, True)
+
+
+def _put_held_block(env: PlayTableEnv, target_xy: np.ndarray, bottom_z: float, yaw: float) -> Iterator[Keypose]:
+    """Carry the held block at `CARRY_Z` to above `target_xy`, lower it until its bottom is at `bottom_z`,
+    let go and rise back to `CARRY_Z`."""
+    name = env.snapshot().held()[0]
+    tcp = env.tcp_position()
+    below_tcp = tcp[2] - env.pose_of(env.blocks[name])[0][2]
+    q = down_quat(yaw)
+    release = np.array([target_xy[0], target_xy[1], bottom_z + BLOCK_HALF[name][2] + below_tcp])
+    yield Keypose([tcp[0], tcp[1], CARRY_Z], down_quat(_hand_yaw(env)), False)
+    yield Keypose([release[0], release[1], CARRY_Z], q, False)
+    yield Keypose(release, q, False)
+    yield Keypose(release, q, True)
+    yield Keypose([release[0], release[1], CARRY_Z], q, True)
+
+
+def _across_y_yaw(env: PlayTableEnv) -> float:
+    """A hand yaw with the fingers closing along y (the long side of the hand along y), nearest the hand's now."""
+    return float(nearest_symmetric_yaw(0.0, np.pi, _hand_yaw(env)))
+
+
+def drawer_drop_point(env: PlayTableEnv) -> np.ndarray:
+    """Where a block goes into the open drawer: the middle of the tray's part outside the housing (world xy)."""
+    front, _ = env.pose_of(env.tray_link)
+    lo, _ = drawer_tray_interior()
+    x0 = front[0] + lo[0] + FIXTURE_MARGIN
+    x1 = env.layout.drawer_xy[0] - FIXTURE_MARGIN  # the housing's front face
+    return np.array([(x0 + x1) / 2, front[1]])
+
+
+def shelf_drop_point(env: PlayTableEnv) -> np.ndarray:
+    """Where a block goes into the shelf: the middle of the half the sliding door leaves open (world xy).
+
+    At most `SHELF_HALF_OFFSET` from the shelf's middle, so that a top-down hand with its long side
+    along y (about 0.2 m) stays inside the side walls when it takes the block out again.
+    """
+    origin, _ = env.pose_of(env.slider)
+    lo, hi = slider_interior()
+    side = -1.0 if env.slider_q >= SLIDER_TRAVEL / 2 else 1.0  # the door at the right leaves the left half open
+    return np.array([origin[0] + (lo[0] + hi[0]) / 2, origin[1] + side * SHELF_HALF_OFFSET])
+
+
+def _drop_height(env: PlayTableEnv, floor: float, walls: float) -> float:
+    """Lowest release height (of the held block's bottom) over a floor at `floor` inside walls `walls` high:
+    `DROP_CLEARANCE` above the floor, but with the hand's underside 1 cm above the walls."""
+    name = env.snapshot().held()[0]
+    tcp_above_bottom = BLOCK_HALF[name][2] + env.tcp_position()[2] - env.pose_of(env.blocks[name])[0][2]
+    return max(floor + DROP_CLEARANCE, walls + 0.01 - PALM_ABOVE_TCP - tcp_above_bottom)
+
+
+def place_in_drawer(env: PlayTableEnv) -> Iterator[Keypose]:
+    """Carry the held block over the open drawer and let it down into the tray, fingers closing along y."""
+    bottom = _drop_height(env, floor=0.002 + 2 * TRAY_FLOOR, walls=TRAY_WALL_TOP + 0.002)
+    yield from _put_held_block(env, drawer_drop_point(env), bottom, _across_y_yaw(env))
+
+
+def place_in_slider(env: PlayTableEnv) -> Iterator[Keypose]:
+    """Carry the held block over the open half of the shelf and let it down, the hand above the walls."""
+    bottom = _drop_height(env, floor=0.0, walls=SLIDER_HEIGHT)
+    yield from _put_held_block(env, shelf_drop_point(env), bottom, _across_y_yaw(env))
+
+
+def lift_block_from_fixture(name: str) -> Expert:
+    """Expert for lift_<name>_block_slider / _drawer: a top-down grasp with the fingers closing about y
+    (the hand's long side along the shelf or tray), then raise the block by 0.10 m."""
+
+    def expert(env: PlayTableEnv) -> Iterator[Keypose]:
+        pos, quat = env.pose_of(env.blocks[name])
+        grasp = np.array([pos[0], pos[1], pos[2] + BLOCK_HALF[name][2] - GRASP_DEPTH])
+        q = down_quat(nearest_symmetric_yaw(yaw_of(quat), np.pi / 2, 0.0))
+        yield Keypose(grasp + [0.0, 0.0, max(HOVER, SLIDER_HEIGHT + 0.02 - grasp[2])], q, True)
+        yield Keypose(grasp, q, False)
+        yield Keypose(grasp + [0.0, 0.0, LIFT], q, False)
+
+    return expert
+
+
+def _free_desk_spot(env: PlayTableEnv, moving: str) -> np.ndarray:
+    """A desk point (xy) in the blocks' start region, clear of the fixtures, farthest from the other blocks."""
+    low, high = BLOCK_REGION
+    rects = env.footprints()
+    others = [env.pose_of(env.blocks[n])[0][:2] for n in BLOCK_NAMES if n != moving]
+    best, best_d = None, -1.0
+    for x in np.linspace(low[0], high[0], 9):
+        for y in np.linspace(low[1], high[1], 15):
+            p = np.array([x, y])
+            m = FREE_SPOT_MARGIN
+            if any(x0 - m < x < x1 + m and y0 - m < y < y1 + m for x0, x1, y0, y1 in rects):
+                continue
+            d = min(float(np.linalg.norm(p - o)) for o in others)
+            if d > best_d:
+                best, best_d = p, d
+    if best is None:
+        raise RuntimeError("no free spot on the desk to put a block down")
+    return best
+
+
+def unstack_block(env: PlayTableEnv) -> Iterator[Keypose]:
+    """Take the top block off the stack and set it down on a free spot of the desk."""
+    top = env.snapshot().stacked()[0]
+    grasp, yaw = _block_grasp(env, top)
+    q = down_quat(yaw)
+    yield Keypose(grasp + [0.0, 0.0, HOVER], q, True)
+    yield Keypose(grasp, q, False)
+    yield from _put_held_block(env, _free_desk_spot(env, top), RELEASE_GAP, yaw)
 
 
 #: the subtasks that have a scripted expert, each mapped to its keypose generator
@@ -247,17 +382,48 @@ EXPERTS: dict[str, Expert] = {
     "turn_on_lightbulb": flip_switch(True),
     "turn_off_lightbulb": flip_switch(False),
     "stack_block": stack_block,
+    "unstack_block": unstack_block,
+    "place_in_drawer": place_in_drawer,
+    "place_in_slider": place_in_slider,
 }
 for _c in BLOCK_NAMES:
     EXPERTS[f"lift_{_c}_block_table"] = lift_block(_c)
+    EXPERTS[f"lift_{_c}_block_slider"] = lift_block_from_fixture(_c)
+    EXPERTS[f"lift_{_c}_block_drawer"] = lift_block_from_fixture(_c)
     EXPERTS[f"push_{_c}_block_left"] = push_block(_c, 1.0)
     EXPERTS[f"push_{_c}_block_right"] = push_block(_c, -1.0)
     EXPERTS[f"rotate_{_c}_block_left"] = rotate_block(_c, 1.0)
     EXPERTS[f"rotate_{_c}_block_right"] = rotate_block(_c, -1.0)
 
 
-def measure(variant: str, seeds: int, names: list[str] | None = None) -> dict[str, int]:
-    """Run each expert from `reset(seed=s, options={"subtask": name})` for s in [0, seeds); successes per subtask."""
+def prepare_subtask(env, executor, name: str, seed: int) -> list[str] | None:
+    """Reset `env` with `seed` for subtask `name` and bring the desk to a state it can start from.
+
+    A reset pins the subtask (`options={"subtask": name}`); a subtask whose start a reset cannot
+    produce (a held block, a block in the drawer or the shelf, a stack) is set up by the experts of
+    the shortest chain of subtasks that leads to it (`PlayTableEnv.path_to`). Returns that set-up
+    chain ([] when none was needed), or None when the set-up failed; `name` is then the current subtask.
+    """
+    from maniskill_dda.data.expert import run_expert
+
+    env.reset(seed=seed, options={"subtask": name})
+    base = env.unwrapped
+    if base.subtask_valid():
+        return []
+    path = base.path_to(name)
+    if path is None:
+        return None
+    for i, step in enumerate(path):
+        base.set_subtask(step)
+        if not run_expert(env, executor, mid_episode=i > 0).success:
+            return None
+    base.set_subtask(name)
+    return path
+
+
+def measure(variant: str, seeds: int, names: list[str] | None = None) -> dict[str, tuple[int, int]]:
+    """Run each expert from `prepare_subtask(env, executor, name, s)` for s in [0, seeds); per subtask
+    (successes, starts), a start whose set-up failed not counted."""
     import gymnasium as gym
 
     from maniskill_dda.control import KeyposeExecutor
@@ -268,12 +434,14 @@ def measure(variant: str, seeds: int, names: list[str] | None = None) -> dict[st
     results = {}
     try:
         for name in names or list(EXPERTS):
-            ok = 0
+            ok = starts = 0
             for seed in range(seeds):
-                env.reset(seed=seed, options={"subtask": name})
-                ok += bool(env.unwrapped.subtask_valid() and run_expert(env, executor).success)
-            results[name] = ok
-            print(f"{variant} {name}: {ok}/{seeds}", flush=True)
+                if prepare_subtask(env, executor, name, seed) is None:
+                    continue
+                starts += 1
+                ok += bool(run_expert(env, executor, mid_episode=True).success)
+            results[name] = (ok, starts)
+            print(f"{variant} {name}: {ok}/{starts} (of {seeds} seeds)", flush=True)
     finally:
         env.close()
     return results

@@ -7,6 +7,7 @@ from collections.abc import Iterator
 import numpy as np
 import sapien
 from maniskill_dda.tasks.calvin.base import CalvinMirrorEnv
+from maniskill_dda.tasks.calvin.chains import CHAIN_LENGTH, path_to, sample_chain
 from maniskill_dda.tasks.calvin.constants import (
     BLOCK_COLOR,
     BLOCK_DENSITY,
@@ -58,6 +59,8 @@ from maniskill_dda.tasks.calvin.fixtures import (
     slider_interior,
 )
 from maniskill_dda.tasks.calvin.subtasks import (
+    DRAWER_OPEN_ENOUGH,
+    HELD_OVER,
     SUBTASK_NAMES,
     BlockState,
     SceneSnapshot,
@@ -70,9 +73,12 @@ from maniskill_dda.tasks.common.poses import place_block, to_local
 from maniskill_dda.tasks.common.registry import register_task
 
 from maniskill_dda.actions import Keypose
+from maniskill_dda.geometry import quat_angle
 
 # How often the reset redraws the block layout looking for one where a pinned subtask is valid.
 MAX_LAYOUT_TRIES = 30
+# How far (m) the hand rises after letting go of what it held before the next subtask's expert.
+LET_GO_RISE = 0.06
 # Fixture footprints keep this clearance (m) from block centres at reset, besides 0.035 m for the block:
 # room for a top-down hand turned any way (its long side is ~0.21 m).
 FOOTPRINT_MARGIN = 0.065
@@ -119,6 +125,8 @@ class PlayTableEnv(CalvinMirrorEnv):
         self.variation = 0
         self.template = 0
         self.start_snapshot: SceneSnapshot | None = None
+        #: the TCP pose (position, wxyz) at the start of the episode: the robot's rest pose
+        self.rest_tcp: tuple[np.ndarray, np.ndarray] | None = None
         self.led_on = False
         self.bulb_on = False
         self._button_latched = False
@@ -129,6 +137,11 @@ class PlayTableEnv(CalvinMirrorEnv):
     def instructions(cls, variation: int) -> list[str]:
         """The paraphrases of subtask number `variation`."""
         return list(get_subtask(SUBTASK_NAMES[variation]).instructions)
+
+    @staticmethod
+    def subtask_instructions(name: str) -> list[str]:
+        """The paraphrases of subtask `name`."""
+        return list(get_subtask(name).instructions)
 
     @classmethod
     def variation_name(cls, variation: int) -> str:
@@ -305,6 +318,7 @@ class PlayTableEnv(CalvinMirrorEnv):
         template = options.get("template", None)
         self.set_subtask(name, drawn_template % len(get_subtask(name).instructions) if template is None
                          else int(template))
+        self.rest_tcp = self.pose_of(self.agent.tcp)
 
     def _place_blocks(self, rng: np.random.RandomState) -> None:
         """Draw the blocks' positions and yaws on the desk, clear of the fixtures (drawer opening included)."""
@@ -336,6 +350,18 @@ class PlayTableEnv(CalvinMirrorEnv):
         """Whether the current subtask's precondition held when it started."""
         return bool(get_subtask(self.subtask).is_valid(self.start_snapshot))
 
+    def sample_chain(self, rng: np.random.Generator, length: int = CHAIN_LENGTH) -> list[str]:
+        """A chain of `length` subtasks valid from the current state, drawn as CALVIN does (`chains.py`)."""
+        snap = self.snapshot()
+        return sample_chain(snap, rng, valid_subtasks(snap), drawer_open_at=DRAWER_OPEN_ENOUGH,
+                            slider_left_at=SLIDER_TRAVEL / 2, length=length)
+
+    def path_to(self, name: str) -> list[str] | None:
+        """The shortest list of subtasks after which subtask `name` can start (`chains.path_to`)."""
+        snap = self.snapshot()
+        return path_to(snap, name, valid_subtasks(snap), drawer_open_at=DRAWER_OPEN_ENOUGH,
+                       slider_left_at=SLIDER_TRAVEL / 2)
+
     # ------------------------------------------------------------- state snapshot
     def gripper_openness(self) -> float:
         """Finger opening in [0, 1] (1 = fully open)."""
@@ -346,33 +372,35 @@ class PlayTableEnv(CalvinMirrorEnv):
         half = BLOCK_HALF[name]
         ext = block_extent(half, quat)
         bottom = pos[2] - ext[2]
-        support, under = None, None
         lo, hi = drawer_tray_interior()
         in_drawer = bool(np.all(to_local(self.tray_link, pos) >= lo) and np.all(to_local(self.tray_link, pos) <= hi))
         slo, shi = slider_interior()
         local_s = to_local(self.slider, pos)
         in_slider = bool(np.all(local_s >= slo) and np.all(local_s <= shi))
-        if in_drawer:
-            support = "drawer"
-        elif in_slider and bottom < SUPPORT_TOL:
-            support = "slider"
-        else:
+
+        def surface(tol: float) -> tuple[str | None, str | None]:
+            """(support, block under) for a bottom within `tol` of a surface."""
+            if in_drawer:
+                return "drawer", None
+            if in_slider:
+                return ("slider" if bottom < tol else None), None
             for other, (opos, oext, otop) in tops.items():
-                if other != name and abs(bottom - otop) < SUPPORT_TOL and np.all(
+                if other != name and -SUPPORT_TOL < bottom - otop < tol and np.all(
                         np.abs(pos[:2] - opos[:2]) <= oext[:2] + 0.005):
-                    support, under = "block", other
-                    break
-            if support is None and bottom < SUPPORT_TOL and not in_slider:
-                support = "table"
+                    return "block", other
+            return ("table" if bottom < tol else None), None
+
+        support, under = surface(SUPPORT_TOL)
         tcp = self.tcp_position()
         held = bool(np.linalg.norm(pos - tcp) < HELD_DISTANCE and self.gripper_openness() < 0.9)
+        over = support if support is not None or not held else surface(SUPPORT_TOL + HELD_OVER)[0]
         door_y = slider_door_centre_y(self.slider_q)
         behind = in_slider and abs(local_s[1] - door_y) < DOOR_WIDTH / 2
         room_left = room_right = 0.0
         if support == "table":
             room_left, room_right = self._room(name, pos, ext)
         return BlockState(tuple(float(v) for v in pos), tuple(float(v) for v in quat), support, under, held,
-                          bool(behind), room_left, room_right)
+                          bool(behind), room_left, room_right, over)
 
     def _room(self, name: str, pos: np.ndarray, ext: np.ndarray) -> tuple[float, float]:
         """Free distance (m) to the left (+y) and right (-y) of a block on the desk: fixtures, blocks, desk edge."""
@@ -417,5 +445,23 @@ class PlayTableEnv(CalvinMirrorEnv):
 
         if self.subtask not in EXPERTS:
             raise NotImplementedError(f"no scripted expert for CALVIN subtask '{self.subtask}'")
-        return EXPERTS[self.subtask](self)
+        return self._let_go_then(EXPERTS[self.subtask])
+
+    def _let_go_then(self, expert) -> Iterator[Keypose]:
+        """Run `expert`, first opening the hand and rising if it is closed and the subtask does not place
+        what it holds. In a chain the next instruction comes as soon as the previous subtask's oracle
+        holds, which can be before its expert let go (a rotated block is still held)."""
+        keeps_block = self.subtask in ("place_in_slider", "place_in_drawer") or (
+            self.subtask == "stack_block" and bool(self.snapshot().held()))
+        if not keeps_block and self.gripper_openness() < 0.9:
+            pos, quat = self.pose_of(self.agent.tcp)
+            yield Keypose(pos, quat, True)
+            yield Keypose(pos + np.array([0.0, 0.0, LET_GO_RISE]), quat, True)
+        rest_pos, rest_quat = self.rest_tcp
+        pos, quat = self.pose_of(self.agent.tcp)
+        # Back to the rest pose first when the previous subtask left the arm elsewhere: every expert is
+        # written from it (its wrist mid-range), and a turn from a far wrist angle can leave the joint range.
+        if not keeps_block and (np.linalg.norm(pos - rest_pos) > 0.03 or quat_angle(quat, rest_quat) > 0.2):
+            yield Keypose(rest_pos, rest_quat, True)
+        yield from expert(self)
 

@@ -33,6 +33,10 @@ from maniskill_dda.tasks.common.poses import tilt_of, wrap_angle, yaw_of
 DRAWER_OPEN_ENOUGH = 0.10
 #: free distance (m) a block needs on its side before the push subtasks are offered
 PUSH_ROOM = 0.18
+#: a held block counts as over a surface when its bottom is at most this far (m) above it
+HELD_OVER = 0.04
+#: the subtasks that can start with a block in the gripper (all others need an empty one)
+_WITH_HELD_BLOCK = ("place_in_slider", "place_in_drawer", "stack_block")
 
 
 @dataclass(frozen=True)
@@ -44,6 +48,8 @@ class BlockState:
     held: the block sits between the closed fingers, at the TCP.
     behind_door: the block is in the shelf, hidden behind the sliding door.
     room_left / room_right: free distance (m) beside the block on the desk, for pushing.
+    over: what the block rests on or, if held, hangs just above (within `HELD_OVER` m): in a chain a
+    subtask can start while the previous one still holds its block a little above the desk.
     """
 
     position: tuple[float, float, float]
@@ -54,6 +60,7 @@ class BlockState:
     behind_door: bool = False
     room_left: float = 0.0
     room_right: float = 0.0
+    over: str | None = None
 
 
 @dataclass(frozen=True)
@@ -89,6 +96,11 @@ class Subtask:
 
 def _z(b: BlockState) -> float:
     return float(b.position[2])
+
+
+def _starts_on(b: BlockState, place: str) -> bool:
+    """Whether a block starts a subtask on `place`, or held just above it."""
+    return b.support == place or (b.support is None and b.over == place)
 
 
 def _lifted(start: BlockState, end: BlockState) -> bool:
@@ -138,17 +150,17 @@ def _build() -> dict[str, Subtask]:
             Subtask(f"lift_{c}_block_table", (f"lift the {c} block from the table", f"pick up the {c} block",
                                               f"grasp the {c} block on the desk and raise it"),
                     lambda s, c=c: s.blocks[c].support == "table" and not s.blocks[c].held,
-                    lambda a, b, c=c: a.blocks[c].support == "table" and _lifted(a.blocks[c], b.blocks[c]), c),
+                    lambda a, b, c=c: _starts_on(a.blocks[c], "table") and _lifted(a.blocks[c], b.blocks[c]), c),
             Subtask(f"lift_{c}_block_slider", (f"lift the {c} block from the sliding cabinet",
                                                f"take the {c} block out of the shelf",
                                                f"pick up the {c} block behind the sliding door"),
                     lambda s, c=c: s.blocks[c].support == "slider" and not s.blocks[c].behind_door,
-                    lambda a, b, c=c: a.blocks[c].support == "slider" and _lifted(a.blocks[c], b.blocks[c]), c),
+                    lambda a, b, c=c: _starts_on(a.blocks[c], "slider") and _lifted(a.blocks[c], b.blocks[c]), c),
             Subtask(f"lift_{c}_block_drawer", (f"lift the {c} block from the drawer",
                                                f"take the {c} block out of the drawer",
                                                f"pick up the {c} block lying in the drawer"),
                     lambda s, c=c: s.blocks[c].support == "drawer" and s.drawer >= DRAWER_OPEN_ENOUGH,
-                    lambda a, b, c=c: a.blocks[c].support == "drawer" and _lifted(a.blocks[c], b.blocks[c]), c),
+                    lambda a, b, c=c: _starts_on(a.blocks[c], "drawer") and _lifted(a.blocks[c], b.blocks[c]), c),
         ]
     tasks += [
         Subtask("place_in_slider", ("place the block in the sliding cabinet", "put the grasped block into the shelf",
@@ -167,7 +179,7 @@ def _build() -> dict[str, Subtask]:
                  f"nudge the {c} block towards the {side}"),
                 lambda s, c=c, room=room: (s.blocks[c].support == "table" and not s.blocks[c].held
                                            and getattr(s.blocks[c], room) >= PUSH_ROOM),
-                lambda a, b, c=c, sign=sign: (a.blocks[c].support == "table" and b.blocks[c].support == "table"
+                lambda a, b, c=c, sign=sign: (_starts_on(a.blocks[c], "table") and b.blocks[c].support == "table"
                                               and not b.blocks[c].held
                                               and sign * (b.blocks[c].position[1] - a.blocks[c].position[1])
                                               > PUSH_DISTANCE),
@@ -198,6 +210,10 @@ def _build() -> dict[str, Subtask]:
                 lambda a, b: any(a.blocks[n].support == "table" and b.blocks[n].support == "drawer"
                                  and not b.blocks[n].held for n in a.blocks)),
     ]
+    # As in CALVIN, a held block must be put down first: only the placing subtasks start from a held block.
+    tasks = [t if t.name in _WITH_HELD_BLOCK else
+             Subtask(t.name, t.instructions, lambda s, v=t.is_valid: not s.held() and v(s), t.oracle, t.block)
+             for t in tasks]
     return {t.name: t for t in tasks}
 
 

@@ -1,0 +1,185 @@
+"""CALVIN's chained evaluation: the symbolic chain model, chain metrics, the result schema, the chained
+runner (the oracle completes its chains; a failed subtask ends a chain) and the chain table."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+from maniskill_dda.tasks.calvin.chains import NEVER_SAMPLED, SymbolicDesk, path_to, sample_chain
+from maniskill_dda.tasks.calvin.constants import BLOCK_NAMES
+from maniskill_dda.tasks.calvin.subtasks import PUSH_ROOM, SUBTASK_NAMES, BlockState, SceneSnapshot, valid_subtasks
+
+from maniskill_dda.evaluation import evaluate, make_policy, summarize, validate_result
+from maniskill_dda.evaluation.statistics import chain_metrics
+from maniskill_dda.policies.base import Policy
+from maniskill_dda.report import chain_table, table_rows
+
+TASK = "CALVIN-PlayTable-v1"
+OPEN_AT, LEFT_AT = 0.10, 0.10
+
+
+def _snapshot(drawer: float = 0.0, slider: float = 0.0, led: bool = False, bulb: bool = False,
+              room: float = 0.3, **blocks: BlockState) -> SceneSnapshot:
+    ys = {"red": -0.1, "blue": 0.0, "pink": 0.1}
+    state = {n: BlockState((-0.2, ys[n], 0.02), (1.0, 0.0, 0.0, 0.0), "table", room_left=room, room_right=room,
+                           over="table") for n in BLOCK_NAMES}
+    state.update(blocks)
+    return SceneSnapshot(drawer, slider, led, bulb, state)
+
+
+def _sample(snap: SceneSnapshot, seed: int) -> list[str]:
+    return sample_chain(snap, np.random.default_rng(seed), valid_subtasks(snap), OPEN_AT, LEFT_AT)
+
+
+# ----------------------------------------------------------------------------- the symbolic model
+def test_sampled_chains_are_valid_step_by_step_and_depend_on_the_seed_only():
+    snaps = [_snapshot(), _snapshot(drawer=0.15, slider=0.2, led=True), _snapshot(room=0.05, bulb=True)]
+    seen = set()
+    for snap in snaps:
+        for seed in range(40):
+            chain = _sample(snap, seed)
+            assert chain == _sample(snap, seed)
+            assert len(chain) == 5 and chain[0] in valid_subtasks(snap)
+            state = SymbolicDesk.from_snapshot(snap, OPEN_AT, LEFT_AT)
+            for name in chain:
+                assert name not in NEVER_SAMPLED
+                state = state.after(name)
+                assert state is not None, f"{name} is not valid where the chain {chain} asks for it"
+            seen.update(chain)
+    # the walk reaches the subtasks a reset cannot start (placing, lifting from fixtures, unstacking)
+    assert {"place_in_drawer", "place_in_slider", "stack_block", "unstack_block"} <= seen
+    assert len(seen) >= 28
+
+
+def test_a_held_block_must_be_put_down_first():
+    snap = _snapshot(drawer=0.15, red=BlockState((-0.2, -0.1, 0.12), (1.0, 0.0, 0.0, 0.0), None, held=True))
+    state = SymbolicDesk.from_snapshot(snap, OPEN_AT, LEFT_AT)
+    allowed = [n for n in SUBTASK_NAMES if state.after(n) is not None]
+    assert allowed == ["place_in_slider", "place_in_drawer", "stack_block"]
+    assert set(valid_subtasks(snap)) == {"place_in_slider", "place_in_drawer", "stack_block"}
+
+
+def test_pushes_need_room_and_blocks_where_they_started():
+    tight = SymbolicDesk.from_snapshot(_snapshot(room=PUSH_ROOM - 0.01), OPEN_AT, LEFT_AT)
+    roomy = SymbolicDesk.from_snapshot(_snapshot(room=PUSH_ROOM + 0.01), OPEN_AT, LEFT_AT)
+    assert tight.after("push_red_block_left") is None
+    pushed = roomy.after("push_red_block_left")
+    assert pushed is not None and pushed.moved
+    assert pushed.after("push_blue_block_right") is None  # the model no longer knows the free room
+    assert pushed.after("rotate_blue_block_right") is not None
+
+
+def test_a_block_in_the_shelf_can_be_taken_only_from_the_open_half():
+    state = SymbolicDesk.from_snapshot(_snapshot(slider=0.0), OPEN_AT, LEFT_AT).after("lift_pink_block_table")
+    state = state.after("place_in_slider")
+    assert state.where["pink"] == "slider" and state.shelf_half["pink"] == "left"
+    assert state.after("lift_pink_block_slider") is not None
+    covered = state.after("move_slider_left")
+    assert covered.after("lift_pink_block_slider") is None
+    assert covered.after("move_slider_right").after("lift_pink_block_slider") is not None
+
+
+def test_stacking_hides_which_block_is_where_until_unstacked():
+    state = SymbolicDesk.from_snapshot(_snapshot(), OPEN_AT, LEFT_AT).after("lift_blue_block_table")
+    stacked = state.after("stack_block")
+    assert stacked.base == "red" and stacked.where["blue"] == "top"
+    assert all(stacked.after(n) is None for n in SUBTASK_NAMES if "block" in n and n != "unstack_block")
+    assert stacked.after("turn_on_led") is not None
+    unstacked = stacked.after("unstack_block")
+    assert unstacked.base is None and unstacked.where["blue"] == "table" and unstacked.moved
+
+
+def test_path_to_sets_up_a_subtask_a_reset_cannot_start():
+    snap = _snapshot()
+    first = valid_subtasks(snap)
+    assert path_to(snap, "turn_on_led", first, OPEN_AT, LEFT_AT) == []
+    assert path_to(snap, "place_in_drawer", first, OPEN_AT, LEFT_AT) == ["open_drawer", "lift_red_block_table"]
+    assert path_to(snap, "lift_blue_block_slider", first, OPEN_AT, LEFT_AT) == [
+        "lift_blue_block_table", "place_in_slider"]
+    assert path_to(snap, "push_into_drawer", first, OPEN_AT, LEFT_AT) is None
+
+
+# ----------------------------------------------------------------------------- metrics, schema, report
+def _chain_episode(seed: int, completed: int, length: int = 5) -> dict:
+    results = [{"subtask": "turn_on_led", "success": True, "predictions": 3, "env_steps": 80, "ended_by": "success"}
+               for _ in range(completed)]
+    if completed < length:
+        results.append({"subtask": "open_drawer", "success": False, "predictions": 25, "env_steps": 300,
+                        "ended_by": "max_keyposes"})
+    return {"task": TASK, "episode": seed, "seed": 1_000_000 + seed, "variation": None, "instruction": "x",
+            "success": completed == length, "num_predictions": 3 * completed, "failures": [], "steps": [],
+            "error": None, "ended_by": "success" if completed == length else "max_keyposes", "video": None,
+            "timings": dict.fromkeys(("reset_s", "render_s", "inference_s", "planning_s", "physics_s", "video_s",
+                                      "total_s"), 0.1),
+            "chain": {"subtasks": ["turn_on_led"] * length, "instructions": ["x"] * length, "completed": completed,
+                      "length": length, "max_subtask_steps": 360, "results": results}}
+
+
+def test_chain_metrics_count_chains_that_reached_each_length():
+    eps = [_chain_episode(i, c) for i, c in enumerate([5, 3, 0, 1, 5, 2])]
+    m = chain_metrics(eps)
+    assert m["success_at"] == pytest.approx([5 / 6, 4 / 6, 3 / 6, 2 / 6, 2 / 6])
+    assert m["avg_len"] == pytest.approx(16 / 6) == pytest.approx(sum(m["success_at"]))
+    assert all(lo <= p <= hi for p, (lo, hi) in zip(m["success_at"], m["success_at_ci95"], strict=True))
+    assert summarize(eps)["tasks"][TASK]["chain"] == m
+
+
+def test_result_schema_checks_chain_records():
+    from maniskill_dda.evaluation.schema import schema_errors
+
+    eps = [_chain_episode(0, 5), _chain_episode(1, 2)]
+    result = {"kind": "maniskill_dda.eval_result", "schema_version": 1,
+              "policy": {"name": "oracle", "preset": "keypose", "config": {"policy": "oracle", "cameras": [],
+                                                                             "image_size": 64}, "checkpoint": None},
+              "settings": {"tasks": [TASK], "episodes": 2, "seed": 0, "seed_start": 1_000_000, "depth_noise": 0.0,
+                           "sampler": None, "steps": None, "reconfigure_each_episode": True,
+                           "env_kwargs": {"env_variant": "D"}},
+              "provenance": {"maniskill_dda": "x", "git_commit": None}, "created": "t", "updated": "t",
+              "episodes": eps, "summary": summarize(eps)}
+    assert validate_result(copy.deepcopy(result))
+    bad = copy.deepcopy(result)
+    bad["episodes"][1]["chain"]["results"][-1]["ended_by"] = "gave_up"
+    assert any("gave_up" in e for e in schema_errors(bad))
+    # chained episodes stay out of the single-instruction table and fill the chain table
+    assert table_rows([result]) == []
+    table = chain_table([result])
+    assert "env_variant=D" in table and "| 2 | 100.0 | 100.0 | 50.0 | 50.0 | 50.0 | **3.50** (1.50) |" in table
+
+
+# ----------------------------------------------------------------------------- the chained runner
+def test_the_oracle_completes_its_chains_and_a_rerun_does_no_work(tmp_path):
+    out = tmp_path / "oracle_chains.json"
+    result = evaluate(make_policy("oracle"), [TASK], 2, 0, out, env_kwargs={"env_variant": "D"})
+    chains = [e["chain"] for e in result["episodes"]]
+    assert [c["completed"] for c in chains] == [5, 5], [c["results"] for c in chains]
+    for c in chains:
+        assert len(set(c["subtasks"])) >= 2 and all(r["success"] for r in c["results"])
+        assert all(r["env_steps"] <= c["max_subtask_steps"] for r in c["results"])
+    assert result["summary"]["tasks"][TASK]["chain"]["avg_len"] == 5.0
+    assert result["settings"]["env_kwargs"] == {"env_variant": "D"}
+    before = out.read_bytes()
+    evaluate(make_policy("oracle"), [TASK], 2, 0, out, env_kwargs={"env_variant": "D"})
+    assert out.read_bytes() == before
+    with pytest.raises(ValueError, match="env_kwargs"):
+        evaluate(make_policy("oracle"), [TASK], 2, 0, out, env_kwargs={"env_variant": "A"})
+
+
+class _GiveUp(Policy):
+    """Stops at once: every chain must end at its first subtask."""
+
+    needs_cameras = False
+
+    def act(self, obs):
+        return None
+
+
+def test_a_failed_subtask_ends_the_chain(tmp_path):
+    policy = _GiveUp(make_policy("oracle").config)
+    result = evaluate(policy, [TASK], 1, 3, tmp_path / "r.json")
+    (ep,) = result["episodes"]
+    assert not ep["success"] and ep["ended_by"] == "policy_done"
+    assert ep["chain"]["completed"] == 0 and len(ep["chain"]["results"]) == 1
+    assert len(ep["chain"]["subtasks"]) == 5 and ep["instruction"] == ep["chain"]["instructions"][0]
+    assert result["summary"]["tasks"][TASK]["chain"]["success_at"] == [0.0] * 5

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
+from maniskill_dda.tasks.calvin.constants import CALVIN_CAMERAS
 from maniskill_dda.tasks.rlbench.base import RLBENCH_CAMERAS
 
 GNFACTOR10_TASKS: tuple[str, ...] = (
@@ -42,19 +44,25 @@ FOUNDATION_TASKS: tuple[str, ...] = (
 
 @dataclass(frozen=True)
 class Suite:
-    """A benchmark setup: tasks, camera set and default number of demos per task."""
+    """A benchmark setup: tasks, camera set and default number of demos per task.
+
+    env_kwargs go to every task's constructor when the suite is evaluated (CALVIN's held-out
+    environment: ``{"env_variant": "D"}``).
+    """
 
     name: str
     tasks: tuple[str, ...]
     cameras: tuple[str, ...]
     demos_per_task: int
     description: str
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def check_registered(self) -> None:
         """Raise ValueError if a task of the suite is not registered."""
-        from maniskill_dda.tasks.common.registry import TASKS
+        from maniskill_dda.tasks.common.registry import FAMILIES
 
-        missing = [t for t in self.tasks if t not in TASKS]
+        known = {t for tasks in FAMILIES.values() for t in tasks}
+        missing = [t for t in self.tasks if t not in known]
         if missing:
             raise ValueError(f"suite '{self.name}' needs tasks that are not registered: {missing}")
 
@@ -70,6 +78,9 @@ SUITES: dict[str, Suite] = {
               "the first 10 of the 18 PerAct tasks: 4 cameras, 100 demos per task"),
         Suite("peract18", GNFACTOR10_TASKS + PERACT_EXTRA_TASKS, RLBENCH_CAMERAS, 100,
               "the paper's PerAct setting: 18 tasks, 4 cameras, 100 demos per task"),
+        Suite("calvin_d", ("CALVIN-PlayTable-v1",), CALVIN_CAMERAS, 0,
+              "CALVIN's held-out environment D, chains of 5 instructions (evaluation only)",
+              env_kwargs={"env_variant": "D"}),
     )
 }
 

@@ -203,6 +203,9 @@ def collect_suite(suite_name: str, out: str | os.PathLike, episodes: int | None 
         raise ValueError(f"--jobs must be at least 1, got {jobs}")
     suite = get_suite(suite_name)
     suite.check_registered()
+    if suite.demos_per_task == 0:
+        raise ValueError(f"suite '{suite_name}' is for evaluation only ({suite.description}); it has no demos to "
+                         "collect")
     out = check_writable_dir(out)
     requests = [CollectRequest(task=t, episodes=episodes or suite.demos_per_task, seed=seed,
                                cameras=suite.cameras, image_size=image_size) for t in suite.tasks]

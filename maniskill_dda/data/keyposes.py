@@ -1,4 +1,4 @@
-"""Keypose discovery from a recorded ManiSkill trajectory (the RLBench heuristic).
+"""Keypose discovery from recorded trajectories: the RLBench heuristic (ManiSkill demos) and CALVIN's.
 
 RLBench (and so 3D Diffuser Actor) turns a dense demonstration into keyposes with three
 rules: a frame is a keypose when the gripper state changes, when the arm comes to rest
@@ -40,6 +40,10 @@ The rules, precisely:
   only ignores a stop within two frames of a gripper change.
 - The last frame N is always a keypose; any other keypose less than `min_gap` frames before
   it merges into it.
+
+CALVIN's demos are play data: no scripted waypoints, no rests to find. For them
+`discover_keyposes_motion` follows 3D Diffuser Actor's CALVIN heuristic: sharp changes of the
+end-effector's motion (acceleration peaks), gripper changes and the last frame.
 """
 
 from __future__ import annotations
@@ -190,3 +194,69 @@ def match_keyposes(predicted: list[int], expected: list[int], tolerance: int = 3
             used.add(min(candidates)[1])
             tp += 1
     return KeyposeMatch(tp, len(predicted), len(expected))
+
+
+@dataclass(frozen=True)
+class MotionKeyposeParams:
+    """Thresholds of the CALVIN keypose heuristic (`discover_keyposes_motion`).
+
+    min_gap: the fewest frames between two motion keyposes (the paper's buffer size, 5);
+    top_fraction: an acceleration peak counts only if it is among this fraction of the
+    largest accelerations of the demo (0.2); min_acceleration: a floor for peaks (not in the
+    paper: on a path of exactly steady legs the top fraction is float noise).
+    """
+
+    min_gap: int = 5
+    top_fraction: float = 0.2
+    #: peaks below this (m per frame^2) are numerical noise of a steady motion, not a change
+    min_acceleration: float = 1e-6
+
+    def __post_init__(self) -> None:
+        if self.min_gap < 1:
+            raise ValueError(f"min_gap must be >= 1, got {self.min_gap}")
+        if not 0.0 < self.top_fraction <= 1.0:
+            raise ValueError(f"top_fraction must be in (0, 1], got {self.top_fraction}")
+
+
+def discover_keyposes_motion(positions: np.ndarray, gripper_open: np.ndarray,
+                             params: MotionKeyposeParams | None = None) -> list[int]:
+    """Keyposes of a play-like demo (CALVIN), whose frames have no scripted waypoints to stop at.
+
+    The heuristic of 3D Diffuser Actor for CALVIN: a frame is a keypose when
+    - the end-effector's motion changes sharply: a local maximum of the acceleration magnitude
+      (second difference of the TCP position, `positions` (T, 3)) that is among the
+      `top_fraction` largest accelerations; of these, kept greedily in time order only those at
+      least `min_gap` frames after the previous kept one;
+    - the gripper opens or closes (`gripper_open` (T,), bool or 0/1): the first frame with the
+      new state, and the frame before it;
+    - it is the last frame.
+    Velocity at frame t is ``p[t] - p[t - 1]`` (0 at frame 0) and acceleration ``v[t + 1] - v[t]``
+    (0 at the last frame). Written from the paper's description; its listing does not run as
+    printed (the function and a local variable share a name, `.tolist()` is called on lists, an
+    empty set of peaks raises), and it drops the frame before a gripper change at frame 1 — here
+    every change gets its preceding frame, and a demo without peaks keeps its gripper and last
+    frames. Returns sorted unique frame indices.
+    """
+    params = params or MotionKeyposeParams()
+    pos = np.asarray(positions, dtype=np.float64)
+    grip = np.asarray(gripper_open).astype(bool)
+    if pos.ndim != 2 or pos.shape[1] < 3 or len(pos) == 0:
+        raise ValueError(f"positions must be (T, 3) with T >= 1, got {pos.shape}")
+    if grip.shape != (len(pos),):
+        raise ValueError(f"gripper_open must be ({len(pos)},), got {grip.shape}")
+    from scipy.signal import argrelextrema
+
+    velocity = np.diff(pos[:, :3], axis=0, prepend=pos[:1, :3])
+    acceleration = np.diff(velocity, axis=0, append=velocity[-1:])
+    magnitude = np.linalg.norm(acceleration, axis=1)
+    peaks = argrelextrema(magnitude, np.greater)[0]
+    motion: list[int] = []
+    if len(peaks):
+        k = min(int(len(magnitude) * params.top_fraction), len(magnitude) - 1)
+        threshold = np.sort(magnitude)[::-1][k]
+        for t in (int(p) for p in peaks if magnitude[p] >= max(threshold, params.min_acceleration)):
+            if not motion or t - motion[-1] >= params.min_gap:
+                motion.append(t)
+    changes = [int(t) for t in np.flatnonzero(grip[1:] != grip[:-1]) + 1]
+    before = [t - 1 for t in changes]
+    return sorted(set(motion) | set(changes) | set(before) | {len(pos) - 1})

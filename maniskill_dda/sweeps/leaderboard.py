@@ -45,7 +45,7 @@ __all__ = ["load_leaderboard", "leaderboard_jobs", "run_leaderboard"]
 
 _PROTOCOL_KEYS = {"episodes", "seed", "runs"}
 _ENTRY_KEYS = {"policy", "preset", "train_suite", "demos_per_task", "steps", "seed", "set", "eval_suite",
-               "sampler", "checkpoint_of", "depth_noise"}
+               "sampler", "checkpoint_of", "depth_noise", "episodes"}
 
 
 def load_leaderboard(path: str | os.PathLike) -> dict[str, Any]:
@@ -107,8 +107,10 @@ def leaderboard_jobs(board: dict[str, Any], root: Path, only: str | None = None)
         owner = entries[e["checkpoint_of"]] if "checkpoint_of" in e else e
         if only is not None and owner.get("policy") != only:
             continue
-        tasks = get_suite(e["eval_suite"]).tasks
-        if _complete(root / "results" / f"{name}.json", tasks, protocol["episodes"]):
+        eval_suite = get_suite(e["eval_suite"])
+        tasks = eval_suite.tasks
+        episodes = int(e.get("episodes", protocol["episodes"]))
+        if _complete(root / "results" / f"{name}.json", tasks, episodes):
             continue
         ckpt_name = e.get("checkpoint_of", name)
         trained = "train_suite" in owner
@@ -125,9 +127,10 @@ def leaderboard_jobs(board: dict[str, Any], root: Path, only: str | None = None)
         sampler, steps = parse_sampler(e.get("sampler", "default"))
         eval_jobs.append({"kind": "eval", "name": name, "out": str(root / "results" / f"{name}.json"),
                           "checkpoint": str(checkpoint) if trained else None, "policy": owner.get("policy"),
-                          "preset": owner.get("preset"), "tasks": list(tasks), "episodes": protocol["episodes"],
+                          "preset": owner.get("preset"), "tasks": list(tasks), "episodes": episodes,
                           "seed": protocol["seed"], "sampler": sampler, "sampler_steps": steps,
                           "depth_noise": float(e.get("depth_noise", 0.0)), "point": {"entry": name},
+                          "env_kwargs": dict(eval_suite.env_kwargs) or None,
                           "record_key": "leaderboard", "record": {"entry": name, **e}})
     return train_jobs, eval_jobs
 

@@ -92,6 +92,27 @@ def collect(
             for s in incomplete))
 
 
+def collect_play(
+    out: Path,
+    env_variant: str,
+    sequences: int = 10,
+    seed: int = 0,
+    length: int = 5,
+    image_size: int = 84,
+) -> None:
+    """Collect play-like demos of the CALVIN desk (environment --env-variant A-D) into
+    OUT/CALVIN-PlayTable-v1-VARIANT: --sequences chains of --length subtasks, each done by its
+    scripted expert in a random style, in ManiSkill's trajectory format with per-segment language.
+    """
+    from maniskill_dda.data.collect_play import collect_play as collect
+
+    s = collect(out, env_variant, sequences, seed=seed, length=length, image_size=image_size)
+    spd = f"{s['seconds_per_sequence']:.1f}" if s["seconds_per_sequence"] is not None else "-"
+    print(f"CALVIN-PlayTable-v1-{env_variant}: {s['succeeded']}/{s['attempted']} sequences, {spd} s per sequence")
+    if not s["complete"]:
+        raise RuntimeError(f"only {s['succeeded']}/{s['requested']} sequences in {s['attempted']} attempts")
+
+
 def print_summary(summaries: list[dict]) -> None:
     """Print collection summaries as a table."""
     print(f"{'task':<31} {'succeeded':>9} {'attempted':>9} {'s/demo':>7}")
@@ -356,8 +377,9 @@ def main(argv: list[str] | None = None) -> None:
     """Entry point of the `mdda` console script."""
     from maniskill_dda.data.training_set import build_dataset_cli
 
-    commands = {"tasks": tasks, "collect": collect, "build-dataset": build_dataset_cli, "train": train, "eval": eval_,
-                "report": report, "merge-results": merge_results, "demo": demo, "sweep": None, "leaderboard": None}
+    commands = {"tasks": tasks, "collect": collect, "collect-play": collect_play, "build-dataset": build_dataset_cli,
+                "train": train, "eval": eval_, "report": report, "merge-results": merge_results, "demo": demo,
+                "sweep": None, "leaderboard": None}
     args = sys.argv[1:] if argv is None else list(argv)
     try:
         if args[:1] == ["sweep"]:

@@ -183,3 +183,62 @@ def test_a_failed_subtask_ends_the_chain(tmp_path):
     assert ep["chain"]["completed"] == 0 and len(ep["chain"]["results"]) == 1
     assert len(ep["chain"]["subtasks"]) == 5 and ep["instruction"] == ep["chain"]["instructions"][0]
     assert result["summary"]["tasks"][TASK]["chain"]["success_at"] == [0.0] * 5
+
+
+# ----------------------------------------------------------------------------- play demos
+@pytest.fixture(scope="module")
+def play(tmp_path_factory):
+    from maniskill_dda.data.collect_play import collect_play
+
+    out = tmp_path_factory.mktemp("play")
+    summary = collect_play(out, "B", 1, seed=3, image_size=32)
+    return out / "CALVIN-PlayTable-v1-B", summary
+
+
+def _replay(traj, cwd) -> tuple[int, int]:
+    import re
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "mani_skill.trajectory.replay_trajectory", "--traj-path", str(traj),
+                           "--no-save-traj"], cwd=cwd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    m = re.search(r"Replayed (\d+) episodes, (\d+)/(\d+)", proc.stdout + proc.stderr)
+    assert m, (proc.stdout + proc.stderr)[-2000:]
+    return int(m.group(2)), int(m.group(3))
+
+
+def test_play_sequence_has_language_segments_in_order(play):
+    import json
+
+    folder, summary = play
+    assert summary["complete"] and summary["succeeded"] == 1
+    (ep,) = json.loads((folder / "annotations.json").read_text())["episodes"]
+    segments = ep["segments"]
+    assert len(segments) == 5
+    steps = [0] + [s["done_step"] for s in segments]
+    # the episode ends when the keypose during which the last subtask was done ends
+    assert steps == sorted(steps) and len(set(steps)) == 6 and steps[-1] <= ep["num_steps"]
+    assert all(a["done_step"] == b["start_step"] for a, b in zip(segments, segments[1:], strict=False))
+    from maniskill_dda.tasks.calvin.subtasks import get_subtask
+
+    assert all(s["instruction"] in get_subtask(s["subtask"]).instructions for s in segments)
+    assert len({s["style"]["speed"] for s in segments}) == 5  # each subtask in its own style
+    assert ep["keypose_steps"] == sorted(ep["keypose_steps"])
+
+
+def test_play_sequence_replays_to_success_and_only_with_its_own_chain(play, tmp_path):
+    import json
+    import shutil
+
+    folder, _ = play
+    assert _replay(folder / "trajectory.h5", tmp_path) == (1, 1)
+    # The same actions told to do another chain (its last subtask swapped) must not count as a success.
+    other = tmp_path / "other"
+    other.mkdir()
+    shutil.copy(folder / "trajectory.h5", other / "trajectory.h5")
+    meta = json.loads((folder / "trajectory.json").read_text())
+    options = meta["episodes"][0]["reset_kwargs"]["options"]
+    options["chain"][-1] = "turn_on_led" if options["chain"][-1] != "turn_on_led" else "turn_off_led"
+    (other / "trajectory.json").write_text(json.dumps(meta))
+    assert _replay(other / "trajectory.h5", tmp_path) == (0, 1)

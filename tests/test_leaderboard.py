@@ -12,11 +12,10 @@ from maniskill_dda.report import (
     README_START,
     comparison_table,
     find_results,
-    leaderboard_text,
     readme_table,
     report,
+    results_text,
     splice_readme,
-    table_rows,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,7 +55,7 @@ def test_readme_table_is_generated_from_the_committed_results():
     results = _committed()
     if not results:
         pytest.skip("no committed results")
-    expected = leaderboard_text(table_rows([r for r in results if r["episodes"]]))
+    expected = results_text(results)
     assert readme_table((ROOT / "README.md").read_text()) == expected, \
         "README's leaderboard table is stale: run `mdda report --results leaderboard/results --readme README.md`"
 

@@ -99,14 +99,26 @@ class KeyposeExecutor:
             user_joint_names=[j.get_name() for j in robot.get_active_joints()],
             move_group="panda_hand_tcp",
         )
-        self.planner.joint_vel_limits = np.asarray(self.planner.joint_vel_limits) * velocity_fraction
-        self.planner.joint_acc_limits = np.asarray(self.planner.joint_acc_limits) * acceleration_fraction
+        self._robot_vel_limits = np.asarray(self.planner.joint_vel_limits, dtype=np.float64)
+        self._robot_acc_limits = np.asarray(self.planner.joint_acc_limits, dtype=np.float64)
+        self.planner.joint_vel_limits = self._robot_vel_limits * velocity_fraction
+        self.planner.joint_acc_limits = self._robot_acc_limits * acceleration_fraction
         self.velocity_fraction = velocity_fraction
         self.acceleration_fraction = acceleration_fraction
         self.ik = PandaIK(self.planner)
         self.sync_base_pose()
         self.gripper_command = GRIPPER_OPEN
         self.last_info: dict = {}
+
+    def set_speed(self, velocity_fraction: float, acceleration_fraction: float | None = None) -> None:
+        """Move at these fractions (0, 1] of the Panda's joint velocity and acceleration limits from now on
+        (the acceleration fraction defaults to the velocity one); e.g. a slower style of demonstration."""
+        acc = velocity_fraction if acceleration_fraction is None else acceleration_fraction
+        if not (0.0 < velocity_fraction <= 1.0 and 0.0 < acc <= 1.0):
+            raise ValueError(f"speed fractions must be in (0, 1], got {velocity_fraction} and {acc}")
+        self.velocity_fraction, self.acceleration_fraction = velocity_fraction, acc
+        self.planner.joint_vel_limits = self._robot_vel_limits * velocity_fraction
+        self.planner.joint_acc_limits = self._robot_acc_limits * acc
 
     def sync_base_pose(self) -> None:
         """Tell the planner where the robot base is (call after a reset that moves it)."""

@@ -12,6 +12,7 @@ Expert success over 20 seeds (0-19) is in `tasks/calvin/README.md`; measure it w
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -263,6 +264,31 @@ def stack_block(env: PlayTableEnv) -> Iterator[Keypose]:
     yield Keypose([release[0], release[1], carry_z], q, False)
     yield Keypose(release, q, True)
     yield Keypose(release + [0.0, 0.0, HOVER], q, True)
+
+
+@dataclass(frozen=True)
+class PlayStyle:
+    """How a play-like demo performs one subtask, so that demos of one subtask differ (multimodal data).
+
+    speed: fraction of the Panda's joint velocity and acceleration limits the moves use;
+    approach: offset (m) of the expert's first keypose, always a free-space approach above the
+    knob, cap or block (a held block's carry keypose, or the move away from the last subtask).
+    """
+
+    speed: float
+    approach: tuple[float, float, float]
+
+
+def draw_style(rng: np.random.Generator) -> PlayStyle:
+    """A random style: speed 0.4-0.9 of the limits, approach up to 2 cm aside and 0-4 cm higher."""
+    xy = np.clip(rng.normal(0.0, 0.01, size=2), -0.02, 0.02)
+    return PlayStyle(float(rng.uniform(0.4, 0.9)), (float(xy[0]), float(xy[1]), float(rng.uniform(0.0, 0.04))))
+
+
+def styled(keyposes: Iterator[Keypose], style: PlayStyle) -> Iterator[Keypose]:
+    """The expert's keyposes with the first one moved by the style's approach offset."""
+    for i, kp in enumerate(keyposes):
+        yield Keypose(kp.position + np.asarray(style.approach), kp.quat, kp.gripper_open) if i == 0 else kp
 
 
 def _put_held_block(env: PlayTableEnv, target_xy: np.ndarray, bottom_z: float, yaw: float) -> Iterator[Keypose]:

@@ -106,12 +106,16 @@ class PlayTableEnv(CalvinMirrorEnv):
       0.10 m apart and clear of the fixtures, and their yaws
     - with a pinned subtask (reset option `subtask` or `variation`) the fixture state its precondition
       needs is set, and the block layout is redrawn (up to 30 times) until the precondition holds
+    - reset option `chain` (subtask names, e.g. from `sample_chain`; `templates` their paraphrases)
+      makes the episode that chain of instructions in the unpinned scene of the seed: the current
+      subtask advances as soon as its oracle holds (play demos and their replay use it)
 
     **Success Conditions:**
     - CALVIN's task oracle for the current subtask holds between the snapshot taken when the subtask
       started and the current state (`subtasks.py`): e.g. the drawer moved out by more than 0.12 m,
       the door by more than 0.15 m to the left, the LED turned from off to on, the block lifted
       by more than 0.05 m and held, pushed by more than 0.1 m, turned by more than 60 degrees
+    - with reset option `chain`: every subtask of the chain done in order
     """
 
     num_variations = len(SUBTASK_NAMES)
@@ -127,6 +131,10 @@ class PlayTableEnv(CalvinMirrorEnv):
         self.start_snapshot: SceneSnapshot | None = None
         #: the TCP pose (position, wxyz) at the start of the episode: the robot's rest pose
         self.rest_tcp: tuple[np.ndarray, np.ndarray] | None = None
+        self.chain: list[str] = []
+        self.chain_templates: list[int] = []
+        self.chain_index = 0
+        self.chain_done_steps: list[int] = []
         self.led_on = False
         self.bulb_on = False
         self._button_latched = False
@@ -319,6 +327,21 @@ class PlayTableEnv(CalvinMirrorEnv):
         self.set_subtask(name, drawn_template % len(get_subtask(name).instructions) if template is None
                          else int(template))
         self.rest_tcp = self.pose_of(self.agent.tcp)
+        self._start_chain(options.get("chain"), options.get("templates"))
+
+    def _start_chain(self, chain, templates) -> None:
+        """Reset option `chain` (subtask names, with optional `templates`): the episode is that chain, and
+        the env moves on to the next subtask as soon as the current one's oracle holds (`_success`)."""
+        self.chain = [get_subtask(n).name for n in chain] if chain else []
+        self.chain_templates = [int(t) for t in templates] if templates else [0] * len(self.chain)
+        if len(self.chain_templates) != len(self.chain):
+            raise ValueError(f"reset option templates has {len(self.chain_templates)} entries for a chain of "
+                             f"{len(self.chain)} subtasks")
+        self.chain_index = 0
+        #: the env step at which each finished subtask of the chain was done
+        self.chain_done_steps: list[int] = []
+        if self.chain:
+            self.set_subtask(self.chain[0], self.chain_templates[0])
 
     def _place_blocks(self, rng: np.random.RandomState) -> None:
         """Draw the blocks' positions and yaws on the desk, clear of the fixtures (drawer opening included)."""
@@ -436,7 +459,17 @@ class PlayTableEnv(CalvinMirrorEnv):
 
     # ------------------------------------------------------------- success
     def _success(self) -> bool:
-        return subtask_success(self.subtask, self.start_snapshot, self.snapshot())
+        if not self.chain:
+            return subtask_success(self.subtask, self.start_snapshot, self.snapshot())
+        # A chain (reset option): success once every subtask is done in order; each next one starts
+        # (with its snapshot) at the step the previous one's oracle first holds.
+        while self.chain_index < len(self.chain) and subtask_success(self.subtask, self.start_snapshot,
+                                                                     self.snapshot()):
+            self.chain_done_steps.append(int(self.elapsed_steps[0]))
+            self.chain_index += 1
+            if self.chain_index < len(self.chain):
+                self.set_subtask(self.chain[self.chain_index], self.chain_templates[self.chain_index])
+        return self.chain_index == len(self.chain)
 
     # ------------------------------------------------------------- expert
     def expert_keyposes(self) -> Iterator[Keypose]:

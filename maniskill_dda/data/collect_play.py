@@ -1,0 +1,142 @@
+"""`mdda collect-play`: play-like demos of the CALVIN desk, chains of subtasks in ManiSkill's format.
+
+CALVIN's training data is play: long unsegmented interaction, with language annotations on
+some of its windows. Here a play sequence is one episode of `CALVIN-PlayTable-v1` whose reset
+option `chain` names a chain of subtasks drawn as the chained evaluation draws them (from the
+scene of the episode seed, valid in turn from whatever state the previous ones left); the
+scripted experts perform them one after the other without a reset, each subtask in a random
+style (`experts.draw_style`: speed and approach), so that demos of one subtask differ.
+
+Output folder `OUT/<task>-<variant>/` (written to a temporary folder, renamed into place):
+- `trajectory.h5` + `trajectory.json`: ManiSkill's format. The reset kwargs carry the chain,
+  so `python -m mani_skill.trajectory.replay_trajectory` replays a sequence and counts it a
+  success only if every subtask is done again in order;
+- `annotations.json`: per sequence the seed, the segments (subtask, instruction, the env steps
+  where it started and was done, its style) and the keypose steps of the whole sequence;
+- `observations.h5`: posed RGB-D at the first frame and where every expert keypose ended;
+- `summary.json`: attempted, succeeded, seconds per sequence, failures.
+A sequence whose expert fails a subtask is not kept (its failure is in the summary).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+from mani_skill.utils.wrappers.record import RecordEpisode
+
+from maniskill_dda.control import KeyposeExecutor
+from maniskill_dda.data.collect import make_env
+from maniskill_dda.data.observation_store import write_observations
+from maniskill_dda.io import check_writable_dir, replace_dir, write_json_atomic
+from maniskill_dda.provenance import provenance
+from maniskill_dda.seeds import check_demo_seeds
+from maniskill_dda.tasks import GYM_MODULE_PREFIX
+
+PLAY_TASK = "CALVIN-PlayTable-v1"
+
+
+def collect_play(out: str | os.PathLike, variant: str, sequences: int, seed: int = 0, length: int = 5,
+                 cameras: tuple[str, ...] = ("static", "gripper"), image_size: int = 84) -> dict:
+    """Collect `sequences` play sequences of `length` subtasks on environment `variant` into
+    `out/CALVIN-PlayTable-v1-<variant>/`; returns the summary (see the module docstring)."""
+    from maniskill_dda.tasks.calvin.constants import VARIANTS
+
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown CALVIN environment {variant!r}; choose from {sorted(VARIANTS)}")
+    if sequences < 1 or length < 1:
+        raise ValueError(f"--sequences and --length must be at least 1, got {sequences} and {length}")
+    attempts = 2 * sequences + 5
+    check_demo_seeds(seed, attempts)
+    out = check_writable_dir(out)
+    final = out / f"{PLAY_TASK}-{variant}"
+    tmp = out / f".{final.name}.tmp-{os.getpid()}"
+    tmp.mkdir(parents=True, exist_ok=False)
+    try:
+        summary = _collect_into(tmp, variant, sequences, seed, length, tuple(cameras), image_size, attempts)
+        replace_dir(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return summary
+
+
+def _collect_into(folder: Path, variant: str, sequences: int, seed: int, length: int,
+                  cameras: tuple[str, ...], image_size: int, attempts: int) -> dict:
+    from maniskill_dda.tasks.calvin.experts import draw_style, styled
+
+    env = make_env(PLAY_TASK, cameras, image_size, env_variant=variant)
+    rec = RecordEpisode(env, str(folder), save_trajectory=True, trajectory_name="trajectory", save_video=False,
+                        save_on_reset=False, record_reward=False, source_type="motionplanning",
+                        source_desc="maniskill-dda play: chains of scripted subtask experts in random styles")
+    rec._json_data["env_info"]["env_id"] = GYM_MODULE_PREFIX + PLAY_TASK
+    base = env.unwrapped
+    executor = KeyposeExecutor(rec)
+    kept, failures, seconds = [], [], []
+    obs_file = h5py.File(folder / "observations.h5", "w")
+    s = seed
+    try:
+        while len(kept) < sequences and s < seed + attempts:
+            t0 = time.perf_counter()
+            rng = np.random.default_rng([s, 2])
+            base.reset(seed=s)  # the unpinned scene of the seed, to draw the chain in (not recorded)
+            chain = base.sample_chain(rng, length)
+            templates = [int(rng.integers(len(base.subtask_instructions(n)))) for n in chain]
+            rec.reset(seed=s, options={"chain": chain, "templates": templates})
+            executor.reset()
+            base.kinematics, base.joint_state = executor.ik, executor.qpos
+            observations, keypose_steps, styles, failure = [base.posed_observation()], [], [], None
+            for index, name in enumerate(chain):
+                style = draw_style(rng)
+                styles.append({"speed": style.speed, "approach": list(style.approach)})
+                executor.set_speed(style.speed)
+                for keypose in styled(base.expert_keyposes(), style):
+                    outcome = executor.execute(keypose)
+                    keypose_steps.append(int(base.elapsed_steps[0]))
+                    observations.append(base.posed_observation())
+                    if outcome.failure in ("ik_failed", "planning_failed", "collision"):
+                        failure = f"{name}: {outcome.failure} ({outcome.detail})"
+                        break
+                    base.evaluate()
+                    if base.chain_index > index:
+                        break
+                if failure is None and base.chain_index <= index:
+                    failure = f"{name}: not done after its expert's last keypose"
+                if failure is not None:
+                    break
+            if failure is None:
+                rec.flush_trajectory(save=True)
+                episode_id = len(kept)
+                frames = [0, *keypose_steps]
+                write_observations(obs_file.create_group(f"traj_{episode_id}"), frames, observations)
+                starts = [0, *base.chain_done_steps[:-1]]
+                kept.append({
+                    "episode_id": episode_id, "episode_seed": s, "env_variant": variant,
+                    "segments": [{"subtask": n, "instruction": base.subtask_instructions(n)[t], "template": t,
+                                  "start_step": a, "done_step": b, "style": st}
+                                 for n, t, a, b, st in zip(chain, templates, starts, base.chain_done_steps, styles,
+                                                           strict=True)],
+                    "keypose_steps": keypose_steps, "observation_frames": frames,
+                    "num_steps": int(base.elapsed_steps[0]),
+                })
+                seconds.append(time.perf_counter() - t0)
+            else:
+                rec.flush_trajectory(save=False)
+                failures.append({"episode_seed": s, "chain": chain, "reason": failure})
+            s += 1
+    finally:
+        obs_file.close()
+        rec.close()
+    write_json_atomic(folder / "annotations.json", {
+        "task": PLAY_TASK, "env_variant": variant, "kind": "play", "chain_length": length,
+        "cameras": list(cameras), "image_size": image_size, "episodes": kept})
+    summary = {"task": PLAY_TASK, "env_variant": variant, "attempted": s - seed, "succeeded": len(kept),
+               "requested": sequences, "seconds_per_sequence": float(np.mean(seconds)) if seconds else None,
+               "seed_first": seed, "seed_last": s - 1, "failures": failures, "cameras": list(cameras),
+               "image_size": image_size, "complete": len(kept) == sequences, "provenance": provenance()}
+    write_json_atomic(folder / "summary.json", summary)
+    return summary

@@ -73,6 +73,28 @@ def replace_dir(tmp_dir: Path, final_dir: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True
+
+
+def remove_stale_temp_dirs(folder: str | os.PathLike, prefix: str) -> list[Path]:
+    """Delete `folder/<prefix>.tmp-<pid>` folders whose process is gone (a collection killed before its
+    clean-up ran); those of running processes stay. Returns the deleted folders."""
+    removed = []
+    for d in Path(folder).glob(f"{prefix}.tmp-*"):
+        pid = d.name.rsplit("-", 1)[-1]
+        if d.is_dir() and pid.isdigit() and not _process_alive(int(pid)):
+            shutil.rmtree(d, ignore_errors=True)
+            removed.append(d)
+    return removed
+
+
 def check_writable_dir(path: str | os.PathLike) -> Path:
     """Create `path` if needed and prove it is writable, or raise a clear OSError-derived ValueError."""
     path = Path(path)

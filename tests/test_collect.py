@@ -128,6 +128,26 @@ def test_interrupted_collection_leaves_nothing(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_killed_collections_temporary_folder_is_removed_on_the_next_run(tmp_path, monkeypatch):
+    from maniskill_dda.data import collect as collect_mod
+
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    stale = tmp_path / f".{TASK_IDS[0]}.tmp-{int(gone.stdout)}"  # its process has exited
+    alive = tmp_path / f".{TASK_IDS[0]}.tmp-{os.getppid()}"  # a running process's: left alone
+    for d in (stale, alive):
+        d.mkdir()
+        (d / "trajectory.h5").write_bytes(b"partial")
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(collect_mod, "run_expert", boom)
+    with pytest.raises(KeyboardInterrupt):
+        collect_task(CollectRequest(task=TASK_IDS[0], episodes=1, cameras=("front",), image_size=32), tmp_path,
+                     progress=False)
+    assert sorted(tmp_path.iterdir()) == [alive]
+
+
 def test_demo_seeds_stay_out_of_the_evaluation_range(tmp_path):
     proc = _mdda("collect", "--task", TASK_IDS[0], "--episodes", "1", "--out", str(tmp_path / "o"),
                  "--seed", "999999")

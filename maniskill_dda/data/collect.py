@@ -29,7 +29,7 @@ from tqdm import tqdm
 from maniskill_dda.control import KeyposeExecutor
 from maniskill_dda.data.expert import run_expert
 from maniskill_dda.data.observation_store import write_observations
-from maniskill_dda.io import check_writable_dir, replace_dir, write_json_atomic
+from maniskill_dda.io import check_writable_dir, remove_stale_temp_dirs, replace_dir, write_json_atomic
 from maniskill_dda.provenance import provenance
 from maniskill_dda.seeds import check_demo_seeds
 from maniskill_dda.tasks import GYM_MODULE_PREFIX, get_suite, get_task
@@ -79,6 +79,7 @@ def collect_task(req: CollectRequest, out: str | os.PathLike, progress: bool = T
     req.validate()
     out = check_writable_dir(out)
     final_dir = out / req.task
+    remove_stale_temp_dirs(out, f".{req.task}")
     tmp_dir = out / f".{req.task}.tmp-{os.getpid()}"
     tmp_dir.mkdir(parents=True, exist_ok=False)
     try:

@@ -32,7 +32,7 @@ from mani_skill.utils.wrappers.record import RecordEpisode
 from maniskill_dda.control import KeyposeExecutor
 from maniskill_dda.data.collect import make_env
 from maniskill_dda.data.observation_store import write_observations
-from maniskill_dda.io import check_writable_dir, replace_dir, write_json_atomic
+from maniskill_dda.io import check_writable_dir, remove_stale_temp_dirs, replace_dir, write_json_atomic
 from maniskill_dda.provenance import provenance
 from maniskill_dda.seeds import check_demo_seeds
 from maniskill_dda.tasks import GYM_MODULE_PREFIX
@@ -54,6 +54,7 @@ def collect_play(out: str | os.PathLike, variant: str, sequences: int, seed: int
     check_demo_seeds(seed, attempts)
     out = check_writable_dir(out)
     final = out / f"{PLAY_TASK}-{variant}"
+    remove_stale_temp_dirs(out, f".{final.name}")
     tmp = out / f".{final.name}.tmp-{os.getpid()}"
     tmp.mkdir(parents=True, exist_ok=False)
     try:

@@ -191,7 +191,7 @@ def play(tmp_path_factory):
     from maniskill_dda.data.collect_play import collect_play
 
     out = tmp_path_factory.mktemp("play")
-    summary = collect_play(out, "B", 1, seed=3, image_size=32)
+    summary = collect_play(out, "B", 2, seed=3, image_size=32)
     return out / "CALVIN-PlayTable-v1-B", summary
 
 
@@ -212,8 +212,8 @@ def test_play_sequence_has_language_segments_in_order(play):
     import json
 
     folder, summary = play
-    assert summary["complete"] and summary["succeeded"] == 1
-    (ep,) = json.loads((folder / "annotations.json").read_text())["episodes"]
+    assert summary["complete"] and summary["succeeded"] == 2
+    ep = json.loads((folder / "annotations.json").read_text())["episodes"][0]
     segments = ep["segments"]
     assert len(segments) == 5
     steps = [0] + [s["done_step"] for s in segments]
@@ -232,7 +232,7 @@ def test_play_sequence_replays_to_success_and_only_with_its_own_chain(play, tmp_
     import shutil
 
     folder, _ = play
-    assert _replay(folder / "trajectory.h5", tmp_path) == (1, 1)
+    assert _replay(folder / "trajectory.h5", tmp_path) == (2, 2)
     # The same actions told to do another chain (its last subtask swapped) must not count as a success.
     other = tmp_path / "other"
     other.mkdir()
@@ -241,4 +241,39 @@ def test_play_sequence_replays_to_success_and_only_with_its_own_chain(play, tmp_
     options = meta["episodes"][0]["reset_kwargs"]["options"]
     options["chain"][-1] = "turn_on_led" if options["chain"][-1] != "turn_on_led" else "turn_off_led"
     (other / "trajectory.json").write_text(json.dumps(meta))
-    assert _replay(other / "trajectory.h5", tmp_path) == (0, 1)
+    assert _replay(other / "trajectory.h5", tmp_path) == (1, 2)
+
+
+def test_play_demos_train_3dda_in_trajectory_mode_and_it_runs_the_chains_of_env_d(play, tmp_path):
+    """Play demo -> training set (per-segment language) -> 3DDA `calvin_cpu` preset (2 steps) ->
+    the chained evaluation on the held-out environment D."""
+    import json
+
+    import h5py
+
+    from maniskill_dda.data.training_set import build_training_set
+    from maniskill_dda.train import train
+
+    folder, _ = play
+    data = tmp_path / "play.h5"
+    build_training_set([folder], data, traj_len=6, progress=False)
+    episodes = json.loads((folder / "annotations.json").read_text())["episodes"]
+    with h5py.File(data, "r") as f:
+        frames, which = f["samples/frame"][:], f["samples/episode"][:]
+        instructions = [s.decode() if isinstance(s, bytes) else str(s) for s in f["samples/instruction"][:]]
+        assert f["samples/trajectory"].shape[1:] == (6, 8)
+    for frame, e, text in zip(frames, which, instructions, strict=True):
+        segments = episodes[e]["segments"]
+        seg = next((s for s in segments if s["start_step"] <= frame < s["done_step"]), segments[-1])
+        assert text == seg["instruction"]
+    assert set(instructions) == {s["instruction"] for ep in episodes for s in ep["segments"]}
+
+    run = tmp_path / "run"
+    train("3dda", [data], run, preset="calvin_cpu", steps=2, progress=False,
+          overrides={"image_size": 32, "batch_size": 2, "val_every": 2})
+    result = evaluate(str(run), [TASK], 1, 0, tmp_path / "r.json", env_kwargs={"env_variant": "D"})
+    (chain_ep,) = result["episodes"]
+    assert chain_ep["error"] is None, chain_ep["error"]
+    assert chain_ep["chain"]["results"] and chain_ep["num_predictions"] >= 1
+    assert {s["action"] for s in chain_ep["steps"]} == {"trajectory"}
+    assert result["policy"]["config"]["mode"] == "trajectory"

@@ -11,8 +11,10 @@ Output folder `OUT/<task>-<variant>/` (written to a temporary folder, renamed in
 - `trajectory.h5` + `trajectory.json`: ManiSkill's format. The reset kwargs carry the chain,
   so `python -m mani_skill.trajectory.replay_trajectory` replays a sequence and counts it a
   success only if every subtask is done again in order;
-- `annotations.json`: per sequence the seed, the segments (subtask, instruction, the env steps
-  where it started and was done, its style) and the keypose steps of the whole sequence;
+- `annotations.json`: per sequence the seed, the segments (subtask and its variation index,
+  instruction, the env steps where it started and was done, its style) and the keypose steps
+  and commanded keyposes of the whole sequence, which `mdda build-dataset` reads like a demo's
+  (each sample takes the instruction of the segment it starts in);
 - `observations.h5`: posed RGB-D at the first frame and where every expert keypose ended;
 - `summary.json`: attempted, succeeded, seconds per sequence, failures.
 A sequence whose expert fails a subtask is not kept (its failure is in the summary).
@@ -69,6 +71,7 @@ def collect_play(out: str | os.PathLike, variant: str, sequences: int, seed: int
 def _collect_into(folder: Path, variant: str, sequences: int, seed: int, length: int,
                   cameras: tuple[str, ...], image_size: int, attempts: int) -> dict:
     from maniskill_dda.tasks.calvin.experts import draw_style, styled
+    from maniskill_dda.tasks.calvin.subtasks import SUBTASK_NAMES
 
     env = make_env(PLAY_TASK, cameras, image_size, env_variant=variant)
     rec = RecordEpisode(env, str(folder), save_trajectory=True, trajectory_name="trajectory", save_video=False,
@@ -90,7 +93,8 @@ def _collect_into(folder: Path, variant: str, sequences: int, seed: int, length:
             rec.reset(seed=s, options={"chain": chain, "templates": templates})
             executor.reset()
             base.kinematics, base.joint_state = executor.ik, executor.qpos
-            observations, keypose_steps, styles, failure = [base.posed_observation()], [], [], None
+            observations, keypose_steps, keyposes, styles = [base.posed_observation()], [], [], []
+            failure = None
             for index, name in enumerate(chain):
                 style = draw_style(rng)
                 styles.append({"speed": style.speed, "approach": list(style.approach)})
@@ -98,6 +102,7 @@ def _collect_into(folder: Path, variant: str, sequences: int, seed: int, length:
                 for keypose in styled(base.expert_keyposes(), style):
                     outcome = executor.execute(keypose)
                     keypose_steps.append(int(base.elapsed_steps[0]))
+                    keyposes.append(keypose.to_array().tolist())
                     observations.append(base.posed_observation())
                     if outcome.failure in ("ik_failed", "planning_failed", "collision"):
                         failure = f"{name}: {outcome.failure} ({outcome.detail})"
@@ -115,13 +120,17 @@ def _collect_into(folder: Path, variant: str, sequences: int, seed: int, length:
                 frames = [0, *keypose_steps]
                 write_observations(obs_file.create_group(f"traj_{episode_id}"), frames, observations)
                 starts = [0, *base.chain_done_steps[:-1]]
+                segments = [{"subtask": n, "variation": SUBTASK_NAMES.index(n), "template": t,
+                             "instruction": base.subtask_instructions(n)[t], "start_step": a, "done_step": b,
+                             "style": st}
+                            for n, t, a, b, st in zip(chain, templates, starts, base.chain_done_steps, styles,
+                                                      strict=True)]
                 kept.append({
-                    "episode_id": episode_id, "episode_seed": s, "env_variant": variant,
-                    "segments": [{"subtask": n, "instruction": base.subtask_instructions(n)[t], "template": t,
-                                  "start_step": a, "done_step": b, "style": st}
-                                 for n, t, a, b, st in zip(chain, templates, starts, base.chain_done_steps, styles,
-                                                           strict=True)],
-                    "keypose_steps": keypose_steps, "observation_frames": frames,
+                    "episode_id": episode_id, "episode_seed": s, "env_variant": variant, "segments": segments,
+                    # the first segment's, for tools that read one instruction per episode
+                    "variation": segments[0]["variation"], "template": segments[0]["template"],
+                    "instruction": segments[0]["instruction"],
+                    "keypose_steps": keypose_steps, "keyposes": keyposes, "observation_frames": frames,
                     "num_steps": int(base.elapsed_steps[0]),
                 })
                 seconds.append(time.perf_counter() - t0)

@@ -299,6 +299,23 @@ def _episode_targets(demo: _Demo, ep: dict, obs: h5py.Group, traj: h5py.Group, n
                         trajs.astype(np.float32))
 
 
+def _sample_language(ann: dict, frames: Sequence[int]) -> tuple[list[int], list[str]]:
+    """(variation, instruction) of the samples observed at `frames` of one episode.
+
+    A single-instruction demo has one of each. A play demo (`mdda collect-play`) has `segments`:
+    a sample takes the instruction and variation (the subtask's index) of the segment it starts in
+    (start_step <= frame < done_step), the subtask being done from there."""
+    segments = ann.get("segments")
+    if not segments:
+        return [int(ann.get("variation", 0))] * len(frames), [str(ann["instruction"])] * len(frames)
+    variations, instructions = [], []
+    for f in frames:
+        seg = next((s for s in segments if s["start_step"] <= f < s["done_step"]), segments[-1])
+        variations.append(int(seg["variation"]))
+        instructions.append(str(seg["instruction"]))
+    return variations, instructions
+
+
 def _scene_bounds(depth: np.ndarray, intrinsic: np.ndarray, cam2world: np.ndarray, lo: np.ndarray,
                   hi: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     xyz = unproject_depth(depth.astype(np.float32) / 1000.0, intrinsic.astype(np.float64),
@@ -426,8 +443,9 @@ def build_training_set(
                 cols["keypose_index"].append(np.arange(k_count))
                 cols["frame"].append(np.asarray(frames[:k_count]))
                 cols["task_id"].append(np.full(k_count, tasks.index(e.task)))
-                cols["variation"].append(np.full(k_count, int(e.ann.get("variation", 0))))
-                cols["instruction"].extend([str(e.ann["instruction"])] * k_count)
+                variations, instructions = _sample_language(e.ann, frames[:k_count])
+                cols["variation"].append(np.asarray(variations))
+                cols["instruction"].extend(instructions)
                 for k, v in (("task", e.task), ("folder", e.key[0]), ("episode_id", e.key[1]),
                              ("episode_seed", int(e.ann.get("episode_seed", -1))),
                              ("variation", int(e.ann.get("variation", 0))), ("instruction", str(e.ann["instruction"])),

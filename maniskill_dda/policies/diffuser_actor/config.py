@@ -26,7 +26,7 @@ from typing import Any, ClassVar
 from maniskill_dda.nn.rotary import DEFAULT_POSITION_SCALE
 from maniskill_dda.policies.base import PolicyConfig
 
-__all__ = ["DiffuserActorConfig", "PRESETS", "PAPER_PRESET", "CPU_PRESET"]
+__all__ = ["DiffuserActorConfig", "PRESETS", "PAPER_PRESET", "CPU_PRESET", "CALVIN_PRESET", "CALVIN_CPU_PRESET"]
 
 _CHOICES: dict[str, tuple[str, ...]] = {
     "attention": ("relative", "absolute"),
@@ -356,4 +356,44 @@ CPU_PRESET: dict[str, Any] = {
     "augment": True,
 }
 
-PRESETS: dict[str, dict[str, Any]] = {"paper": PAPER_PRESET, "cpu": CPU_PRESET}
+#: CALVIN (trajectory mode): the paper's CALVIN hyper-parameters where it gives them (C = 192, FPS keeping
+#: 1/3 of the scene tokens, 25 diffusion steps sampled with all of them, lr 3e-4, weight decay 5e-3) on the
+#: mirror's two cameras (static and gripper). Not from the paper: 8 heads (head dim 24, as the rotary
+#: encoding needs), 160 px for both cameras (the mirror renders one size), trajectories of 6 poses relative
+#: to the current gripper (the paper executes 6 poses per prediction), the budget.
+CALVIN_PRESET: dict[str, Any] = {
+    **PAPER_PRESET,
+    "cameras": ["static", "gripper"],
+    "image_size": 160,
+    "fps_ratio": 1 / 3,
+    "embedding_dim": 192,
+    "num_heads": 8,
+    "mode": "trajectory",
+    "traj_len": 6,
+    "action_space": "relative",
+    "diffusion_steps": 25,
+    "sampler": "ddpm",
+    "lr": 3e-4,
+    "weight_decay": 5e-3,
+}
+
+#: CALVIN on 2 CPU cores: the cpu preset's model in trajectory mode on the static and gripper cameras at
+#: 84 px, with CALVIN's FPS ratio, diffusion length and optimiser.
+CALVIN_CPU_PRESET: dict[str, Any] = {
+    **CPU_PRESET,
+    "cameras": ["static", "gripper"],
+    "image_size": 84,
+    "fps_ratio": 1 / 3,
+    "mode": "trajectory",
+    "traj_len": 6,
+    "action_space": "relative",
+    "diffusion_steps": 25,
+    "sampler": "ddim",
+    "ddim_steps": 10,
+    "lr": 3e-4,
+    "weight_decay": 5e-3,
+    "train_steps": 5_000,
+}
+
+PRESETS: dict[str, dict[str, Any]] = {"paper": PAPER_PRESET, "cpu": CPU_PRESET, "calvin": CALVIN_PRESET,
+                                      "calvin_cpu": CALVIN_CPU_PRESET}

@@ -17,7 +17,7 @@ def tasks(
     json_output: Annotated[bool, tyro.conf.arg(name="json")] = False,
 ) -> None:
     """List the registered tasks (or one suite's): variations, keyposes, cameras, an example instruction."""
-    from maniskill_dda.tasks import TASKS, get_suite
+    from maniskill_dda.tasks import TASKS, get_suite, get_task
 
     if suite is not None:
         s = get_suite(suite)
@@ -27,13 +27,14 @@ def tasks(
         uids, cameras = sorted(TASKS), list(RLBENCH_CAMERAS)
     rows = []
     for uid in uids:
-        cls = TASKS[uid]
+        cls = get_task(uid)
         rows.append({
             "task": uid,
             "variations": cls.num_variations,
             "max_keyposes": cls.max_keyposes,
             "cameras": cameras,
-            "camera_setups": {"multi_view": list(RLBENCH_CAMERAS), "single_view": ["front"]},
+            "camera_setups": ({"multi_view": list(RLBENCH_CAMERAS), "single_view": ["front"]}
+                              if cls.task_family == "rlbench" else {"default": list(cls.available_cameras)}),
             "example_instruction": cls.instructions(0)[0],
         })
     if json_output:

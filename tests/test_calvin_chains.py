@@ -277,3 +277,20 @@ def test_play_demos_train_3dda_in_trajectory_mode_and_it_runs_the_chains_of_env_
     assert chain_ep["chain"]["results"] and chain_ep["num_predictions"] >= 1
     assert {s["action"] for s in chain_ep["steps"]} == {"trajectory"}
     assert result["policy"]["config"]["mode"] == "trajectory"
+
+
+def test_the_calvin_suite_is_listed_and_refuses_collection(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    def mdda(*args):
+        return subprocess.run([sys.executable, "-m", "maniskill_dda.cli", *args], capture_output=True, text=True,
+                              timeout=300)
+
+    listed = mdda("tasks", "--suite", "calvin_d", "--json")
+    assert listed.returncode == 0, listed.stderr[-2000:]
+    (row,) = json.loads(listed.stdout)
+    assert row["task"] == TASK and row["variations"] == 34 and row["cameras"] == ["static", "gripper"]
+    refused = mdda("collect", "--suite", "calvin_d", "--out", str(tmp_path / "o"))
+    assert refused.returncode != 0 and "evaluation only" in refused.stderr

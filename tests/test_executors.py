@@ -135,6 +135,24 @@ def test_keypose_executor_long_moves_use_the_deterministic_joint_line(rig):
     assert out.reached and out.planner == "joint_line", out
 
 
+def test_keypose_executor_speed_changes_how_long_a_move_takes(rig):
+    steps = {}
+    rec, kp, _ = rig
+    try:
+        for fraction in (0.9, 0.45):
+            _fresh(rig)
+            kp.set_speed(fraction)
+            tcp = kp.tcp_pose()
+            out = kp.execute(Keypose(tcp[:3] + np.array([0.10, -0.08, -0.12]), tcp[3:], True))
+            assert out.reached, out
+            steps[fraction] = out.steps
+    finally:
+        kp.set_speed(0.9)
+    assert steps[0.45] > 1.3 * steps[0.9], steps
+    with pytest.raises(ValueError, match="speed fractions"):
+        kp.set_speed(0.0)
+
+
 def test_keypose_executor_unreachable_pose_is_an_outcome(rig):
     rec, kp, _ = _fresh(rig)
     tcp = kp.tcp_pose()

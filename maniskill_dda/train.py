@@ -90,7 +90,8 @@ def load_datasets(paths: list[Path], split: str, config: Any, augment: bool):
     if not paths:
         raise ValueError("no training data given: pass --data DIR (a dataset built from demos)")
     parts = [KeyposeDataset(p, split, cameras=tuple(config.cameras), augment=augment,
-                            traj_mode=config.mode == "trajectory") for p in paths]
+                            traj_mode=config.mode == "trajectory", nhist=config.nhist,
+                            traj_len=config.traj_len) for p in paths]
     stats = merge_stats([p.stats for p in parts])
     missing = [c for c in config.cameras if c not in stats.cameras]
     if missing:

@@ -244,19 +244,39 @@ def test_play_sequence_replays_to_success_and_only_with_its_own_chain(play, tmp_
     assert _replay(other / "trajectory.h5", tmp_path) == (1, 2)
 
 
-def test_play_demos_train_3dda_in_trajectory_mode_and_it_runs_the_chains_of_env_d(play, tmp_path):
+@pytest.fixture(scope="module")
+def play_data(play, tmp_path_factory):
+    from maniskill_dda.data.training_set import build_training_set
+
+    data = tmp_path_factory.mktemp("play_data") / "play.h5"
+    build_training_set([play[0]], data, traj_len=6, progress=False)
+    return data
+
+
+def _train_and_run_a_chain(policy: str, data, tmp_path) -> dict:
+    from maniskill_dda.train import train
+
+    run = tmp_path / "run"
+    train(policy, [data], run, preset="calvin_cpu", steps=2, progress=False,
+          overrides={"image_size": 32, "batch_size": 2, "val_every": 2})
+    result = evaluate(str(run), [TASK], 1, 0, tmp_path / "r.json", env_kwargs={"env_variant": "D"})
+    (chain_ep,) = result["episodes"]
+    assert chain_ep["error"] is None, chain_ep["error"]
+    assert chain_ep["chain"]["results"] and chain_ep["num_predictions"] >= 1
+    assert {s["action"] for s in chain_ep["steps"]} == {"trajectory"}
+    assert result["policy"]["config"]["mode"] == "trajectory"
+    return result
+
+
+def test_play_demos_train_3dda_in_trajectory_mode_and_it_runs_the_chains_of_env_d(play, play_data, tmp_path):
     """Play demo -> training set (per-segment language) -> 3DDA `calvin_cpu` preset (2 steps) ->
     the chained evaluation on the held-out environment D."""
     import json
 
     import h5py
 
-    from maniskill_dda.data.training_set import build_training_set
-    from maniskill_dda.train import train
-
     folder, _ = play
-    data = tmp_path / "play.h5"
-    build_training_set([folder], data, traj_len=6, progress=False)
+    data = play_data
     episodes = json.loads((folder / "annotations.json").read_text())["episodes"]
     with h5py.File(data, "r") as f:
         frames, which = f["samples/frame"][:], f["samples/episode"][:]
@@ -268,15 +288,11 @@ def test_play_demos_train_3dda_in_trajectory_mode_and_it_runs_the_chains_of_env_
         assert text == seg["instruction"]
     assert set(instructions) == {s["instruction"] for ep in episodes for s in ep["segments"]}
 
-    run = tmp_path / "run"
-    train("3dda", [data], run, preset="calvin_cpu", steps=2, progress=False,
-          overrides={"image_size": 32, "batch_size": 2, "val_every": 2})
-    result = evaluate(str(run), [TASK], 1, 0, tmp_path / "r.json", env_kwargs={"env_variant": "D"})
-    (chain_ep,) = result["episodes"]
-    assert chain_ep["error"] is None, chain_ep["error"]
-    assert chain_ep["chain"]["results"] and chain_ep["num_predictions"] >= 1
-    assert {s["action"] for s in chain_ep["steps"]} == {"trajectory"}
-    assert result["policy"]["config"]["mode"] == "trajectory"
+    assert _train_and_run_a_chain("3dda", data, tmp_path)["policy"]["config"]["action_space"] == "relative"
+
+
+def test_dp3_with_language_trains_on_the_same_play_data_and_runs_the_chains(play_data, tmp_path):
+    assert _train_and_run_a_chain("dp3", play_data, tmp_path)["policy"]["config"]["traj_len"] == 4
 
 
 def test_the_calvin_suite_is_listed_and_refuses_collection(tmp_path):

@@ -229,6 +229,24 @@ def test_trajectory_endpoints_and_path(built):
     assert dist.max() < 0.015
 
 
+def test_a_policy_reading_fewer_steps_or_shorter_trajectories_uses_the_same_set(built):
+    path, _ = built
+    full = KeyposeDataset(path, "train", traj_mode=True)
+    short = KeyposeDataset(path, "train", traj_mode=True, nhist=1, traj_len=3)
+    assert TRAJ_LEN != 3 and NHIST > 1
+    for i in range(len(full)):
+        a, b = full[i], short[i]
+        np.testing.assert_array_equal(b["proprio"].numpy(), a["proprio"].numpy()[-1:])  # the most recent step
+        long_path, short_path = a["action"].numpy(), b["action"].numpy()
+        assert short_path.shape == (3, 8)
+        np.testing.assert_allclose(short_path[[0, -1]], long_path[[0, -1]], atol=1e-5)  # same start and target
+        # the middle point lies on the stored path
+        gap = np.linalg.norm(long_path[1:, :3] - long_path[:-1, :3], axis=1).max()
+        assert np.linalg.norm(long_path[:, :3] - short_path[1, :3], axis=1).min() <= gap + 1e-6
+    with pytest.raises(ValueError, match="rebuild it with --nhist"):
+        KeyposeDataset(path, "train", nhist=NHIST + 1)
+
+
 def test_resample_path_spacing_and_degenerate_paths():
     p = np.stack([np.linspace(0, 0.3, 50) ** 2 / 0.3, np.zeros(50), np.zeros(50)], 1)  # uneven recording
     q = np.tile([1.0, 0, 0, 0], (50, 1))

@@ -100,4 +100,15 @@ CPU_PRESET: dict[str, Any] = {
     "val_every": 1000,
 }
 
-PRESETS: dict[str, dict[str, Any]] = {"paper": PAPER_PRESET, "cpu": CPU_PRESET}
+#: CALVIN on 2 CPU cores: the cpu sizes on the mirror's static and gripper cameras at 84 px, in trajectory
+#: mode with DP3's CALVIN horizon (4 poses) and 2 observed proprio steps, as the 3DDA paper retrained it.
+CALVIN_CPU_PRESET: dict[str, Any] = {
+    **CPU_PRESET,
+    "cameras": ["static", "gripper"],
+    "image_size": 84,
+    "nhist": 2,
+    "mode": "trajectory",
+    "traj_len": 4,
+}
+
+PRESETS: dict[str, dict[str, Any]] = {"paper": PAPER_PRESET, "cpu": CPU_PRESET, "calvin_cpu": CALVIN_CPU_PRESET}

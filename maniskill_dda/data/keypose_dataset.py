@@ -48,18 +48,33 @@ class _RayCache:
         return (cam @ cam2world[:3, :3].T + cam2world[:3, 3]).astype(np.float32)
 
 
+def resample_trajectories(paths: np.ndarray, traj_len: int) -> np.ndarray:
+    """Stored trajectories (S, T, 8) resampled to `traj_len` points along the same path (evenly in its
+    arc length, `training_set.resample_path`), each still from the current pose to its target."""
+    from maniskill_dda.data.training_set import resample_path
+
+    out = np.empty((len(paths), traj_len, paths.shape[2]), dtype=paths.dtype)
+    for i, p in enumerate(paths.astype(np.float64)):
+        out[i] = resample_path(p[:, :3], p[:, 3:7], p[:, 7], p[-1], traj_len)
+    return out
+
+
 class KeyposeDataset(Dataset):
     """Samples of a training set built by `build_training_set`, in the policies' batch layout.
 
     Images are read lazily (the HDF5 file is opened once per process, so DataLoader workers
     each get their own handle); the small per-sample arrays are loaded at construction.
     `traj_mode` returns the resampled path as the action (T = traj_len) instead of the next
-    keypose (T = 1); `augment` applies `rescale_crop`.
+    keypose (T = 1); `augment` applies `rescale_crop`. `nhist` keeps the most recent `nhist` of
+    the stored proprio steps, and `traj_len` resamples the stored paths to that many points
+    (`resample_trajectories`), so one training set serves policies that read fewer steps or
+    predict shorter trajectories than it was built with.
     """
 
     def __init__(self, path: str | os.PathLike, split: str = "train", cameras: Sequence[str] | None = None,
                  augment: bool = False, traj_mode: bool = False,
-                 scale_range: tuple[float, float] = (0.75, 1.25)) -> None:
+                 scale_range: tuple[float, float] = (0.75, 1.25), nhist: int | None = None,
+                 traj_len: int | None = None) -> None:
         self.path = Path(path)
         if not self.path.is_file():
             raise ValueError(f"training set not found: {self.path} (build it with build_training_set)")
@@ -90,9 +105,17 @@ class KeyposeDataset(Dataset):
                                  f"(built with val_fraction={self.config['val_fraction']}); rebuild with more "
                                  "episodes or another val_fraction")
             s = f["samples"]
-            self._proprio = torch.from_numpy(s["proprio"][:][self.indices])
+            proprio = s["proprio"][:][self.indices]
+            if nhist is not None:
+                if nhist > proprio.shape[1]:
+                    raise ValueError(f"the policy reads {nhist} proprio steps but {self.path} stores "
+                                     f"{proprio.shape[1]}; rebuild it with --nhist {nhist}")
+                proprio = proprio[:, proprio.shape[1] - nhist:]  # the most recent nhist, oldest first
+            self._proprio = torch.from_numpy(np.ascontiguousarray(proprio))
             key = "trajectory" if traj_mode else "keypose"
             action = s[key][:][self.indices]
+            if traj_mode and traj_len is not None and traj_len != action.shape[1]:
+                action = resample_trajectories(action, traj_len)
             self._action = torch.from_numpy(action if traj_mode else action[:, None])
             self._task_id = torch.from_numpy(s["task_id"][:][self.indices])
             self._variation = torch.from_numpy(s["variation"][:][self.indices])

@@ -59,7 +59,7 @@ def collect(
     episodes: int | None = None,
     seed: int = 0,
     cameras: tuple[str, ...] = RLBENCH_CAMERAS,
-    image_size: int = 128,
+    image_size: int | None = None,
     overwrite: bool = False,
     jobs: int = 1,
 ) -> None:
@@ -68,7 +68,8 @@ def collect(
     Demos are in ManiSkill's trajectory format, with keypose annotations, posed RGB-D
     observations at each keypose and a summary. A suite uses its own cameras and demo count
     (override the count with --episodes); rerunning it skips tasks already complete, and
-    --jobs N collects N of its tasks at once (one process each).
+    --jobs N collects N of its tasks at once (one process each). --image-size: 128 px, or the
+    suite's own (a CALVIN play suite collects play sequences per environment at 84 px).
     """
     from maniskill_dda.data.collect import CollectRequest, collect_suite, collect_task
 
@@ -80,7 +81,7 @@ def collect(
         summaries = collect_suite(suite, out, episodes=episodes, seed=seed, image_size=image_size, jobs=jobs)
     else:
         req = CollectRequest(task=task, episodes=episodes or 10, seed=seed, cameras=tuple(cameras),
-                             image_size=image_size)
+                             image_size=image_size or 128)
         req.validate()
         if (Path(out) / task).exists() and not overwrite:
             raise ValueError(f"{Path(out) / task} already exists; pass --overwrite or choose another --out")
@@ -118,8 +119,10 @@ def print_summary(summaries: list[dict]) -> None:
     """Print collection summaries as a table."""
     print(f"{'task':<31} {'succeeded':>9} {'attempted':>9} {'s/demo':>7}")
     for s in summaries:
-        spd = f"{s['seconds_per_demo']:.2f}" if s["seconds_per_demo"] is not None else "-"
-        print(f"{s['task']:<31} {s['succeeded']:>9} {s['attempted']:>9} {spd:>7}")
+        seconds = s.get("seconds_per_demo", s.get("seconds_per_sequence"))
+        spd = f"{seconds:.2f}" if seconds is not None else "-"
+        name = s["task"] + (f" {s['env_variant']}" if "env_variant" in s else "")
+        print(f"{name:<31} {s['succeeded']:>9} {s['attempted']:>9} {spd:>7}")
 
 
 DEMO_CHECKPOINT = Path("leaderboard/checkpoints/3dda_cpu_foundation")

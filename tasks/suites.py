@@ -47,7 +47,9 @@ class Suite:
     """A benchmark setup: tasks, camera set and default number of demos per task.
 
     env_kwargs go to every task's constructor when the suite is evaluated (CALVIN's held-out
-    environment: ``{"env_variant": "D"}``).
+    environment: ``{"env_variant": "D"}``). A play suite (``play_variants``, CALVIN's training
+    environments) is collected as play sequences (`mdda collect-play`), ``demos_per_task`` of them
+    per environment. ``image_size``: the square resolution its demos are collected at.
     """
 
     name: str
@@ -56,6 +58,8 @@ class Suite:
     demos_per_task: int
     description: str
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    play_variants: tuple[str, ...] = ()
+    image_size: int = 128
 
     def check_registered(self) -> None:
         """Raise ValueError if a task of the suite is not registered."""
@@ -78,6 +82,9 @@ SUITES: dict[str, Suite] = {
               "the first 10 of the 18 PerAct tasks: 4 cameras, 100 demos per task"),
         Suite("peract18", GNFACTOR10_TASKS + PERACT_EXTRA_TASKS, RLBENCH_CAMERAS, 100,
               "the paper's PerAct setting: 18 tasks, 4 cameras, 100 demos per task"),
+        Suite("calvin_abc", ("CALVIN-PlayTable-v1",), CALVIN_CAMERAS, 100,
+              "CALVIN's training environments A, B and C: 100 play sequences of 5 subtasks each, 84 px",
+              play_variants=("A", "B", "C"), image_size=84),
         Suite("calvin_d", ("CALVIN-PlayTable-v1",), CALVIN_CAMERAS, 0,
               "CALVIN's held-out environment D, chains of 5 instructions (evaluation only)",
               env_kwargs={"env_variant": "D"}),

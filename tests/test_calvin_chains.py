@@ -310,3 +310,35 @@ def test_the_calvin_suite_is_listed_and_refuses_collection(tmp_path):
     assert row["task"] == TASK and row["variations"] == 34 and row["cameras"] == ["static", "gripper"]
     refused = mdda("collect", "--suite", "calvin_d", "--out", str(tmp_path / "o"))
     assert refused.returncode != 0 and "evaluation only" in refused.stderr
+
+
+def test_a_play_suite_is_collected_in_resumable_chunks(tmp_path, monkeypatch):
+    import json
+    from pathlib import Path
+
+    import maniskill_dda.data.collect_play as collect_play_mod
+    from maniskill_dda.data.collect import collect_suite, suite_demo_folders
+
+    calls = []
+
+    def fake_collect_play(out, variant, sequences, seed=0, length=5, cameras=(), image_size=84):
+        calls.append((Path(out).name, variant, sequences, seed, image_size))
+        folder = Path(out) / f"CALVIN-PlayTable-v1-{variant}"
+        folder.mkdir(parents=True, exist_ok=True)  # the real one replaces the folder
+        summary = {"task": TASK, "env_variant": variant, "complete": True, "succeeded": sequences,
+                   "attempted": sequences, "requested": sequences, "seed_first": seed, "image_size": image_size,
+                   "seconds_per_sequence": 1.0}
+        (folder / "summary.json").write_text(json.dumps(summary))
+        return summary
+
+    monkeypatch.setattr(collect_play_mod, "collect_play", fake_collect_play)
+    monkeypatch.setattr(collect_play_mod, "PLAY_CHUNK", 2)
+    summaries = collect_suite("calvin_abc", tmp_path, episodes=3, progress=False)
+    assert calls == [(f"{v}-{k}", v, n, 1000 * k, 84) for v in "ABC" for k, n in ((0, 2), (1, 1))]
+    assert [s["env_variant"] for s in summaries] == ["A", "A", "B", "B", "C", "C"]
+    calls.clear()
+    collect_suite("calvin_abc", tmp_path, episodes=3, progress=False)
+    assert calls == []  # every chunk is done
+    assert suite_demo_folders("calvin_abc", tmp_path, 3) == [tmp_path / f"{v}-{k}" for v in "ABC" for k in (0, 1)]
+    collect_suite("calvin_abc", tmp_path, episodes=4, progress=False)  # one more sequence: only the last chunks
+    assert calls == [(f"{v}-1", v, 2, 1000, 84) for v in "ABC"]

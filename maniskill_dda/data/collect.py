@@ -193,12 +193,14 @@ def completed_summary(folder: Path, req: CollectRequest) -> dict | None:
 
 
 def collect_suite(suite_name: str, out: str | os.PathLike, episodes: int | None = None, seed: int = 0,
-                  image_size: int = 128, progress: bool = True, jobs: int = 1) -> list[dict]:
+                  image_size: int | None = None, progress: bool = True, jobs: int = 1) -> list[dict]:
     """Collect every task of a suite into `out/<task>/`, skipping tasks already completed there.
 
     ``jobs`` > 1 collects that many tasks at once, each in a fresh process with one torch
     thread. A task's folder appears only once all its demos are written, so an interrupted
     collection resumes at the tasks that were not finished. Summaries come in suite order.
+    A play suite (CALVIN) is collected as play sequences per environment, in resumable chunks
+    (`collect_play.collect_play_suite`); `image_size` defaults to the suite's.
     """
     if jobs < 1:
         raise ValueError(f"--jobs must be at least 1, got {jobs}")
@@ -207,6 +209,12 @@ def collect_suite(suite_name: str, out: str | os.PathLike, episodes: int | None 
     if suite.demos_per_task == 0:
         raise ValueError(f"suite '{suite_name}' is for evaluation only ({suite.description}); it has no demos to "
                          "collect")
+    image_size = image_size or suite.image_size
+    if suite.play_variants:
+        from maniskill_dda.data.collect_play import collect_play_suite
+
+        return collect_play_suite(out, suite.play_variants, episodes or suite.demos_per_task, seed=seed,
+                                  image_size=image_size, jobs=jobs)
     out = check_writable_dir(out)
     requests = [CollectRequest(task=t, episodes=episodes or suite.demos_per_task, seed=seed,
                                cameras=suite.cameras, image_size=image_size) for t in suite.tasks]
@@ -237,3 +245,13 @@ def collect_suite(suite_name: str, out: str | os.PathLike, episodes: int | None 
                 bar.update(1)
     bar.close()
     return [summaries[req.task] for req in requests]
+
+
+def suite_demo_folders(suite_name: str, out: str | os.PathLike, per_task: int | None = None) -> list[Path]:
+    """The demo folders `collect_suite(suite_name, out, per_task)` writes, for `build_training_set`."""
+    suite = get_suite(suite_name)
+    if suite.play_variants:
+        from maniskill_dda.data.collect_play import play_demo_folders
+
+        return play_demo_folders(out, suite.play_variants, per_task or suite.demos_per_task)
+    return [Path(out) / t for t in suite.tasks]

@@ -22,6 +22,7 @@ A sequence whose expert fails a subtask is not kept (its failure is in the summa
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import time
@@ -40,6 +41,10 @@ from maniskill_dda.seeds import check_demo_seeds
 from maniskill_dda.tasks import GYM_MODULE_PREFIX
 
 PLAY_TASK = "CALVIN-PlayTable-v1"
+#: a play suite is collected in chunks of this many sequences (an interruption loses at most one chunk)
+PLAY_CHUNK = 25
+#: chunk k of a play suite starts at seed `seed + CHUNK_SEED_STRIDE * k`
+CHUNK_SEED_STRIDE = 1000
 
 
 def collect_play(out: str | os.PathLike, variant: str, sequences: int, seed: int = 0, length: int = 5,
@@ -150,3 +155,56 @@ def _collect_into(folder: Path, variant: str, sequences: int, seed: int, length:
                "image_size": image_size, "complete": len(kept) == sequences, "provenance": provenance()}
     write_json_atomic(folder / "summary.json", summary)
     return summary
+
+
+def _chunks(variants: tuple[str, ...], sequences: int) -> list[tuple[str, int, int]]:
+    """(variant, chunk index, sequences) of a play suite's collection."""
+    n = -(-sequences // PLAY_CHUNK)
+    return [(v, k, min(PLAY_CHUNK, sequences - k * PLAY_CHUNK)) for v in variants for k in range(n)]
+
+
+def play_demo_folders(out: str | os.PathLike, variants: tuple[str, ...], sequences: int) -> list[Path]:
+    """The chunk folders of a play suite's collection in `out` (each holds `CALVIN-PlayTable-v1-<variant>`)."""
+    return [Path(out) / f"{v}-{k}" for v, k, _ in _chunks(variants, sequences)]
+
+
+def _chunk_done(folder: Path, variant: str, sequences: int, seed: int, image_size: int) -> dict | None:
+    path = folder / f"{PLAY_TASK}-{variant}" / "summary.json"
+    try:
+        summary = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    ok = (summary.get("complete") and summary.get("succeeded", 0) >= sequences
+          and summary.get("seed_first") == seed and summary.get("image_size") == image_size)
+    return summary if ok else None
+
+
+def collect_play_suite(out: str | os.PathLike, variants: tuple[str, ...], sequences: int, seed: int = 0,
+                       image_size: int = 84, jobs: int = 1) -> list[dict]:
+    """Collect `sequences` play sequences per environment in `variants` into `out`, resumably: in chunks
+    of `PLAY_CHUNK` (`out/<variant>-<k>/`, seeds from `seed + 1000 k`); a finished chunk is skipped and
+    `jobs` > 1 collects that many chunks at once (one process each). Returns the chunks' summaries."""
+    out = check_writable_dir(out)
+    plan = [(v, k, n, out / f"{v}-{k}", seed + CHUNK_SEED_STRIDE * k) for v, k, n in _chunks(variants, sequences)]
+    summaries: dict[tuple[str, int], dict] = {}
+    todo = []
+    for v, k, n, folder, s in plan:
+        done = _chunk_done(folder, v, n, s, image_size)
+        if done is not None:
+            summaries[(v, k)] = done
+        else:
+            todo.append((v, k, n, folder, s))
+    if jobs == 1:
+        for v, k, n, folder, s in todo:
+            summaries[(v, k)] = collect_play(folder, v, n, seed=s, image_size=image_size)
+    else:
+        from concurrent.futures import as_completed
+
+        from maniskill_dda.workers import process_pool
+
+        with process_pool(min(jobs, max(1, len(todo)))) as pool:
+            futures = {pool.submit(collect_play, folder, v, n, s, 5, ("static", "gripper"), image_size): (v, k)
+                       for v, k, n, folder, s in todo}
+            for fut in as_completed(futures):
+                summaries[futures[fut]] = fut.result()
+    return [summaries[(v, k)] for v, k, *_ in plan]

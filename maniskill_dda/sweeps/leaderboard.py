@@ -136,16 +136,16 @@ def leaderboard_jobs(board: dict[str, Any], root: Path, only: str | None = None)
 
 
 def _prepare_suite_data(job: dict[str, Any], jobs: int = 1) -> None:
-    from maniskill_dda.data.collect import collect_suite
+    from maniskill_dda.data.collect import collect_suite, suite_demo_folders
     from maniskill_dda.data.training_set import build_training_set
-    from maniskill_dda.tasks import get_suite
 
     built = Path(job["data"][0])
     if built.is_file():
         return
     demos = built.with_suffix("")
     collect_suite(job["train_suite"], demos, episodes=job["demos_per_task"], jobs=jobs)
-    build_training_set([demos / t for t in get_suite(job["train_suite"]).tasks], built, progress=False)
+    build_training_set(suite_demo_folders(job["train_suite"], demos, job["demos_per_task"]), built,
+                       progress=False)
 
 
 def _install(job: dict[str, Any]) -> None:

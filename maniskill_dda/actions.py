@@ -56,3 +56,14 @@ class Trajectory:
 
     def __len__(self) -> int:
         return len(self.positions)
+
+    def to_array(self) -> np.ndarray:
+        """(T, 8) rows [x, y, z, qw, qx, qy, qz, open] as float32 (the dataset layout)."""
+        return np.concatenate([self.positions, self.quats, self.gripper_open[:, None].astype(np.float64)],
+                              axis=1).astype(np.float32)
+
+    @classmethod
+    def from_array(cls, a: np.ndarray) -> Trajectory:
+        """Inverse of `to_array`."""
+        a = np.asarray(a).reshape(-1, 8)
+        return cls(a[:, :3], a[:, 3:7], a[:, 7] > 0.5)

@@ -83,3 +83,21 @@ def test_unproject_pixel_centres():
     assert np.allclose(xyz[31, 31], [1 + (31.5 - 32) / 100 * 2, 2 + (31.5 - 32) / 100 * 2, 5], atol=1e-6)
     # symmetric pixels land symmetric about the optical axis
     assert np.allclose(xyz[31, 31, :2] + xyz[32, 32, :2], [2, 4], atol=1e-6)
+
+
+def test_keypose_and_trajectory_arrays_round_trip():
+    from maniskill_dda.actions import Keypose, Trajectory
+
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(4, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    traj = Trajectory(rng.normal(size=(4, 3)), q, [True, False, False, True])
+    rows = traj.to_array()
+    assert rows.shape == (4, 8) and rows.dtype == np.float32
+    back = Trajectory.from_array(rows)
+    np.testing.assert_allclose(back.positions, traj.positions, atol=1e-6)
+    np.testing.assert_allclose(back.quats, traj.quats, atol=1e-6)
+    assert back.gripper_open.tolist() == [True, False, False, True]
+    kp = Keypose.from_array(rows[1])
+    np.testing.assert_allclose(kp.to_array(), rows[1], atol=1e-7)
+    assert kp.gripper_open is False

@@ -7,7 +7,7 @@ import importlib
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import TASK_IDS
+from conftest import ALL_TASK_IDS as TASK_IDS
 from maniskill_dda.tasks import get_task
 
 from maniskill_dda.data.expert import run_expert

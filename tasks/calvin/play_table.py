@@ -7,7 +7,7 @@ from collections.abc import Iterator
 import numpy as np
 import sapien
 from maniskill_dda.tasks.calvin.base import CalvinMirrorEnv
-from maniskill_dda.tasks.calvin.chains import CHAIN_LENGTH, path_to, sample_chain
+from maniskill_dda.tasks.calvin.chains import CHAIN_LENGTH, NEVER_SAMPLED, path_to, sample_chain
 from maniskill_dda.tasks.calvin.constants import (
     BLOCK_COLOR,
     BLOCK_DENSITY,
@@ -98,8 +98,9 @@ class PlayTableEnv(CalvinMirrorEnv):
     stand; D is the held-out environment of CALVIN's ABC->D protocol.
 
     **Randomizations:**
-    - the subtask (the variation; one of those whose precondition holds in the drawn scene) and
-      its instruction paraphrase, from the episode seed
+    - the subtask (the variation; one of those whose precondition holds in the drawn scene, never
+      push_into_drawer, which this desk's drawer does not allow: `chains.NEVER_SAMPLED`) and its
+      instruction paraphrase, from the episode seed
     - the drawer closed or open by 0.13-0.17 m, the sliding door at the right (0-0.03 m) or the left
       (0.17-0.20 m), the LED on or off, the switch (and so the bulb) on or off
     - the three blocks' positions on the desk, x in [-0.30, -0.11] m and y in [-0.17, 0.17] m, at least
@@ -321,7 +322,7 @@ class PlayTableEnv(CalvinMirrorEnv):
             snap = self.snapshot()
             if pinned is None or get_subtask(pinned).is_valid(snap):
                 break
-        valid = valid_subtasks(snap)
+        valid = [n for n in valid_subtasks(snap) if n not in NEVER_SAMPLED]
         name = pinned if pinned is not None else valid[drawn_subtask % len(valid)]
         template = options.get("template", None)
         self.set_subtask(name, drawn_template % len(get_subtask(name).instructions) if template is None
@@ -498,3 +499,18 @@ class PlayTableEnv(CalvinMirrorEnv):
             yield Keypose(rest_pos, rest_quat, True)
         yield from expert(self)
 
+
+
+def wrong_outcome(env) -> None:
+    """Change the desk in a way that is not the current subtask: toggle the LED (the bulb, for the LED's
+    own subtasks). For the generic task tests: no subtask's oracle may count it."""
+    base = env.unwrapped
+    if base.subtask.endswith("_led"):
+        bulb = base.bulb_on
+        base.set_switch(0.0 if bulb else SWITCH_TRAVEL)
+        base._update_lights(force=True)
+        assert base.bulb_on != bulb
+    else:
+        led = base.led_on
+        base.set_led(not led)
+        assert base.led_on != led

@@ -309,3 +309,22 @@ def test_expert_succeeds(name, envs):
     run = run_expert(env, executor, mid_episode=bool(setup))
     assert run.success, f"{name} on {variant}: {run.failure}"
     assert 1 <= len(run.keyposes) <= env.unwrapped.max_keyposes
+
+
+def test_state_dict_round_trips_the_lights(envs):
+    """The LED, the bulb and the button latch live outside the physics; the env state carries them."""
+    env, _ = envs("C")
+    base = env.unwrapped
+    env.reset(seed=4)
+    base.set_led(True)
+    base.set_switch(SWITCH_TRAVEL)
+    state = base.get_state_dict()
+    drawer = base.drawer_q
+    env.reset(seed=5)
+    base.set_led(False)
+    base.set_switch(0.0)
+    base.set_state_dict(state)
+    assert base.led_on and base.bulb_on and abs(base.drawer_q - drawer) < 1e-6
+    state["calvin_lights"][0, 0] = 0.0
+    base.set_state_dict(state)
+    assert not base.led_on and base.bulb_on

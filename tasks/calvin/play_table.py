@@ -6,6 +6,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import sapien
+import torch
 from maniskill_dda.tasks.calvin.base import CalvinMirrorEnv
 from maniskill_dda.tasks.calvin.chains import CHAIN_LENGTH, NEVER_SAMPLED, path_to, sample_chain
 from maniskill_dda.tasks.calvin.constants import (
@@ -258,6 +259,26 @@ class PlayTableEnv(CalvinMirrorEnv):
         self.led_on = bool(on)
         set_color(self.led, LED_ON_COLOR if self.led_on else LED_OFF_COLOR)
 
+    def get_state_dict(self):
+        """ManiSkill's state (actors, articulations, controller) plus the lights, which live outside the
+        physics: ``calvin_lights`` = [[LED on, bulb on, button latched]]."""
+        state = super().get_state_dict()
+        state["calvin_lights"] = torch.tensor([[float(self.led_on), float(self.bulb_on),
+                                                float(self._button_latched)]])
+        return state
+
+    def set_state_dict(self, state: dict, env_idx=None) -> None:
+        """Restore a `get_state_dict` state, lights included (a state without them keeps the current ones)."""
+        state = dict(state)
+        lights = state.pop("calvin_lights", None)
+        super().set_state_dict(state, env_idx)
+        if lights is not None:
+            led, bulb, latched = (bool(v > 0.5) for v in torch.as_tensor(lights).reshape(-1)[:3])
+            self.set_led(led)
+            self.bulb_on = bulb
+            set_color(self.bulb, BULB_ON_COLOR if bulb else BULB_OFF_COLOR)
+            self._button_latched = latched
+
     def _update_lights(self, force: bool = False) -> None:
         depth = self.button_depth
         if not self._button_latched and depth > BUTTON_PRESS_THRESHOLD:
@@ -508,7 +529,6 @@ def wrong_outcome(env) -> None:
     if base.subtask.endswith("_led"):
         bulb = base.bulb_on
         base.set_switch(0.0 if bulb else SWITCH_TRAVEL)
-        base._update_lights(force=True)
         assert base.bulb_on != bulb
     else:
         led = base.led_on

@@ -311,6 +311,11 @@ def test_merged_shards_equal_the_single_run(oracle_result, tmp_path):
         merge_results([paths[0], paths[0]], tmp_path / "x.json")
     with pytest.raises(ValueError, match="do not have the episode seeds"):
         merge_results([paths[0], paths[2]], tmp_path / "x.json")
+    env_d = json.loads(paths[1].read_text())
+    env_d["settings"]["env_kwargs"] = {"env_variant": "D"}  # another environment: not the same evaluation
+    (tmp_path / "env_d.json").write_text(json.dumps(env_d))
+    with pytest.raises(ValueError, match="env_kwargs"):
+        merge_results([paths[0], tmp_path / "env_d.json", paths[2]], tmp_path / "x.json")
     other = json.loads(paths[1].read_text())
     other["provenance"]["git_commit"] = "0" * 40
     paths[1].write_text(json.dumps(other))

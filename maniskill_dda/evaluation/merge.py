@@ -21,7 +21,7 @@ from maniskill_dda.seeds import EVAL_SEED_START
 
 __all__ = ["merge_results"]
 
-_SHARED_SETTINGS = ("depth_noise", "sampler", "steps", "reconfigure_each_episode")
+_SHARED_SETTINGS = ("depth_noise", "sampler", "steps", "reconfigure_each_episode", "env_kwargs")
 
 
 def merge_results(paths: Sequence[str | os.PathLike], out: str | os.PathLike,
@@ -41,9 +41,9 @@ def merge_results(paths: Sequence[str | os.PathLike], out: str | os.PathLike,
             raise ValueError(f"{path} evaluates another policy or checkpoint than {first_path}; only shards of one "
                              "evaluation can be merged")
         for key in _SHARED_SETTINGS:
-            if res["settings"][key] != first["settings"][key]:
-                raise ValueError(f"{path} has {key}={res['settings'][key]!r}, {first_path} has "
-                                 f"{first['settings'][key]!r}")
+            if res["settings"].get(key) != first["settings"].get(key):
+                raise ValueError(f"{path} has {key}={res['settings'].get(key)!r}, {first_path} has "
+                                 f"{first['settings'].get(key)!r}")
         if res["provenance"]["git_commit"] != first["provenance"]["git_commit"] and not allow_mixed_commits:
             raise ValueError(f"{path} was made at commit {res['provenance']['git_commit']}, {first_path} at "
                              f"{first['provenance']['git_commit']}: rerun one of them at the same commit "

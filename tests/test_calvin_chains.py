@@ -287,6 +287,9 @@ def test_play_demos_train_3dda_in_trajectory_mode_and_it_runs_the_chains_of_env_
         seg = next((s for s in segments if s["start_step"] <= frame < s["done_step"]), segments[-1])
         assert text == seg["instruction"]
     assert set(instructions) == {s["instruction"] for ep in episodes for s in ep["segments"]}
+    from maniskill_dda.data.keypose_dataset import KeyposeDataset
+
+    assert set(KeyposeDataset(data, "train").stats.instructions) == set(instructions)
 
     assert _train_and_run_a_chain("3dda", data, tmp_path)["policy"]["config"]["action_space"] == "relative"
 

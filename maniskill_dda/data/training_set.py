@@ -396,7 +396,7 @@ def build_training_set(
     lo, hi = grip.min(0).astype(np.float64), grip.max(0).astype(np.float64)
 
     num_samples = sum(len(e.keypose) for e in episodes)
-    instructions = sorted({str(e.ann["instruction"]) for e in episodes})
+    instructions = sorted({str(seg["instruction"]) for e in episodes for seg in e.ann.get("segments", [e.ann])})
     tmp = out_path.with_name(f".{out_path.name}.tmp-{os.getpid()}")
     try:
         with h5py.File(tmp, "w") as f:
@@ -443,9 +443,9 @@ def build_training_set(
                 cols["keypose_index"].append(np.arange(k_count))
                 cols["frame"].append(np.asarray(frames[:k_count]))
                 cols["task_id"].append(np.full(k_count, tasks.index(e.task)))
-                variations, instructions = _sample_language(e.ann, frames[:k_count])
-                cols["variation"].append(np.asarray(variations))
-                cols["instruction"].extend(instructions)
+                sample_variations, sample_instructions = _sample_language(e.ann, frames[:k_count])
+                cols["variation"].append(np.asarray(sample_variations))
+                cols["instruction"].extend(sample_instructions)
                 for k, v in (("task", e.task), ("folder", e.key[0]), ("episode_id", e.key[1]),
                              ("episode_seed", int(e.ann.get("episode_seed", -1))),
                              ("variation", int(e.ann.get("variation", 0))), ("instruction", str(e.ann["instruction"])),

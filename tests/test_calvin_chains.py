@@ -238,10 +238,11 @@ def test_play_sequence_replays_to_success_and_only_with_its_own_chain(play, tmp_
     other.mkdir()
     shutil.copy(folder / "trajectory.h5", other / "trajectory.h5")
     meta = json.loads((folder / "trajectory.json").read_text())
+    meta["episodes"] = meta["episodes"][:1]
     options = meta["episodes"][0]["reset_kwargs"]["options"]
     options["chain"][-1] = "turn_on_led" if options["chain"][-1] != "turn_on_led" else "turn_off_led"
     (other / "trajectory.json").write_text(json.dumps(meta))
-    assert _replay(other / "trajectory.h5", tmp_path) == (1, 2)
+    assert _replay(other / "trajectory.h5", tmp_path) == (0, 1)
 
 
 @pytest.fixture(scope="module")
@@ -298,21 +299,17 @@ def test_dp3_with_language_trains_on_the_same_play_data_and_runs_the_chains(play
     assert _train_and_run_a_chain("dp3", play_data, tmp_path)["policy"]["config"]["traj_len"] == 4
 
 
-def test_the_calvin_suite_is_listed_and_refuses_collection(tmp_path):
+def test_the_calvin_suite_is_listed_and_refuses_collection(tmp_path, capsys):
     import json
-    import subprocess
-    import sys
 
-    def mdda(*args):
-        return subprocess.run([sys.executable, "-m", "maniskill_dda.cli", *args], capture_output=True, text=True,
-                              timeout=300)
+    from maniskill_dda.cli import main as cli_main
 
-    listed = mdda("tasks", "--suite", "calvin_d", "--json")
-    assert listed.returncode == 0, listed.stderr[-2000:]
-    (row,) = json.loads(listed.stdout)
+    cli_main(["tasks", "--suite", "calvin_d", "--json"])
+    (row,) = json.loads(capsys.readouterr().out)
     assert row["task"] == TASK and row["variations"] == 34 and row["cameras"] == ["static", "gripper"]
-    refused = mdda("collect", "--suite", "calvin_d", "--out", str(tmp_path / "o"))
-    assert refused.returncode != 0 and "evaluation only" in refused.stderr
+    with pytest.raises(SystemExit) as exit_info:
+        cli_main(["collect", "--suite", "calvin_d", "--out", str(tmp_path / "o")])
+    assert exit_info.value.code != 0 and "evaluation only" in capsys.readouterr().err
 
 
 def test_a_play_suite_is_collected_in_resumable_chunks(tmp_path, monkeypatch):

@@ -128,6 +128,27 @@ def test_interrupted_collection_leaves_nothing(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_crash_in_one_attempt_is_recorded_and_the_collection_goes_on(tmp_path, monkeypatch):
+    from maniskill_dda.data import collect as collect_mod
+
+    real, calls = collect_mod.run_expert, []
+
+    def crash_once(*a, **k):
+        calls.append(1)
+        if len(calls) == 1:
+            raise RuntimeError("planner segfault stand-in")
+        return real(*a, **k)
+
+    monkeypatch.setattr(collect_mod, "run_expert", crash_once)
+    summary = collect_task(CollectRequest(task=TASK_IDS[0], episodes=1, cameras=("front",), image_size=32), tmp_path,
+                           progress=False)
+    assert summary["complete"] and summary["succeeded"] == 1 and summary["attempted"] == 2
+    (failure,) = summary["failures"]
+    assert failure["episode_seed"] == 0 and "exception: RuntimeError: planner segfault stand-in" in failure["reason"]
+    meta = json.loads((tmp_path / TASK_IDS[0] / "trajectory.json").read_text())
+    assert [e["episode_seed"] for e in meta["episodes"]] == [1]  # only the kept demo is in the trajectory file
+
+
 def test_a_killed_collections_temporary_folder_is_removed_on_the_next_run(tmp_path, monkeypatch):
     from maniskill_dda.data import collect as collect_mod
 

@@ -27,7 +27,7 @@ from mani_skill.utils.wrappers.record import RecordEpisode
 from tqdm import tqdm
 
 from maniskill_dda.control import KeyposeExecutor
-from maniskill_dda.data.expert import run_expert
+from maniskill_dda.data.expert import ExpertRun, run_expert
 from maniskill_dda.data.observation_store import write_observations
 from maniskill_dda.io import check_writable_dir, remove_stale_temp_dirs, replace_dir, write_json_atomic
 from maniskill_dda.provenance import provenance
@@ -113,8 +113,11 @@ def _collect_into(req: CollectRequest, folder: Path, progress: bool) -> dict:
             attempted += 1
             observations = [base.posed_observation()]
             # Only the current proprio is stored per frame; histories are rebuilt from the frame sequence.
-            run = run_expert(rec, executor, on_keypose=lambda _k, frames=observations: frames.append(
-                base.posed_observation()))
+            try:
+                run = run_expert(rec, executor, on_keypose=lambda _k, frames=observations: frames.append(
+                    base.posed_observation()))
+            except Exception as e:  # one attempt's crash is recorded; the collection goes on with the next seed
+                run = ExpertRun(success=False, failure=f"exception: {type(e).__name__}: {e}")
             if run.success:
                 rec.flush_trajectory(save=True)
                 episode_id = len(annotations)

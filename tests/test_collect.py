@@ -115,7 +115,8 @@ def test_existing_output_is_not_overwritten(tmp_path):
     assert (tmp_path / TASK_IDS[0] / "keep.txt").read_text() == "precious"
 
 
-def test_interrupted_collection_leaves_nothing(tmp_path, monkeypatch):
+def _collect_interrupted(out, monkeypatch) -> None:
+    """Collect one demo into `out` with an expert that is interrupted (Ctrl-C) at once."""
     from maniskill_dda.data import collect as collect_mod
 
     def boom(*a, **k):
@@ -123,8 +124,12 @@ def test_interrupted_collection_leaves_nothing(tmp_path, monkeypatch):
 
     monkeypatch.setattr(collect_mod, "run_expert", boom)
     with pytest.raises(KeyboardInterrupt):
-        collect_task(CollectRequest(task=TASK_IDS[0], episodes=1, cameras=("front",), image_size=32), tmp_path,
+        collect_task(CollectRequest(task=TASK_IDS[0], episodes=1, cameras=("front",), image_size=32), out,
                      progress=False)
+
+
+def test_interrupted_collection_leaves_nothing(tmp_path, monkeypatch):
+    _collect_interrupted(tmp_path, monkeypatch)
     assert list(tmp_path.iterdir()) == []
 
 
@@ -150,8 +155,6 @@ def test_a_crash_in_one_attempt_is_recorded_and_the_collection_goes_on(tmp_path,
 
 
 def test_a_killed_collections_temporary_folder_is_removed_on_the_next_run(tmp_path, monkeypatch):
-    from maniskill_dda.data import collect as collect_mod
-
     gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
     stale = tmp_path / f".{TASK_IDS[0]}.tmp-{int(gone.stdout)}"  # its process has exited
     alive = tmp_path / f".{TASK_IDS[0]}.tmp-{os.getppid()}"  # a running process's: left alone
@@ -159,13 +162,7 @@ def test_a_killed_collections_temporary_folder_is_removed_on_the_next_run(tmp_pa
         d.mkdir()
         (d / "trajectory.h5").write_bytes(b"partial")
 
-    def boom(*a, **k):
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(collect_mod, "run_expert", boom)
-    with pytest.raises(KeyboardInterrupt):
-        collect_task(CollectRequest(task=TASK_IDS[0], episodes=1, cameras=("front",), image_size=32), tmp_path,
-                     progress=False)
+    _collect_interrupted(tmp_path, monkeypatch)
     assert sorted(tmp_path.iterdir()) == [alive]
 
 

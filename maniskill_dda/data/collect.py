@@ -74,6 +74,16 @@ def make_env(task: str, cameras: tuple[str, ...], image_size: int, **env_kwargs)
                     cameras=tuple(cameras), image_size=image_size, **env_kwargs)
 
 
+def record_episodes(env: gym.Env, folder: Path, task: str, source_desc: str) -> RecordEpisode:
+    """ManiSkill's recorder writing `folder/trajectory.{h5,json}`; episodes are kept by `flush_trajectory`."""
+    rec = RecordEpisode(env, str(folder), save_trajectory=True, trajectory_name="trajectory", save_video=False,
+                        save_on_reset=False, record_reward=False, source_type="motionplanning",
+                        source_desc=source_desc)
+    # A module-qualified id makes gym.make (and so ManiSkill's replay tool) import this package first.
+    rec._json_data["env_info"]["env_id"] = GYM_MODULE_PREFIX + task
+    return rec
+
+
 def collect_task(req: CollectRequest, out: str | os.PathLike, progress: bool = True) -> dict:
     """Collect `req.episodes` successful expert demos of one task into `out/<task>/`; returns the summary."""
     req.validate()
@@ -93,11 +103,7 @@ def collect_task(req: CollectRequest, out: str | os.PathLike, progress: bool = T
 
 def _collect_into(req: CollectRequest, folder: Path, progress: bool) -> dict:
     env = make_env(req.task, req.cameras, req.image_size)
-    rec = RecordEpisode(env, str(folder), save_trajectory=True, trajectory_name="trajectory", save_video=False,
-                        save_on_reset=False, record_reward=False, source_type="motionplanning",
-                        source_desc="maniskill-dda scripted expert: keyposes executed with mplib")
-    # A module-qualified id makes gym.make (and so ManiSkill's replay tool) import this package first.
-    rec._json_data["env_info"]["env_id"] = GYM_MODULE_PREFIX + req.task
+    rec = record_episodes(env, folder, req.task, "maniskill-dda scripted expert: keyposes executed with mplib")
     base = env.unwrapped
     executor = KeyposeExecutor(rec)
     annotations, failures, demo_seconds = [], [], []

@@ -30,15 +30,13 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-from mani_skill.utils.wrappers.record import RecordEpisode
 
 from maniskill_dda.control import KeyposeExecutor
-from maniskill_dda.data.collect import make_env
+from maniskill_dda.data.collect import make_env, record_episodes
 from maniskill_dda.data.observation_store import write_observations
 from maniskill_dda.io import check_writable_dir, remove_stale_temp_dirs, replace_dir, write_json_atomic
 from maniskill_dda.provenance import provenance
 from maniskill_dda.seeds import check_demo_seeds
-from maniskill_dda.tasks import GYM_MODULE_PREFIX
 
 PLAY_TASK = "CALVIN-PlayTable-v1"
 #: a play suite is collected in chunks of this many sequences (an interruption loses at most one chunk)
@@ -79,10 +77,8 @@ def _collect_into(folder: Path, variant: str, sequences: int, seed: int, length:
     from maniskill_dda.tasks.calvin.subtasks import SUBTASK_NAMES
 
     env = make_env(PLAY_TASK, cameras, image_size, env_variant=variant)
-    rec = RecordEpisode(env, str(folder), save_trajectory=True, trajectory_name="trajectory", save_video=False,
-                        save_on_reset=False, record_reward=False, source_type="motionplanning",
-                        source_desc="maniskill-dda play: chains of scripted subtask experts in random styles")
-    rec._json_data["env_info"]["env_id"] = GYM_MODULE_PREFIX + PLAY_TASK
+    rec = record_episodes(env, folder, PLAY_TASK, "maniskill-dda play: chains of scripted subtask experts in random "
+                          "styles")
     base = env.unwrapped
     executor = KeyposeExecutor(rec)
     kept, failures, seconds = [], [], []

@@ -46,6 +46,15 @@ NEVER_SAMPLED: dict[str, str] = {
 }
 
 
+#: the fixture and light subtasks: the field each sets, and the value it sets it to (valid only if it differs)
+_TOGGLES: dict[str, tuple[str, bool]] = {
+    "open_drawer": ("drawer_open", True), "close_drawer": ("drawer_open", False),
+    "move_slider_left": ("slider_left", True), "move_slider_right": ("slider_left", False),
+    "turn_on_led": ("led", True), "turn_off_led": ("led", False),
+    "turn_on_lightbulb": ("bulb", True), "turn_off_lightbulb": ("bulb", False),
+}
+
+
 @dataclass(frozen=True)
 class SymbolicDesk:
     """What the chain sampler knows of the desk: fixture states and where each block is.
@@ -126,18 +135,9 @@ class SymbolicDesk:
                 return None
             top = next(n for n, w in self.where.items() if w == "top")
             return replace(self, where={**self.where, top: "table"}, base=None, moved=True)
-        if name in ("open_drawer", "close_drawer"):
-            want_open = name == "open_drawer"
-            return None if self.drawer_open == want_open else replace(self, drawer_open=want_open)
-        if name in ("move_slider_left", "move_slider_right"):
-            want_left = name == "move_slider_left"
-            return None if self.slider_left == want_left else replace(self, slider_left=want_left)
-        if name in ("turn_on_led", "turn_off_led"):
-            on = name == "turn_on_led"
-            return None if self.led == on else replace(self, led=on)
-        if name in ("turn_on_lightbulb", "turn_off_lightbulb"):
-            on = name == "turn_on_lightbulb"
-            return None if self.bulb == on else replace(self, bulb=on)
+        if name in _TOGGLES:
+            field_name, value = _TOGGLES[name]
+            return None if getattr(self, field_name) == value else replace(self, **{field_name: value})
         block = get_subtask(name).block
         if block is None:
             raise ValueError(f"the chain model has no rule for subtask '{name}'")

@@ -11,6 +11,7 @@ from maniskill_dda.tasks.common.registry import FAMILIES
 
 import maniskill_dda  # noqa: F401  (registers the tasks)
 from maniskill_dda.control import KeyposeExecutor
+from maniskill_dda.heap import freeze_heap
 
 #: the single-instruction (RLBench-mirror) tasks
 TASK_IDS = sorted(TASKS)
@@ -20,6 +21,7 @@ ALL_TASK_IDS = sorted(t for tasks in FAMILIES.values() for t in tasks)
 
 @pytest.fixture(scope="module")
 def env_cache():
+    freeze_heap()  # before this module's envs exist: their resets then skip the imports in ManiSkill's gc.collect
     envs: dict = {}
 
     def get(task: str, **kwargs):

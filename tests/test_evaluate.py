@@ -100,6 +100,27 @@ def test_report_table_from_results(oracle_result, tmp_path):
         cli_main(["report", "--results", str(tmp_path / "missing.json")])
 
 
+def test_skipping_the_per_step_success_test_changes_no_outcome(tmp_path):
+    """The evaluator's env tests success only when asked, after each keypose; an episode played
+    with the per-step test (ManiSkill's default) takes the same steps to the same end."""
+    def play(name, **env_kwargs):
+        res = evaluate(make_policy("oracle"), ["RLB-PlaceCups-v1"], episodes=1, seed=0,
+                       out_json=tmp_path / f"{name}.json", env_kwargs=env_kwargs or None)
+        return [{k: ep[k] for k in ("success", "ended_by", "num_predictions", "steps")} for ep in res["episodes"]]
+
+    skipped, tested = play("skipped"), play("tested", success_every_step=True)
+    assert skipped[0]["success"] and skipped == tested
+
+
+def test_an_env_without_the_per_step_success_test_still_answers_evaluate_and_rewards(env_cache):
+    env, _ = env_cache(CHEAP_TASK, success_every_step=False, reward_mode="dense")
+    env.reset(seed=EVAL_SEED_START)
+    _, reward, terminated, _, info = env.step(env.unwrapped.agent.robot.get_qpos()[0, :8].numpy())
+    assert "success" not in info and not bool(terminated[0])
+    assert bool(env.unwrapped.evaluate()["success"][0]) is False
+    assert float(reward[0]) == 0.0
+
+
 # ---------------------------------------------------------------- resume
 class _CountingOracle(OraclePolicy):
     """The oracle, counting episodes; raises KeyboardInterrupt in episode `interrupt_at` (a killed run)."""

@@ -30,6 +30,7 @@ from tqdm import tqdm
 from maniskill_dda.control import KeyposeExecutor
 from maniskill_dda.data.expert import ExpertRun, run_expert
 from maniskill_dda.data.observation_store import write_observations
+from maniskill_dda.heap import freeze_heap
 from maniskill_dda.io import check_writable_dir, remove_stale_temp_dirs, replace_dir, write_json_atomic
 from maniskill_dda.provenance import provenance
 from maniskill_dda.seeds import check_demo_seeds
@@ -70,7 +71,11 @@ class CollectRequest:
 
 def make_env(task: str, cameras: tuple[str, ...], image_size: int, **env_kwargs) -> gym.Env:
     """A task env set up for keypose-level work: cameras render only on request. `env_kwargs` go to the
-    task's constructor (e.g. `env_variant="D"` for the CALVIN play table)."""
+    task's constructor (e.g. `env_variant="D"` for the CALVIN play table).
+
+    The process's heap is frozen first (`freeze_heap`): each reset rebuilds the scene and ManiSkill
+    then runs a full garbage collection, which would otherwise walk torch's and the policy's objects."""
+    freeze_heap()
     return gym.make(task, obs_mode="rgb+depth+segmentation", render_every_step=False,
                     cameras=tuple(cameras), image_size=image_size, **env_kwargs)
 

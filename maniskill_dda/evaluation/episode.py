@@ -71,7 +71,9 @@ class TaskRunner:
         self.reconfigure = reconfigure
         # A policy that reads no cameras (the oracle) gets the task's first one, whatever its config names.
         cameras = tuple(cfg.cameras) if policy.needs_cameras else tuple(get_task(task).available_cameras[:1])
-        self.env = _StepClock(make_env(task, cameras, cfg.image_size, **(env_kwargs or {})))
+        # Success is tested after each keypose (`base.evaluate()`), so the per-step test is skipped.
+        env_kwargs = {"success_every_step": False, "reward_mode": "none", **(env_kwargs or {})}
+        self.env = _StepClock(make_env(task, cameras, cfg.image_size, **env_kwargs))
         self.base = self.env.unwrapped
         self.keypose_executor = KeyposeExecutor(self.env)
         self.trajectory_executor = TrajectoryExecutor(self.env, keypose_executor=self.keypose_executor)

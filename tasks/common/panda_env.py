@@ -41,6 +41,12 @@ class PandaTableEnv(BaseEnv):
         render_every_step: if False, `step` returns only the proprio state and cameras
             render only when `posed_observation()` is called (collection and evaluation
             set it False; a camera render costs ~50 ms on a CPU).
+        success_every_step: if False, the info of `step` and `reset` carries no
+            ``success``: the success test runs only when `evaluate()` is called. The
+            evaluator sets it False, since it asks `evaluate()` after each keypose and never
+            reads the per-step value, while a contact-based test (``is_grasping``, a
+            hung mug) costs about as much as the physics of a step. Collection keeps it
+            True: ManiSkill's recorder stores the per-step success in the trajectory.
     """
 
     SUPPORTED_ROBOTS = ["panda"]
@@ -59,6 +65,7 @@ class PandaTableEnv(BaseEnv):
         robot_uids: str = "panda",
         cameras: Sequence[str] | None = None,
         render_every_step: bool = True,
+        success_every_step: bool = True,
         **kwargs,
     ) -> None:
         cameras = tuple(self.available_cameras if cameras is None else cameras)
@@ -69,6 +76,7 @@ class PandaTableEnv(BaseEnv):
             raise ValueError(f"{type(self).__name__} runs one environment per process (num_envs=1)")
         self.cameras = cameras
         self.render_every_step = render_every_step
+        self.success_every_step = success_every_step
         self.instruction = ""
         # Set by the expert runner: robot kinematics (PandaIK) and a joint-state getter, so an
         # expert can choose among equivalent grasps the one the arm can actually execute.
@@ -127,11 +135,16 @@ class PandaTableEnv(BaseEnv):
     def evaluate(self) -> dict:
         return dict(success=torch.tensor([bool(self._success())], device=self.device))
 
+    def get_info(self) -> dict:
+        if self.success_every_step:
+            return super().get_info()
+        return dict(elapsed_steps=self.elapsed_steps)
+
     def compute_dense_reward(self, obs, action, info):
-        return info["success"].float()
+        return (info["success"] if "success" in info else self.evaluate()["success"]).float()
 
     def compute_normalized_dense_reward(self, obs, action, info):
-        return info["success"].float()
+        return self.compute_dense_reward(obs, action, info)
 
     # ------------------------------------------------------------- observations
     def get_obs(self, info: dict | None = None, unflattened: bool = False):

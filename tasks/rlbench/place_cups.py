@@ -204,9 +204,9 @@ class PlaceCupsEnv(RLBenchMirrorEnv):
     def hanging(self, mug) -> bool:
         """Whether `mug` hangs by its handle on one of the spokes, released."""
         pos, quat = self.pose_of(mug)
-        if pos[2] < MIN_HANG_HEIGHT or bool(self.agent.is_grasping(mug)[0]):
+        if pos[2] < MIN_HANG_HEIGHT or not any(threaded(pos, quat, a, b) for a, b in self.spoke_segments()):
             return False
-        return any(threaded(pos, quat, a, b) for a, b in self.spoke_segments())
+        return not bool(self.agent.is_grasping(mug)[0])  # a contact query: the costly test, asked last
 
     def hanging_count(self) -> int:
         """How many mugs hang on the holder."""

@@ -121,6 +121,27 @@ def test_an_env_without_the_per_step_success_test_still_answers_evaluate_and_rew
     assert float(reward[0]) == 0.0
 
 
+def test_a_press_let_go_within_one_move_counts_without_the_per_step_success_test(env_cache):
+    """PushButtons keeps its press order at every step, so a press that is over before the evaluator
+    asks for success (the button sprang back) is still in the order."""
+    from maniskill_dda.tasks.rlbench.push_buttons import PRESS_THRESHOLD
+
+    env, _ = env_cache("RLB-PushButtons-v1", success_every_step=False, reward_mode="none")  # as the evaluator makes it
+    env.reset(seed=EVAL_SEED_START)
+    base = env.unwrapped
+    wrong = base.target_buttons[-1]  # pressed first, it breaks a sequence of two or more
+    assert len(base.target_buttons) >= 2
+    joint = base.buttons[wrong].active_joints[0]
+    hold = base.agent.robot.get_qpos()[0, :8].numpy()
+    for target in (-1.3 * PRESS_THRESHOLD, 0.0):  # the spring's rest point pushed down, then let go
+        joint.set_drive_target(np.full((1, 1), target, dtype=np.float32))
+        for _ in range(20):
+            env.step(hold)
+    assert base.button_depth(wrong) < PRESS_THRESHOLD / 2  # the spring let it go
+    assert base.press_history == [wrong]
+    assert not bool(base.evaluate()["success"][0])
+
+
 # ---------------------------------------------------------------- resume
 class _CountingOracle(OraclePolicy):
     """The oracle, counting episodes; raises KeyboardInterrupt in episode `interrupt_at` (a killed run)."""

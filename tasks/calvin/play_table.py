@@ -495,18 +495,23 @@ class PlayTableEnv(CalvinMirrorEnv):
         return SceneSnapshot(self.drawer_q, self.slider_q, bool(self.led_on), bool(self.bulb_on), blocks)
 
     # ------------------------------------------------------------- success
-    def _success(self) -> bool:
+    def _track_state(self) -> None:
+        # A chain (reset option) advances at every step: each next subtask starts (with its
+        # snapshot) at the step the previous one's oracle first holds.
         if not self.chain:
-            return subtask_success(self.subtask, self.start_snapshot, self.snapshot())
-        # A chain (reset option): success once every subtask is done in order; each next one starts
-        # (with its snapshot) at the step the previous one's oracle first holds.
+            return
         while self.chain_index < len(self.chain) and subtask_success(self.subtask, self.start_snapshot,
                                                                      self.snapshot()):
             self.chain_done_steps.append(int(self.elapsed_steps[0]))
             self.chain_index += 1
             if self.chain_index < len(self.chain):
                 self.set_subtask(self.chain[self.chain_index], self.chain_templates[self.chain_index])
-        return self.chain_index == len(self.chain)
+
+    def _success(self) -> bool:
+        if not self.chain:
+            return subtask_success(self.subtask, self.start_snapshot, self.snapshot())
+        self._track_state()
+        return self.chain_index == len(self.chain)  # every subtask of the chain done, in order
 
     # ------------------------------------------------------------- expert
     def expert_keyposes(self) -> Iterator[Keypose]:

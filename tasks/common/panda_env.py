@@ -42,7 +42,8 @@ class PandaTableEnv(BaseEnv):
             render only when `posed_observation()` is called (collection and evaluation
             set it False; a camera render costs ~50 ms on a CPU).
         success_every_step: if False, the info of `step` and `reset` carries no
-            ``success``: the success test runs only when `evaluate()` is called. The
+            ``success``: the success test runs only when `evaluate()` is called (the
+            bookkeeping it reads, `_track_state`, still runs at every step). The
             evaluator sets it False, since it asks `evaluate()` after each keypose and never
             reads the per-step value, while a contact-based test (``is_grasping``, a
             hung mug) costs about as much as the physics of a step. Collection keeps it
@@ -135,7 +136,15 @@ class PandaTableEnv(BaseEnv):
     def evaluate(self) -> dict:
         return dict(success=torch.tensor([bool(self._success())], device=self.device))
 
+    def _track_state(self) -> None:
+        """Per-step bookkeeping that the success test reads (an order of presses, a chain's progress).
+
+        Runs at every step and reset whether or not the success test does, so skipping the test
+        (``success_every_step=False``) changes no outcome. It must be idempotent: `_success` may
+        call it again in the same state."""
+
     def get_info(self) -> dict:
+        self._track_state()
         if self.success_every_step:
             return super().get_info()
         return dict(elapsed_steps=self.elapsed_steps)

@@ -141,14 +141,14 @@ class PushButtonsEnv(RLBenchMirrorEnv):
         """How far the cap of button `i` is pushed down (metres, 0 at rest)."""
         return -float(self.buttons[i].get_qpos()[0, 0].item())
 
-    def _update_presses(self) -> None:
+    def _track_state(self) -> None:
+        # The press order is kept at every step: a button pushed and let go within one move counts.
         for i in range(NUM_BUTTONS):
             if i not in self.press_history and self.button_depth(i) > PRESS_THRESHOLD:
                 self.press_history.append(i)
 
     def _success(self) -> bool:
-        # ManiSkill evaluates after every env.step, so the press order is tracked here.
-        self._update_presses()
+        self._track_state()
         return self.press_history == self.target_buttons
 
     def cap_top(self, i: int) -> np.ndarray:

@@ -23,6 +23,7 @@ from maniskill_dda.tasks.calvin.constants import VARIANTS
 from maniskill_dda.tasks.calvin.experts import EXPERTS, set_up_subtask
 from maniskill_dda.tasks.calvin.subtasks import SUBTASK_NAMES
 
+from maniskill_dda.heap import freeze_heap
 from maniskill_dda.io import read_json, write_json_atomic, write_text_atomic
 from maniskill_dda.provenance import provenance
 from maniskill_dda.report import splice_readme
@@ -58,7 +59,9 @@ def sweep(variant: str, seeds: int, out: str | Path, names: list[str] | None = N
     todo = [n for n in names if n not in subtasks]
     if not todo:
         return record
-    env = gym.make("CALVIN-PlayTable-v1", env_variant=variant, obs_mode="state_dict", render_every_step=False)
+    freeze_heap()  # see maniskill_dda.heap: cheaper resets
+    env = gym.make("CALVIN-PlayTable-v1", env_variant=variant, obs_mode="state_dict", render_every_step=False,
+                   success_every_step=False, reward_mode="none")
     executor = KeyposeExecutor(env)
     try:
         for name in todo:

@@ -15,11 +15,14 @@ import numpy as np
 
 from maniskill_dda.control import KeyposeExecutor
 from maniskill_dda.data.expert import run_expert
+from maniskill_dda.heap import freeze_heap
 from maniskill_dda.io import write_json_atomic
 
 
 def measure(task: str, seeds: int) -> dict:
-    env = gym.make(task, obs_mode="rgb+depth+segmentation", render_every_step=False, cameras=("front",))
+    freeze_heap()  # see maniskill_dda.heap: cheaper resets
+    env = gym.make(task, obs_mode="rgb+depth+segmentation", render_every_step=False,
+                   success_every_step=False, reward_mode="none", cameras=("front",))
     executor = KeyposeExecutor(env)
     ok, secs, nkp, failures = 0, [], [], []
     for seed in range(seeds):

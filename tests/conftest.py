@@ -29,6 +29,9 @@ def env_cache():
         if key not in envs:
             kwargs.setdefault("obs_mode", "rgb+depth+segmentation")
             kwargs.setdefault("render_every_step", False)
+            # as the evaluator makes them: success is tested when asked (the expert asks once, at its end)
+            kwargs.setdefault("success_every_step", False)
+            kwargs.setdefault("reward_mode", "none")
             kwargs.setdefault("cameras", tuple(get_task(task).available_cameras[:1]))
             env = gym.make(task, **kwargs)
             envs[key] = (env, KeyposeExecutor(env))

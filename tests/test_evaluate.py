@@ -126,7 +126,7 @@ def test_a_press_let_go_within_one_move_counts_without_the_per_step_success_test
     asks for success (the button sprang back) is still in the order."""
     from maniskill_dda.tasks.rlbench.push_buttons import PRESS_THRESHOLD
 
-    env, _ = env_cache("RLB-PushButtons-v1", success_every_step=False, reward_mode="none")  # as the evaluator makes it
+    env, _ = env_cache("RLB-PushButtons-v1", success_every_step=False, reward_mode="none")  # as the evaluator
     env.reset(seed=EVAL_SEED_START)
     base = env.unwrapped
     wrong = base.target_buttons[-1]  # pressed first, it breaks a sequence of two or more

@@ -10,6 +10,7 @@ import pytest
 import test_train_loop as toy  # registers the toy policy
 
 from maniskill_dda.sweeps.aggregate import bootstrap_difference, configurations, sweep_report
+from maniskill_dda.sweeps.executors import shard_counts, shard_jobs
 from maniskill_dda.sweeps.runner import pending_jobs, run_sweep
 from maniskill_dda.sweeps.spec import load_sweep, parse_sampler, validate_spec
 
@@ -140,6 +141,48 @@ def test_ray_backend_gives_the_local_result(local_sweep, tmp_path):
                 for p in sorted((folder / "results").glob("*.json"))}
 
     assert episodes(tmp_path / "ray_out") == episodes(local_out)
+
+
+def test_spare_workers_split_an_evaluation_by_task(tmp_path):
+    def job(name, tasks, kind="eval"):
+        return {"kind": kind, "name": name, "tasks": tasks, "out": str(tmp_path / f"{name}.json")}
+
+    five = ["a", "b", "c", "d", "e"]
+    assert shard_counts([job("x", five)], 2) == [2]
+    assert shard_counts([job("x", five), job("y", ["a", "b"])], 4) == [3, 1]
+    assert shard_counts([job("x", ["a", "b"])], 8) == [2]  # at most one shard per task
+    assert shard_counts([job("x", five), job("y", five)], 2) == [1, 1]
+    assert shard_counts([job("t", five, kind="train")], 2) == [1]
+    (tmp_path / "p.json").write_text("{}")
+    assert shard_counts([job("p", five)], 2) == [1]  # a partial result resumes unsplit
+    parts = shard_jobs(job("x", five), 2)
+    assert [p["tasks"] for p in parts] == [["a", "b", "c"], ["d", "e"]]
+    assert len({p["out"] for p in parts}) == 2 and all("/.shards/x/" in p["out"] for p in parts)
+
+
+def test_a_sharded_evaluation_equals_the_single_process_one(tmp_path):
+    def run(name: str, jobs: int) -> tuple[dict, Path]:
+        (tmp_path / name).mkdir()
+        spec = _write(tmp_path / name, f"""
+            name = "two-tasks"
+            description = "the oracle on two tasks"
+            [eval]
+            policy = "oracle"
+            tasks = ["{CHEAP_TASK}", "RLB-OpenDrawer-v1"]
+            episodes = 1
+            """)
+        return run_sweep(spec, tmp_path / name / "out", jobs=jobs), tmp_path / name / "out"
+
+    (single, one), (sharded, two) = run("single", 1), run("sharded", 2)
+    assert not single["failed"] and not sharded["failed"], sharded["failed"]
+    [a], [b] = sorted((one / "results").glob("*.json")), sorted((two / "results").glob("*.json"))
+    a, b = json.loads(a.read_text()), json.loads(b.read_text())
+    keep = ("task", "seed", "episode", "variation", "instruction", "success", "num_predictions", "ended_by", "steps")
+    assert [{k: e[k] for k in keep} for e in a["episodes"]] == [{k: e[k] for k in keep} for e in b["episodes"]]
+    assert a["summary"]["mean_success"] == b["summary"]["mean_success"] == 1.0
+    assert b["sweep"] == a["sweep"] and len(b["provenance"]["merged_from"]) == 2
+    assert not (two / "results" / ".shards").exists()  # merged, then removed
+    assert run_sweep(tmp_path / "sharded" / "sweep.toml", two, jobs=2)["jobs_run"] == 0
 
 
 def _config(seeds: list[list[bool]], **axes) -> dict:

@@ -4,12 +4,20 @@ A job is a plain dict (``kind`` "train" or "eval" plus its arguments) handed to
 :func:`run_job`, the one function every backend calls, so a point gives the same result
 whichever backend ran it. Each job runs in a process of its own with one torch thread; a
 job that raises is returned as a failure record and the other jobs go on.
+
+The local executor keeps its workers busy: when there are fewer jobs than workers, an
+evaluation is split by task into shards that run side by side and are merged into the one
+result a single process would write (`maniskill_dda.evaluation.merge`; an episode depends only
+on its seed and the checkpoint, so the episodes are the same). A rerun resumes the shards.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import math
 import os
+import shutil
 import time
 import traceback
 from collections.abc import Callable, Sequence
@@ -19,7 +27,7 @@ from typing import Any
 
 from maniskill_dda.workers import process_pool
 
-__all__ = ["run_job", "run_local", "run_ray", "BACKENDS"]
+__all__ = ["run_job", "run_local", "run_ray", "shard_counts", "shard_jobs", "BACKENDS"]
 
 BACKENDS = ("local", "ray")
 
@@ -79,24 +87,86 @@ def _report(done: Callable[[dict[str, Any]], None] | None, rec: dict[str, Any]) 
     return rec
 
 
+def shard_counts(jobs: Sequence[dict[str, Any]], workers: int) -> list[int]:
+    """How many shards each job runs as, so that ``workers`` processes have work (1 = unsplit).
+
+    Only an evaluation whose result file does not exist yet is split (a partial result resumes
+    as it is), into at most one shard per task; the job with the most tasks per shard is split
+    further first."""
+    counts = [1] * len(jobs)
+    while sum(counts) < workers:
+        open_ = [i for i, j in enumerate(jobs) if j["kind"] == "eval" and counts[i] < len(j["tasks"])
+                 and not Path(j["out"]).exists()]
+        if not open_:
+            break
+        counts[max(open_, key=lambda i: len(jobs[i]["tasks"]) / counts[i])] += 1
+    return counts
+
+
+def shard_jobs(job: dict[str, Any], n: int) -> list[dict[str, Any]]:
+    """`job` split into `n` evaluations of consecutive groups of its tasks.
+
+    A shard's file is named by its tasks, under ``.shards/<name>/`` next to the job's result, so a
+    rerun with another split starts its own shards instead of resuming one with other tasks."""
+    tasks, size = list(job["tasks"]), math.ceil(len(job["tasks"]) / n)
+    folder = Path(job["out"]).parent / ".shards" / job["name"]
+    parts = [tasks[k:k + size] for k in range(0, len(tasks), size)]
+    return [{**job, "tasks": part, "name": f"{job['name']} [{k + 1}/{len(parts)}]",
+             "out": str(folder / f"{hashlib.sha256(json.dumps(part).encode()).hexdigest()[:8]}.json")}
+            for k, part in enumerate(parts)]
+
+
+def _merge_shards(job: dict[str, Any], shards: list[dict[str, Any]], recs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The job's record from its shards' records, after merging their results into the job's file."""
+    from maniskill_dda.evaluation.merge import merge_results
+
+    rec = {"name": job["name"], "kind": job["kind"], "ok": all(r["ok"] for r in recs),
+           "seconds": sum(r["seconds"] for r in recs), "shards": len(shards),
+           "error": "; ".join(f"{r['name']}: {r['error']}" for r in recs if not r["ok"]) or None}
+    if rec["ok"]:
+        try:
+            merge_results([s["out"] for s in shards], job["out"])
+            folder = Path(shards[0]["out"]).parent
+            shutil.rmtree(folder, ignore_errors=True)
+            if not any(folder.parent.iterdir()):
+                folder.parent.rmdir()
+        except Exception as e:  # noqa: BLE001  (the shards stay for a rerun to merge)
+            rec.update(ok=False, error=f"merging the shards failed: {type(e).__name__}: {e}")
+    return rec
+
+
 def run_local(jobs: Sequence[dict[str, Any]], workers: int = 1,
               done: Callable[[dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
-    """Run ``jobs`` in a pool of ``workers`` fresh processes (one process per job); returns their records."""
+    """Run ``jobs`` in a pool of ``workers`` fresh processes (one process per job or shard, see
+    `shard_counts`); returns one record per job."""
     if workers < 1:
         raise ValueError(f"--jobs must be at least 1, got {workers}")
     if not jobs:
         return []
-    records = []
-    with process_pool(min(workers, len(jobs))) as pool:
-        futures = {pool.submit(run_job, job): job for job in jobs}
+    units: list[tuple[int, dict[str, Any]]] = []  # (index of the job, what a process runs)
+    shards: dict[int, list[dict[str, Any]]] = {}
+    for i, (job, n) in enumerate(zip(jobs, shard_counts(jobs, workers), strict=True)):
+        if n > 1:
+            shards[i] = shard_jobs(job, n)
+            units += [(i, s) for s in shards[i]]
+        else:
+            units.append((i, job))
+    records, shard_recs = [], {i: [] for i in shards}
+    with process_pool(min(workers, len(units))) as pool:
+        futures = {pool.submit(run_job, unit): (i, unit) for i, unit in units}
         for fut in as_completed(futures):
-            job = futures[fut]
+            i, unit = futures[fut]
             try:
                 rec = fut.result()
             except Exception as e:  # noqa: BLE001  (a worker that died: record it, keep the others)
-                rec = {"name": job["name"], "kind": job["kind"], "ok": False, "seconds": 0.0,
+                rec = {"name": unit["name"], "kind": unit["kind"], "ok": False, "seconds": 0.0,
                        "error": f"worker process failed: {type(e).__name__}: {e}"}
-            records.append(_report(done, rec))
+            if i not in shards:
+                records.append(_report(done, rec))
+                continue
+            shard_recs[i].append(rec)
+            if len(shard_recs[i]) == len(shards[i]):
+                records.append(_report(done, _merge_shards(jobs[i], shards[i], shard_recs[i])))
     return records
 
 

@@ -10,7 +10,7 @@ import pytest
 import test_train_loop as toy  # registers the toy policy
 
 from maniskill_dda.sweeps.aggregate import bootstrap_difference, configurations, sweep_report
-from maniskill_dda.sweeps.executors import shard_counts, shard_jobs
+from maniskill_dda.sweeps.executors import run_job, shard_counts, shard_jobs
 from maniskill_dda.sweeps.runner import pending_jobs, run_sweep
 from maniskill_dda.sweeps.spec import load_sweep, parse_sampler, validate_spec
 
@@ -160,10 +160,10 @@ def test_spare_workers_split_an_evaluation_by_task(tmp_path):
     assert len({p["out"] for p in parts}) == 2 and all("/.shards/x/" in p["out"] for p in parts)
 
 
-def test_a_sharded_evaluation_equals_the_single_process_one(tmp_path):
-    def run(name: str, jobs: int) -> tuple[dict, Path]:
+def test_a_sharded_evaluation_equals_the_single_process_one_and_resumes(tmp_path):
+    def spec_in(name: str) -> Path:
         (tmp_path / name).mkdir()
-        spec = _write(tmp_path / name, f"""
+        return _write(tmp_path / name, f"""
             name = "two-tasks"
             description = "the oracle on two tasks"
             [eval]
@@ -171,18 +171,26 @@ def test_a_sharded_evaluation_equals_the_single_process_one(tmp_path):
             tasks = ["{CHEAP_TASK}", "RLB-OpenDrawer-v1"]
             episodes = 1
             """)
-        return run_sweep(spec, tmp_path / name / "out", jobs=jobs), tmp_path / name / "out"
 
-    (single, one), (sharded, two) = run("single", 1), run("sharded", 2)
+    one, two = tmp_path / "single" / "out", tmp_path / "sharded" / "out"
+    single = run_sweep(spec_in("single"), one, jobs=1)
+    sharded_spec = spec_in("sharded")
+    # As if an earlier sharded run was cut off after its first shard: that shard is kept, not rerun.
+    _, [job], _ = pending_jobs(load_sweep(sharded_spec), two)
+    first = shard_jobs(job, 2)[0]
+    assert run_job(first)["ok"]
+    kept = json.loads(Path(first["out"]).read_text())["episodes"]
+    sharded = run_sweep(sharded_spec, two, jobs=2)
     assert not single["failed"] and not sharded["failed"], sharded["failed"]
     [a], [b] = sorted((one / "results").glob("*.json")), sorted((two / "results").glob("*.json"))
     a, b = json.loads(a.read_text()), json.loads(b.read_text())
     keep = ("task", "seed", "episode", "variation", "instruction", "success", "num_predictions", "ended_by", "steps")
     assert [{k: e[k] for k in keep} for e in a["episodes"]] == [{k: e[k] for k in keep} for e in b["episodes"]]
+    assert [e for e in b["episodes"] if e["task"] in first["tasks"]] == kept  # timings too: not played again
     assert a["summary"]["mean_success"] == b["summary"]["mean_success"] == 1.0
     assert b["sweep"] == a["sweep"] and len(b["provenance"]["merged_from"]) == 2
     assert not (two / "results" / ".shards").exists()  # merged, then removed
-    assert run_sweep(tmp_path / "sharded" / "sweep.toml", two, jobs=2)["jobs_run"] == 0
+    assert run_sweep(sharded_spec, two, jobs=2)["jobs_run"] == 0
 
 
 def _config(seeds: list[list[bool]], **axes) -> dict:

@@ -125,6 +125,26 @@ def test_sweep_report_tables_and_verdicts(local_sweep):
     assert "depth_noise: 0.0 - 0.01: +0.0 points" in text and "no clear difference" in text
 
 
+def test_a_running_sweep_reports_what_is_missing_and_what_is_provisional(local_sweep, tmp_path):
+    _, out, _ = local_sweep
+    copy = tmp_path / "running"
+    (copy / "results").mkdir(parents=True)
+    (copy / "sweep.toml").write_text((out / "sweep.toml").read_text())
+    clean, noisy = sorted((out / "results").glob("*.json"), key=lambda p: "0.01" in p.name)
+    # a point still being evaluated: named after its point, no sweep record yet, episodes still to come
+    partial = json.loads(clean.read_text())
+    del partial["sweep"]
+    partial["settings"]["episodes"] = 2
+    (copy / "results" / clean.name).write_text(json.dumps(partial))
+    text = sweep_report(copy, tmp_path / "t.md", tmp_path / "p.png")
+    assert "| 0.0 |" in text and "| 1 of 2 |" in text
+    assert "## Not run yet" in text and "1 of the 2 points of `sweep.toml` have no result yet" in text
+    assert "- depth_noise=0.01" in text and "| 0.01 |" not in text
+    (copy / "results" / noisy.name).write_text(noisy.read_text())
+    text = sweep_report(copy, tmp_path / "t.md", tmp_path / "p.png")
+    assert "Not run yet" not in text and "Provisional: 0.0 has 1 of 2 episodes." in text
+
+
 def test_ray_backend_gives_the_local_result(local_sweep, tmp_path):
     ray = pytest.importorskip("ray", reason="the Ray backend needs the extra: pip install 'maniskill-dda[distributed]'")
     spec, local_out, _ = local_sweep
@@ -208,11 +228,11 @@ def test_bootstrap_difference_is_deterministic_and_separates_clear_gaps():
 
 
 def test_configurations_pool_seeds():
-    results = [{"sweep": {"point": {"attention": "relative", "seed": s}},
+    results = [{"sweep": {"point": {"attention": "relative", "seed": s}}, "settings": {"tasks": ["T"], "episodes": 2},
                 "episodes": [{"task": "T", "success": ok} for ok in outcome]}
                for s, outcome in ((0, [True, True]), (1, [True, False]))]
     (cfg,) = configurations(results)
-    assert cfg["axes"] == {"attention": "relative"} and cfg["episodes"] == 4
+    assert cfg["axes"] == {"attention": "relative"} and cfg["episodes"] == cfg["planned_episodes"] == 4
     assert cfg["success"] == 0.75 and cfg["seed_mean"] == 0.75 and cfg["seed_std"] == pytest.approx(0.3535, abs=1e-3)
 
 

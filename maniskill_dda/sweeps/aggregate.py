@@ -6,6 +6,11 @@ interval; the overall rate pools every episode, and the mean and std over seeds 
 each seed's overall rate. Each axis gets a table (its values, the other axes shown beside)
 and a verdict per pair of its values whose other axes are equal: the difference in overall
 success with a 95% bootstrap interval that resamples seeds, then episodes within each seed.
+
+A sweep still running is reported as it stands, and says so: a configuration whose results
+hold fewer episodes than their settings ask for shows "N of M" episodes and its verdicts are
+marked provisional; with the sweep file beside the results (``FOLDER/sweep.toml``), the points
+it declares that have no result yet are listed under "Not run yet".
 """
 
 from __future__ import annotations
@@ -22,18 +27,30 @@ import numpy as np
 from maniskill_dda.evaluation import validate_result, wilson_interval
 from maniskill_dda.io import atomic_output, write_text_atomic
 from maniskill_dda.report import find_results, short_task
+from maniskill_dda.sweeps.spec import EvalPoint, load_sweep
 
-__all__ = ["load_sweep_results", "configurations", "bootstrap_difference", "sweep_report"]
+__all__ = ["load_sweep_results", "configurations", "bootstrap_difference", "planned_points", "sweep_report"]
 
 BOOTSTRAP_SAMPLES = 2000
 
 
-def load_sweep_results(folder: str | os.PathLike) -> list[dict]:
-    """The validated results of a sweep folder (``OUT/results``) that carry a ``sweep`` record."""
+def load_sweep_results(folder: str | os.PathLike, points: Sequence[EvalPoint] = (),
+                       sweep: str = "") -> list[dict]:
+    """The validated results of a sweep folder (``OUT/results``) that carry a ``sweep`` record.
+
+    A result still being written has no record yet; one named after one of ``points`` (the
+    points of the sweep file named ``sweep``) is taken with that point's record.
+    """
     folder = Path(folder)
     where = folder / "results" if (folder / "results").is_dir() else folder
-    results = [validate_result(f) for f in find_results([where])]
-    results = [r for r in results if "sweep" in r and r["episodes"]]
+    by_name = {p.name: p for p in points}
+    results = []
+    for f in find_results([where]):
+        r = validate_result(f)
+        if "sweep" not in r and f.stem in by_name:
+            r = {**r, "sweep": by_name[f.stem].record(sweep)}
+        if "sweep" in r and r["episodes"]:
+            results.append(r)
     if not results:
         raise ValueError(f"no sweep results with episodes under {where}; run `mdda sweep run` first")
     return results
@@ -49,7 +66,8 @@ def configurations(results: Sequence[dict]) -> list[dict]:
     for res in results:
         point = dict(res["sweep"]["point"])
         seed = point.pop("seed", None)
-        g = groups.setdefault(_key(point), {"axes": point, "seeds": {}})
+        g = groups.setdefault(_key(point), {"axes": point, "seeds": {}, "planned_episodes": 0})
+        g["planned_episodes"] += len(res["settings"]["tasks"]) * int(res["settings"]["episodes"])
         per_task = g["seeds"].setdefault(seed, {})
         for ep in res["episodes"]:
             per_task.setdefault(ep["task"], []).append(bool(ep["success"]))
@@ -68,6 +86,21 @@ def configurations(results: Sequence[dict]) -> list[dict]:
                     "seed_mean": float(np.mean(seed_rates)),
                     "seed_std": float(np.std(seed_rates, ddof=1)) if len(seed_rates) > 1 else None})
     return out
+
+
+def planned_points(spec_path: str | os.PathLike) -> tuple[str, list[EvalPoint]]:
+    """The sweep's name and every evaluation point its file declares."""
+    spec = load_sweep(spec_path)
+    return spec.name, spec.eval_points(spec.train_points(), spec.eval_tasks())
+
+
+def _episodes(c: dict) -> str:
+    n, planned = c["episodes"], c["planned_episodes"]
+    return str(n) if n >= planned else f"{n} of {planned}"
+
+
+def _label(values: dict[str, Any]) -> str:
+    return ", ".join(f"{k}={v}" for k, v in values.items()) or "base"
 
 
 def bootstrap_difference(a: dict, b: dict, samples: int = BOOTSTRAP_SAMPLES,
@@ -117,7 +150,7 @@ def _axis_table(configs: list[dict], axis: str, tasks: list[str]) -> str:
             cells.append("-" if r is None else f"{_fmt(r['success'])} ({_fmt(r['ci95'][0])}-{_fmt(r['ci95'][1])})")
         cells.append(f"**{_fmt(c['success'])}** ({_fmt(c['ci95'][0])}-{_fmt(c['ci95'][1])})")
         std = "" if c["seed_std"] is None else f" ± {_fmt(c['seed_std'])}"
-        cells += [f"{_fmt(c['seed_mean'])}{std}", str(len(c["seeds"])), str(c["episodes"])]
+        cells += [f"{_fmt(c['seed_mean'])}{std}", str(len(c["seeds"])), _episodes(c)]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -138,8 +171,12 @@ def _verdicts(configs: list[dict], axis: str) -> list[str]:
             else:
                 word = "no clear difference (the interval contains 0)"
             ctx = "" if rest == "{}" else f" (with {', '.join(f'{k}={v}' for k, v in json.loads(rest).items())})"
+            short = [c for c in (a, b) if c["episodes"] < c["planned_episodes"]]
+            caveat = "" if not short else " Provisional: " + "; ".join(
+                f"{c['axes'][axis]} has {_episodes(c)} episodes" for c in short) + "."
             lines.append(f"- {axis}: {a['axes'][axis]} - {b['axes'][axis]}{ctx}: {100 * d:+.1f} points, "
-                         f"95% bootstrap interval [{100 * lo:+.1f}, {100 * hi:+.1f}] over seeds and episodes: {word}.")
+                         f"95% bootstrap interval [{100 * lo:+.1f}, {100 * hi:+.1f}] over seeds and episodes: "
+                         f"{word}.{caveat}")
     return lines
 
 
@@ -151,7 +188,7 @@ def plot_configurations(configs: list[dict], out: str | os.PathLike, title: str)
     import matplotlib.pyplot as plt
 
     out = Path(out)
-    labels = [", ".join(f"{k}={v}" for k, v in c["axes"].items()) or "base" for c in configs]
+    labels = [_label(c["axes"]) for c in configs]
     fig, ax = plt.subplots(figsize=(max(4.0, 1.2 * len(configs) + 2), 3.6))
     x = np.arange(len(configs))
     rates = np.array([c["success"] for c in configs])
@@ -178,7 +215,8 @@ def sweep_report(folder: str | os.PathLike, out: str | os.PathLike | None = None
                  plot: str | os.PathLike | None = None) -> str:
     """The sweep's markdown report (default: written to FOLDER/table.md and FOLDER/plot.png)."""
     folder = Path(folder)
-    results = load_sweep_results(folder)
+    sweep, planned = planned_points(folder / "sweep.toml") if (folder / "sweep.toml").is_file() else ("", [])
+    results = load_sweep_results(folder, planned, sweep)
     name = results[0]["sweep"]["sweep"]
     configs = configurations(results)
     tasks = sorted({t for c in configs for t in c["tasks"]})
@@ -206,6 +244,11 @@ def sweep_report(folder: str | os.PathLike, out: str | os.PathLike | None = None
         lines += [f"## {axis}", "", _axis_table(configs, axis, tasks)]
         lines += _verdicts(configs, axis) or ["- one value only: nothing to compare."]
         lines.append("")
+    done = {_key(r["sweep"]["point"]) for r in results}
+    missing = [p.point() for p in planned if _key(p.point()) not in done]
+    if missing:
+        lines += ["## Not run yet", "", f"{len(missing)} of the {len(planned)} points of `sweep.toml` have "
+                  "no result yet:", "", *(f"- {_label(p)}" for p in missing), ""]
     text = "\n".join(lines)
     write_text_atomic(Path(out) if out is not None else folder / "table.md", text)
     plot_configurations(configs, Path(plot) if plot is not None else folder / "plot.png", f"sweep {name}")

@@ -53,15 +53,6 @@ def _prepare_data(spec: SweepSpec, out: Path, data: tuple[str, ...] | None = Non
     return (str(built),)
 
 
-def _eval_tasks(spec: SweepSpec) -> tuple[str, ...]:
-    from maniskill_dda.tasks import get_suite, get_task
-
-    tasks = tuple(spec.eval["tasks"]) if "tasks" in spec.eval else get_suite(spec.eval["suite"]).tasks
-    for t in tasks:
-        get_task(t)
-    return tasks
-
-
 def _train_job(p: TrainPoint, out: Path) -> dict[str, Any]:
     return {"kind": "train", "name": p.name, "run_dir": str(out / "runs" / p.name), "policy": p.policy,
             "preset": p.preset, "data": list(p.data), "steps": p.steps, "seed": p.seed, "overrides": p.overrides,
@@ -77,13 +68,10 @@ def _eval_job(spec: SweepSpec, p: EvalPoint, out: Path) -> dict[str, Any]:
     sampler, steps = parse_sampler(p.sampler)
     checkpoint = str(out / "runs" / p.train.name / "best") if p.train is not None else \
         (os.path.expanduser(p.checkpoint) if p.checkpoint else None)
-    record = {"sweep": spec.name, "point": p.point(), "eval": p.settings(),
-              "train": p.train.config() if p.train is not None else None,
-              "checkpoint": "best of the point's run" if p.train is not None else checkpoint}
     return {"kind": "eval", "name": p.name, "out": str(out / "results" / f"{p.name}.json"), "checkpoint": checkpoint,
             "policy": p.policy, "preset": p.preset, "tasks": list(p.tasks), "episodes": p.episodes, "seed": p.seed,
             "sampler": sampler, "sampler_steps": steps, "depth_noise": p.depth_noise, "point": p.point(),
-            "record": record}
+            "record": p.record(spec.name)}
 
 
 def _evaluated(job: dict[str, Any]) -> bool:
@@ -99,7 +87,7 @@ def _evaluated(job: dict[str, Any]) -> bool:
 def pending_jobs(spec: SweepSpec, out: Path, data: tuple[str, ...] | None = None) -> tuple[list, list, list]:
     """(training jobs to run, evaluation jobs to run, evaluation jobs waiting on those trainings)."""
     train_points = spec.train_points(data)
-    tasks = _eval_tasks(spec)
+    tasks = spec.eval_tasks()
     train_jobs = [_train_job(p, out) for p in train_points if not _trained(p, out)]
     waiting = {j["name"] for j in train_jobs}
     ready, blocked = [], []

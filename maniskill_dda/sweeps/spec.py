@@ -129,6 +129,13 @@ class EvalPoint:
             values["seed"] = self.train.seed
         return {**values, **self.axes}
 
+    def record(self, sweep: str) -> dict[str, Any]:
+        """The ``sweep`` record of this point's result JSON: the sweep's name, the point, its settings."""
+        return {"sweep": sweep, "point": self.point(), "eval": self.settings(),
+                "train": self.train.config() if self.train is not None else None,
+                "checkpoint": "best of the point's run" if self.train is not None else
+                (os.path.expanduser(self.checkpoint) if self.checkpoint else None)}
+
 
 @dataclass
 class SweepSpec:
@@ -160,6 +167,15 @@ class SweepSpec:
                                          steps=int(t["steps"]), seed=int(seed),
                                          overrides={**t.get("set", {}), **axes}, axes=axes))
         return points
+
+    def eval_tasks(self) -> tuple[str, ...]:
+        """The evaluated tasks: ``eval.tasks``, or the tasks of ``eval.suite``; an unknown name raises."""
+        from maniskill_dda.tasks import get_suite, get_task
+
+        tasks = tuple(self.eval["tasks"]) if "tasks" in self.eval else get_suite(self.eval["suite"]).tasks
+        for t in tasks:
+            get_task(t)
+        return tasks
 
     def eval_points(self, train_points: list[TrainPoint], tasks: tuple[str, ...]) -> list[EvalPoint]:
         """Every evaluation point: each trained point (or the given checkpoint/policy) x the eval grid."""

@@ -274,3 +274,74 @@ def test_suite_collection_in_parallel_equals_the_serial_one_and_resumes(tmp_path
     assert [s["task"] for s in collect_suite("tiny2", tmp_path / "parallel", progress=False, image_size=32,
                                              jobs=2)] == list(tiny.tasks)
     assert [(s["seed_first"], s["seed_last"]) for s in serial] == [(s["seed_first"], s["seed_last"]) for s in parallel]
+
+
+def _same_demos(a, b) -> None:
+    """The demo folders `a` and `b` hold the same demos: seeds, keyposes, actions, env states, images."""
+    assert json.loads((a / "annotations.json").read_text()) == json.loads((b / "annotations.json").read_text())
+    ea, eb = (json.loads((d / "trajectory.json").read_text())["episodes"] for d in (a, b))
+    assert ea == eb
+    with h5py.File(a / "trajectory.h5") as fa, h5py.File(b / "trajectory.h5") as fb:
+        assert sorted(fa) == sorted(fb) == [f"traj_{i}" for i in range(len(ea))]
+        for k in fa:
+            assert np.array_equal(fa[k]["actions"][:], fb[k]["actions"][:])
+    with h5py.File(a / "observations.h5") as fa, h5py.File(b / "observations.h5") as fb:
+        assert sorted(fa) == sorted(fb)
+        for k in fa:
+            assert np.array_equal(fa[k]["front"]["rgb"][:], fb[k]["front"]["rgb"][:])
+
+
+def test_an_interrupted_collection_resumes_after_its_last_finished_part(tmp_path, monkeypatch):
+    from maniskill_dda.data import collect as collect_mod
+
+    task = "RLB-SlideBlock-v1"
+    req = CollectRequest(task=task, episodes=3, seed=300, cameras=("front",), image_size=32)
+    whole = collect_task(req, tmp_path / "whole", progress=False, part_size=2)
+    assert whole["complete"] and whole["parts"] == 2
+
+    out = tmp_path / "resumed"
+    parts = out / f".{task}.parts"
+    real = collect_mod.run_expert
+
+    def killed_in_the_second_part(*a, **k):
+        if (parts / "part-000").is_dir():
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(collect_mod, "run_expert", killed_in_the_second_part)
+    with pytest.raises(KeyboardInterrupt):
+        collect_task(req, out, progress=False, part_size=2)
+    assert sorted(p.name for p in parts.iterdir()) == ["part-000", "request.json"]  # the unfinished part is gone
+    assert not (out / task).exists()
+
+    monkeypatch.setattr(collect_mod, "run_expert", real)
+    resumed = collect_task(req, out, progress=False, part_size=2)
+    assert sorted(p.name for p in out.iterdir()) == [task]  # parts merged, then removed
+    keys = ("attempted", "succeeded", "seed_first", "seed_last", "failures", "complete", "parts")
+    assert {k: resumed[k] for k in keys} == {k: whole[k] for k in keys}
+    _same_demos(out / task, tmp_path / "whole" / task)
+    proc = subprocess.run([sys.executable, "-m", "mani_skill.trajectory.replay_trajectory", "--traj-path",
+                           str(out / task / "trajectory.h5"), "--no-save-traj"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    m = re.search(r"Replayed (\d+) episodes, (\d+)/(\d+)", proc.stdout + proc.stderr)
+    assert proc.returncode == 0 and m and m.group(2) == m.group(3) == "3", (proc.stdout + proc.stderr)[-2000:]
+
+
+def test_parts_of_another_request_are_discarded_and_a_second_collector_is_refused(tmp_path, capsys):
+    from maniskill_dda.data.collect import _resumable_parts
+    from maniskill_dda.data.demo_parts import exclusive
+
+    req = CollectRequest(task=TASK_IDS[0], episodes=4, seed=0, cameras=("front",), image_size=32)
+    parts = tmp_path / f".{req.task}.parts"
+    (parts / "part-000").mkdir(parents=True)
+    (parts / "part-000" / "summary.json").write_text(json.dumps({"succeeded": 2}))
+    (parts / "request.json").write_text(json.dumps({"task": req.task, "image_size": 64}))
+    assert _resumable_parts(parts, req, part_size=2) == []
+    assert sorted(p.name for p in parts.iterdir()) == ["request.json"]
+    assert json.loads((parts / "request.json").read_text())["image_size"] == 32
+    assert "discarding the parts of an earlier collection with other settings" in capsys.readouterr().err
+
+    with exclusive(tmp_path / f".{req.task}.lock", "a test"):
+        with pytest.raises(ValueError, match=f"another process is already collecting {req.task}"):
+            collect_task(req, tmp_path, progress=False)
+    assert (tmp_path / f".{req.task}.lock").exists()  # the holder's lock is not touched

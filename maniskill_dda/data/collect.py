@@ -7,8 +7,10 @@ For a task T the output folder `OUT/T/` holds:
 - `annotations.json`: per episode the keypose step indices, keyposes, instruction, variation;
 - `observations.h5`: posed RGB-D at the first frame and at every keypose;
 - `summary.json`: attempted, succeeded, seconds per demo, seeds, failures.
-Everything is written to a temporary folder and renamed into place at the end, so an
-interrupted run leaves no half-written output.
+The demos are collected in parts of `PART_SIZE` under `OUT/.T.parts/`, each renamed into
+place once finished (`maniskill_dda.data.demo_parts`); the finished parts are merged into a
+temporary folder that is renamed to `OUT/T/` at the end. So an interrupted run leaves no
+half-written output, and the same command run again resumes after the last finished part.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import os
 import shutil
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import gymnasium as gym
@@ -28,6 +30,14 @@ from mani_skill.utils.wrappers.record import RecordEpisode
 from tqdm import tqdm
 
 from maniskill_dda.control import KeyposeExecutor
+from maniskill_dda.data.demo_parts import (
+    PART_SUMMARY,
+    exclusive,
+    finished_parts,
+    merge_parts,
+    merged_summary,
+    part_folder,
+)
 from maniskill_dda.data.expert import ExpertRun, run_expert
 from maniskill_dda.data.observation_store import write_observations
 from maniskill_dda.heap import freeze_heap
@@ -38,6 +48,8 @@ from maniskill_dda.tasks import GYM_MODULE_PREFIX, get_suite, get_task
 from maniskill_dda.tasks.rlbench.base import RLBENCH_CAMERAS
 
 SUMMARY = "summary.json"
+#: demos per part of a task's collection: an interruption loses at most the part being collected
+PART_SIZE = 10
 
 
 @dataclass
@@ -90,28 +102,129 @@ def record_episodes(env: gym.Env, folder: Path, task: str, source_desc: str) -> 
     return rec
 
 
-def collect_task(req: CollectRequest, out: str | os.PathLike, progress: bool = True, log_every: int = 0) -> dict:
+def collect_task(req: CollectRequest, out: str | os.PathLike, progress: bool = True, log_every: int = 0,
+                 part_size: int = PART_SIZE) -> dict:
     """Collect `req.episodes` successful expert demos of one task into `out/<task>/`; returns the summary.
 
-    ``progress`` shows a progress bar; ``log_every`` > 0 prints a line to stderr every that many demos
-    instead (for collections in worker processes, whose bars would interleave).
+    The demos are written in parts of `part_size` under `out/.<task>.parts/`
+    (`maniskill_dda.data.demo_parts`): rerun after an interruption, the same request keeps the
+    finished parts and goes on from the next seed, so at most one part is collected again. The
+    parts are merged into `out/<task>/` at the end. ``progress`` shows a progress bar;
+    ``log_every`` > 0 prints a line to stderr every that many demos instead (for collections in
+    worker processes, whose bars would interleave).
     """
     req.validate()
+    if part_size < 1:
+        raise ValueError(f"part_size must be at least 1, got {part_size}")
     out = check_writable_dir(out)
-    final_dir = out / req.task
     remove_stale_temp_dirs(out, f".{req.task}")
-    tmp_dir = out / f".{req.task}.tmp-{os.getpid()}"
-    tmp_dir.mkdir(parents=True, exist_ok=False)
+    lock = out / f".{req.task}.lock"
+    with exclusive(lock, f"collecting {req.task} into {out}"):
+        try:
+            return _collect_in_parts(req, out, out / f".{req.task}.parts", part_size, progress, log_every)
+        finally:
+            lock.unlink(missing_ok=True)
+
+
+def _collect_in_parts(req: CollectRequest, out: Path, parts_dir: Path, part_size: int, progress: bool,
+                      log_every: int) -> dict:
+    parts = _resumable_parts(parts_dir, req, part_size)
+    done = merged_summary([s for _, s in parts]) if parts else {"succeeded": 0, "attempted": 0}
+    bar = tqdm(total=req.episodes, initial=done["succeeded"], desc=req.task, unit="demo", disable=not progress,
+               leave=False)
     try:
-        summary = _collect_into(req, tmp_dir, progress, log_every)
-        replace_dir(tmp_dir, final_dir)
+        while done["succeeded"] < req.episodes and done["attempted"] < req.attempt_limit:
+            part = CollectRequest(task=req.task, episodes=min(part_size, req.episodes - done["succeeded"]),
+                                  seed=done["seed_last"] + 1 if parts else req.seed, cameras=req.cameras,
+                                  image_size=req.image_size, max_attempts=req.attempt_limit - done["attempted"])
+            folder = part_folder(parts_dir, len(parts))
+            tmp = folder.with_name(f"{folder.name}.tmp-{os.getpid()}")
+            tmp.mkdir()
+            try:
+                summary = _collect_into(part, tmp, bar, log_every, (done["succeeded"], done["attempted"], req.episodes))
+            except BaseException:
+                shutil.rmtree(tmp, ignore_errors=True)
+                raise
+            os.replace(tmp, folder)
+            parts.append((folder, summary))
+            done = merged_summary([s for _, s in parts])
+    except BaseException:
+        if not parts:  # nothing finished: leave nothing behind
+            shutil.rmtree(parts_dir, ignore_errors=True)
+        raise
+    finally:
+        bar.close()
+    tmp_dir = out / f".{req.task}.tmp-{os.getpid()}"
+    try:
+        merge_parts([f for f, _ in parts], tmp_dir)
+        summary = _task_summary(req, [s for _, s in parts], part_size)
+        write_json_atomic(tmp_dir / SUMMARY, summary)
+        replace_dir(tmp_dir, out / req.task)
     except BaseException:
         shutil.rmtree(tmp_dir, ignore_errors=True)
         raise
+    shutil.rmtree(parts_dir, ignore_errors=True)
     return summary
 
 
-def _collect_into(req: CollectRequest, folder: Path, progress: bool, log_every: int = 0) -> dict:
+def _resumable_parts(parts_dir: Path, req: CollectRequest, part_size: int) -> list[tuple[Path, dict]]:
+    """The finished parts of an earlier collection of the same request; other parts are removed."""
+    plan = {**asdict(req), "cameras": list(req.cameras), "part_size": part_size}
+    plan_file = parts_dir / "request.json"
+    parts: list[tuple[Path, dict]] = []
+    if parts_dir.is_dir():
+        try:
+            same = json.loads(plan_file.read_text()) == plan
+        except (OSError, json.JSONDecodeError):
+            same = False
+        parts = finished_parts(parts_dir) if same else []
+        keep = {f.name for f, _ in parts} | ({plan_file.name} if same else set())
+        stale = [e for e in parts_dir.iterdir() if e.name not in keep]
+        if not same and stale:
+            print(f"{req.task}: discarding the parts of an earlier collection with other settings in {parts_dir}",
+                  file=sys.stderr)
+        for entry in stale:  # unfinished or foreign parts (we hold the lock: no one is writing them)
+            if entry.is_dir():
+                shutil.rmtree(entry, ignore_errors=True)
+            else:
+                entry.unlink(missing_ok=True)
+        if parts:
+            print(f"{req.task}: resuming after {sum(s['succeeded'] for _, s in parts)} demos in {len(parts)} "
+                  f"finished part(s)", file=sys.stderr)
+    parts_dir.mkdir(parents=True, exist_ok=True)
+    if not plan_file.is_file():
+        write_json_atomic(plan_file, plan)
+    return parts
+
+
+def _task_summary(req: CollectRequest, parts: list[dict], part_size: int) -> dict:
+    counts = merged_summary(parts)
+    return {
+        "task": req.task,
+        "attempted": counts["attempted"],
+        "succeeded": counts["succeeded"],
+        "requested": req.episodes,
+        "success_rate": counts["succeeded"] / max(counts["attempted"], 1),
+        "seconds_per_demo": counts["seconds_per_demo"],
+        "seconds_total": counts["seconds_total"],
+        "seed_first": req.seed,
+        "seed_last": counts["seed_last"],
+        "failures": counts["failures"],
+        "cameras": list(req.cameras),
+        "image_size": req.image_size,
+        "complete": counts["succeeded"] == req.episodes,
+        "parts": counts["parts"],
+        "part_size": part_size,
+        "provenance": provenance(),
+    }
+
+
+def _collect_into(req: CollectRequest, folder: Path, bar: tqdm, log_every: int = 0,
+                  before: tuple[int, int, int] = (0, 0, 0)) -> dict:
+    """Collect one part into `folder`; returns its summary.
+
+    `before` is (demos kept, attempts) of the earlier parts and the task's demo total, for the
+    progress line."""
     env = make_env(req.task, req.cameras, req.image_size)
     rec = record_episodes(env, folder, req.task, "maniskill-dda scripted expert: keyposes executed with mplib")
     base = env.unwrapped
@@ -119,7 +232,6 @@ def _collect_into(req: CollectRequest, folder: Path, progress: bool, log_every: 
     annotations, failures, demo_seconds = [], [], []
     attempted = 0
     start = time.perf_counter()
-    bar = tqdm(total=req.episodes, desc=req.task, unit="demo", disable=not progress, leave=False)
     obs_file = h5py.File(folder / "observations.h5", "w")
     try:
         seed = req.seed
@@ -158,17 +270,17 @@ def _collect_into(req: CollectRequest, folder: Path, progress: bool, log_every: 
                 })
                 demo_seconds.append(time.perf_counter() - t0)
                 bar.update(1)
-                if log_every and len(annotations) % log_every == 0:
-                    print(f"{req.task}: {len(annotations)}/{req.episodes} demos in {attempted} attempts, "
-                          f"{np.mean(demo_seconds):.1f} s/demo", file=sys.stderr, flush=True)
+                if log_every and (before[0] + len(annotations)) % log_every == 0:
+                    print(f"{req.task}: {before[0] + len(annotations)}/{before[2] or req.episodes} demos in "
+                          f"{before[1] + attempted} attempts, {np.mean(demo_seconds):.1f} s/demo", file=sys.stderr,
+                          flush=True)
             else:
                 if reset_done:  # a reset that raised recorded nothing to drop
                     rec.flush_trajectory(save=False)
                 failures.append({"episode_seed": seed, "reason": run.failure})
-            bar.set_postfix(attempts=attempted)
+            bar.set_postfix(attempts=before[1] + attempted)
             seed += 1
     finally:
-        bar.close()
         obs_file.close()
         rec.close()
     total = time.perf_counter() - start
@@ -185,19 +297,13 @@ def _collect_into(req: CollectRequest, folder: Path, progress: bool, log_every: 
         "task": req.task,
         "attempted": attempted,
         "succeeded": len(annotations),
-        "requested": req.episodes,
-        "success_rate": len(annotations) / max(attempted, 1),
         "seconds_per_demo": float(np.mean(demo_seconds)) if demo_seconds else None,
         "seconds_total": total,
         "seed_first": req.seed,
         "seed_last": seed - 1,
         "failures": failures,
-        "cameras": list(req.cameras),
-        "image_size": req.image_size,
-        "complete": len(annotations) == req.episodes,
-        "provenance": provenance(),
     }
-    write_json_atomic(folder / SUMMARY, summary)
+    write_json_atomic(folder / PART_SUMMARY, summary)
     return summary
 
 

@@ -227,6 +227,15 @@ def test_bootstrap_difference_is_deterministic_and_separates_clear_gaps():
     assert same[0] == 0 and same[1] < 0 < same[2]
 
 
+def test_axis_values_sort_by_number_within_their_text():
+    from maniskill_dda.sweeps.aggregate import _order
+
+    assert sorted(["ddpm-100", "ddim-10", "ddim-2", "ddim-25", "ddim-1", "ddim-5"], key=_order) == \
+        ["ddim-1", "ddim-2", "ddim-5", "ddim-10", "ddim-25", "ddpm-100"]
+    assert sorted([0.03, 0.0, 0.01], key=_order) == [0.0, 0.01, 0.03]
+    assert sorted(["relative", 2, "absolute"], key=_order) == [2, "absolute", "relative"]
+
+
 def test_configurations_pool_seeds():
     results = [{"sweep": {"point": {"attention": "relative", "seed": s}}, "settings": {"tasks": ["T"], "episodes": 2},
                 "episodes": [{"task": "T", "success": ok} for ok in outcome]}

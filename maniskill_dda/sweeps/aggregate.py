@@ -18,6 +18,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -132,10 +133,12 @@ def _fmt(x: float) -> str:
 
 
 def _order(value: Any) -> tuple:
-    """Sort key of an axis value: numbers by value (0.0 < 0.01 < 0.03), before anything else by its text."""
+    """Sort key of an axis value: numbers by value (0.0 < 0.01 < 0.03), before text, which sorts with its
+    digit runs as numbers (ddim-2 < ddim-10 < ddpm-100)."""
     if isinstance(value, (int, float)) and not isinstance(value, bool):
-        return (0, float(value), "")
-    return (1, 0.0, str(value))
+        return (0, float(value), ())
+    parts = re.split(r"(\d+)", str(value))
+    return (1, 0.0, tuple((0, int(p), "") if p.isdigit() else (1, 0, p) for p in parts))
 
 
 def _axis_table(configs: list[dict], axis: str, tasks: list[str]) -> str:
@@ -251,5 +254,6 @@ def sweep_report(folder: str | os.PathLike, out: str | os.PathLike | None = None
                   "no result yet:", "", *(f"- {_label(p)}" for p in missing), ""]
     text = "\n".join(lines)
     write_text_atomic(Path(out) if out is not None else folder / "table.md", text)
+    configs = sorted(configs, key=lambda c: [_order(c["axes"].get(a)) for a in axes])
     plot_configurations(configs, Path(plot) if plot is not None else folder / "plot.png", f"sweep {name}")
     return text

@@ -65,6 +65,7 @@ def table_rows(results: Sequence[dict]) -> list[dict]:
     """One row per (policy, task), then a mean row per policy. Chained episodes (CALVIN) are left to
     :func:`chain_table`: their success is a whole chain's, not comparable with one instruction's."""
     groups: dict[str, dict[str, list[list[bool]]]] = {}
+    commits: dict[str, set[str]] = {}
     for res in results:
         per_task: dict[str, list[bool]] = {}
         for ep in res["episodes"]:
@@ -72,6 +73,7 @@ def table_rows(results: Sequence[dict]) -> list[dict]:
                 per_task.setdefault(ep["task"], []).append(bool(ep["success"]))
         if not per_task:
             continue
+        commits.setdefault(policy_label(res), set()).add(short_commit(res["provenance"].get("git_commit")))
         tasks = groups.setdefault(policy_label(res), {})
         for task, outcomes in per_task.items():
             tasks.setdefault(task, []).append(outcomes)
@@ -85,13 +87,22 @@ def table_rows(results: Sequence[dict]) -> list[dict]:
             lo, hi = wilson_interval(k, n)
             std = float(np.std([sum(r) / len(r) for r in runs], ddof=1)) if len(runs) > 1 else None
             rows.append({"policy": label, "task": task, "success": k / n, "ci95": (lo, hi), "std": std,
-                         "episodes": n, "runs": len(runs)})
+                         "episodes": n, "runs": len(runs), "commits": sorted(commits[label])})
             rates.append(k / n)
             k_all, n_all = k_all + k, n_all + n
         lo, hi = wilson_interval(k_all, n_all)
         rows.append({"policy": label, "task": "mean", "success": float(np.mean(rates)), "ci95": (lo, hi),
-                     "std": None, "episodes": n_all, "runs": max(len(r) for r in tasks.values())})
+                     "std": None, "episodes": n_all, "runs": max(len(r) for r in tasks.values()),
+                     "commits": sorted(commits[label])})
     return rows
+
+
+def short_commit(commit: str | None) -> str:
+    """A result's commit as 7 hex digits, with "+" when the work tree had uncommitted changes; "?" if unknown."""
+    if not commit:
+        return "?"
+    sha, _, state = commit.partition("+")
+    return sha[:7] + ("+" if state else "")
 
 
 def markdown_table(rows: Sequence[dict]) -> str:
@@ -119,7 +130,9 @@ def comparison_table(rows: Sequence[dict]) -> str:
     """Policies x tasks: success % (95% Wilson interval) per cell, then the mean and the worst task.
 
     A task a policy was not evaluated on shows a dash; the worst task is the one with the
-    lowest success (ties: the first in task order), so an aggregate cannot hide it.
+    lowest success (ties: the first in task order), so an aggregate cannot hide it. When the
+    rows carry their results' commits (:func:`table_rows`), a last column names the code each
+    row was evaluated with (:func:`short_commit`).
     """
     tasks = sorted({r["task"] for r in rows if r["task"] != "mean"})
     by_policy: dict[str, dict[str, dict]] = {}
@@ -131,13 +144,16 @@ def comparison_table(rows: Sequence[dict]) -> str:
             return "-"
         return f"{100 * r['success']:.1f} ({100 * r['ci95'][0]:.1f}-{100 * r['ci95'][1]:.1f})"
 
-    lines = ["| policy | " + " | ".join(short_task(t) for t in tasks) + " | **mean** | worst task |",
-             "| --- |" + " ---: |" * (len(tasks) + 1) + " --- |"]
+    code = any("commits" in r for r in rows)
+    lines = ["| policy | " + " | ".join(short_task(t) for t in tasks) + " | **mean** | worst task |"
+             + (" code |" if code else ""),
+             "| --- |" + " ---: |" * (len(tasks) + 1) + " --- |" + (" --- |" if code else "")]
     for label, cells in by_policy.items():
         evaluated = [cells[t] for t in tasks if t in cells]
         worst = min(evaluated, key=lambda r: r["success"])
         lines.append(f"| {label} | " + " | ".join(cell(cells.get(t)) for t in tasks)
-                     + f" | **{cell(cells['mean'])}** | {short_task(worst['task'])} {100 * worst['success']:.1f} |")
+                     + f" | **{cell(cells['mean'])}** | {short_task(worst['task'])} {100 * worst['success']:.1f} |"
+                     + (f" {', '.join(cells['mean'].get('commits', []))} |" if code else ""))
     return "\n".join(lines) + "\n"
 
 

@@ -88,6 +88,19 @@ def test_comparison_table_shows_each_cell_the_mean_and_the_worst_task():
     assert lines[0] == "| policy | OpenDrawer | TurnTap | **mean** | worst task |"
     assert lines[2] == "| a | 80.0 (60.0-90.0) | 20.0 (10.0-40.0) | **50.0 (40.0-60.0)** | TurnTap 20.0 |"
     assert lines[3] == "| b | - | 100.0 (90.0-100.0) | **100.0 (90.0-100.0)** | TurnTap 100.0 |"
+    for r in rows:
+        r["commits"] = ["1bdc8ab+", "a37f37f"] if r["policy"] == "a" else ["a37f37f"]
+    lines = comparison_table(rows).splitlines()
+    assert lines[0].endswith("| **mean** | worst task | code |") and lines[1].endswith("| --- | --- |")
+    assert lines[2].endswith("| TurnTap 20.0 | 1bdc8ab+, a37f37f |") and lines[3].endswith("| a37f37f |")
+
+
+def test_a_results_commit_is_shortened_and_marks_a_dirty_tree():
+    from maniskill_dda.report import short_commit
+
+    assert short_commit("1bdc8ab1dbd4622b232d458610fc9b6f678517dd+dirty") == "1bdc8ab+"
+    assert short_commit("a37f37f15c27a37cc0171663562ce92847387966") == "a37f37f"
+    assert short_commit(None) == "?"
 
 
 def test_paper_figures_agree_with_the_papers_averages():

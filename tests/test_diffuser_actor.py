@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 from types import SimpleNamespace
 
@@ -217,6 +218,42 @@ def test_act_trajectory(action_space: str) -> None:
         assert np.all(np.abs(traj.positions - make_obs(make_batch()).ee_position) <= extent + 1e-6)
     else:
         assert np.all(traj.positions >= np.array(STATS.workspace_min) - 1e-6)
+
+
+@pytest.mark.parametrize("attention", ["relative", "absolute"])
+def test_reverse_diffusion_projects_each_context_once_with_bit_identical_output(attention, monkeypatch) -> None:
+    from maniskill_dda.nn import attention as attn_mod
+
+    model = build(sampler="ddpm", attention=attention, num_traj_lang_layers=1).eval()
+    randomise_adaln(model)
+    obs = make_obs(make_batch())
+    projections = []
+    real = attn_mod.MultiheadAttention3D.project_keys
+
+    def counting(self, *a, **k):
+        projections.append(self)
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(attn_mod.MultiheadAttention3D, "project_keys", counting)
+    torch.manual_seed(5)
+    fast = model.act(obs).to_array()
+    cross = [m for m in model.modules() if isinstance(m, attn_mod.CrossAttentionLayer)]
+    cross_attn = {id(m.attn) for m in cross}
+    per_denoise = len(model.traj_scene) + len(model.traj_language)
+
+    def context_projections() -> int:
+        return sum(id(m) in cross_attn for m in projections)
+
+    # the observation encoding's cross-attentions once each, then each denoiser cross-attention once in all
+    assert context_projections() == len(cross) and model.last_num_denoiser_calls == model.config.diffusion_steps > 1
+    assert all(not m.reuse_context and m._memo is None for m in cross)  # nothing is kept after sampling
+    projections.clear()
+    monkeypatch.setattr("maniskill_dda.policies.diffuser_actor.model.reusing_context_keys",
+                        lambda module: contextlib.nullcontext())
+    torch.manual_seed(5)
+    slow = model.act(obs).to_array()
+    assert context_projections() == len(cross) - per_denoise + per_denoise * model.config.diffusion_steps
+    np.testing.assert_array_equal(fast, slow)
 
 
 def test_ddim_calls_denoiser_k_times(monkeypatch) -> None:

@@ -31,6 +31,8 @@ is an additive per-key bias on the attention logits.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Literal
 
 import torch
@@ -49,6 +51,7 @@ __all__ = [
     "SelfAttentionLayer",
     "CrossAttentionLayer",
     "AttentionStack",
+    "reusing_context_keys",
     "sinusoidal_embedding",
 ]
 
@@ -176,6 +179,22 @@ class MultiheadAttention3D(nn.Module):
     def _heads(self, x: torch.Tensor) -> torch.Tensor:
         return x.unflatten(-1, (self.num_heads, self.head_dim)).transpose(1, 2)  # (B, H, N, dh)
 
+    def project_keys(
+        self, key: torch.Tensor, value: torch.Tensor | None = None, key_pos: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The query-independent half of :meth:`forward`: keys (rotary applied) and values, (B, H, Nk, dh)."""
+        value = key if value is None else value
+        k, v = self._heads(self.k_proj(key)), self._heads(self.v_proj(value))
+        if self.position_proj is not None and key_pos is not None:
+            # The attention-weighted key position of every head comes out of the same softmax as
+            # the values: append p_k to each head's values (SDPA allows a wider value dim).
+            kp = key_pos.to(v.dtype)[:, None].expand(-1, self.num_heads, -1, -1)
+            v = torch.cat([v, kp], dim=-1)
+        if self.rope is not None and key_pos is not None:
+            cos_k, sin_k = self.rope(key_pos)
+            k = apply_rotary(k, cos_k.unsqueeze(1).to(k.dtype), sin_k.unsqueeze(1).to(k.dtype))
+        return k, v
+
     def forward(
         self,
         query: torch.Tensor,
@@ -184,28 +203,24 @@ class MultiheadAttention3D(nn.Module):
         query_pos: torch.Tensor | None = None,
         key_pos: torch.Tensor | None = None,
         key_padding_mask: torch.Tensor | None = None,
+        projected: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """Attend from ``query`` (B, Nq, C) to ``key``/``value`` (B, Nk, C); returns (B, Nq, C).
 
         ``query_pos``/``key_pos`` (B, N, 3) are used by the rotary encoding (both or neither);
         ``key_padding_mask`` (B, Nk) is True at keys to ignore; a float tensor instead is added to
         every head's attention logits (``-inf`` ignores a key), e.g. a learned per-key score.
+        ``projected`` is :meth:`project_keys` of the same ``key``, ``value`` and ``key_pos``,
+        computed once for several queries (``key`` and ``value`` are then not read).
         """
-        value = key if value is None else value
-        q, k, v = self._heads(self.q_proj(query)), self._heads(self.k_proj(key)), self._heads(self.v_proj(value))
         if (query_pos is None) != (key_pos is None) and (self.rope is not None or self.position_proj is not None):
             raise ValueError("relative attention needs positions for both queries and keys, or for neither")
+        k, v = projected if projected is not None else self.project_keys(key, value, key_pos)
         with_positions = self.position_proj is not None and key_pos is not None
-        if with_positions:
-            # The attention-weighted key position of every head comes out of the same softmax as
-            # the values: append p_k to each head's values (SDPA allows a wider value dim).
-            kp = key_pos.to(v.dtype)[:, None].expand(-1, self.num_heads, -1, -1)
-            v = torch.cat([v, kp], dim=-1)
+        q = self._heads(self.q_proj(query))
         if self.rope is not None and query_pos is not None:
             cos_q, sin_q = self.rope(query_pos)
-            cos_k, sin_k = self.rope(key_pos)
             q = apply_rotary(q, cos_q.unsqueeze(1).to(q.dtype), sin_q.unsqueeze(1).to(q.dtype))
-            k = apply_rotary(k, cos_k.unsqueeze(1).to(k.dtype), sin_k.unsqueeze(1).to(k.dtype))
         attn_mask = None
         if key_padding_mask is not None and key_padding_mask.dtype == torch.bool:
             attn_mask = ~key_padding_mask[:, None, None, :]
@@ -315,6 +330,20 @@ class CrossAttentionLayer(_Layer):
     def __init__(self, dim: int, num_heads: int, *args, **kwargs) -> None:
         super().__init__(dim, num_heads, *args, **kwargs)
         self.norm_context = nn.LayerNorm(dim)
+        self.reuse_context = False  # set by `reusing_context_keys`
+        self._memo: tuple[torch.Tensor, torch.Tensor | None, tuple[torch.Tensor, torch.Tensor]] | None = None
+
+    def _context_keys(self, context: torch.Tensor, context_pos: torch.Tensor | None) -> tuple[torch.Tensor, ...]:
+        memo = self._memo
+        if memo is not None and memo[0] is context and memo[1] is context_pos:
+            return memo[2]
+        c = self.norm_context(context)
+        projected = self.attn.project_keys(self._with_abs_pos(c, context_pos), c, context_pos)
+        if self.reuse_context and not torch.is_grad_enabled():
+            # holding the tensors themselves makes the identity test above safe: they cannot be freed
+            # and their ids reused while the memo lives
+            self._memo = (context, context_pos, projected)
+        return projected
 
     def forward(
         self,
@@ -331,9 +360,8 @@ class CrossAttentionLayer(_Layer):
         (both None) for position-free context such as language tokens.
         """
         h = self._modulate(x, self.norm_attn, self.ada_attn, cond)
-        c = self.norm_context(context)
-        q_in, k_in = self._with_abs_pos(h, pos), self._with_abs_pos(c, context_pos)
-        out = self.attn(q_in, k_in, c, query_pos=pos, key_pos=context_pos, key_padding_mask=context_padding_mask)
+        out = self.attn(self._with_abs_pos(h, pos), context, query_pos=pos, key_pos=context_pos,
+                        key_padding_mask=context_padding_mask, projected=self._context_keys(context, context_pos))
         x = x + self.drop(out)
         return self._ffn_block(x, cond)
 
@@ -385,6 +413,26 @@ class AttentionStack(nn.Module):
                 x = layer(x, context, pos=pos, context_pos=context_pos, cond=cond, context_padding_mask=padding_mask)
             outs.append(x)
         return outs if return_intermediate else x
+
+
+@contextmanager
+def reusing_context_keys(module: nn.Module) -> Iterator[None]:
+    """Within the block, every :class:`CrossAttentionLayer` of ``module`` projects a context once.
+
+    For reverse diffusion: the denoiser runs many times on one fixed scene and instruction, and
+    a cross-attention's keys and values depend on the context alone (it is layer-normalised
+    without the timestep's modulation). A layer keeps the last projection, for the very same
+    context tensor objects, while gradients are off; the outputs are bit-identical to computing
+    it at every call. The memos are dropped on leaving the block.
+    """
+    layers = [m for m in module.modules() if isinstance(m, CrossAttentionLayer)]
+    for layer in layers:
+        layer.reuse_context, layer._memo = True, None
+    try:
+        yield
+    finally:
+        for layer in layers:
+            layer.reuse_context, layer._memo = False, None
 
 
 def sinusoidal_embedding(t: torch.Tensor, dim: int, max_period: float = 10000.0) -> torch.Tensor:

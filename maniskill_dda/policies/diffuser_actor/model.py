@@ -71,7 +71,7 @@ from torch import nn
 
 from maniskill_dda.actions import Keypose, Trajectory
 from maniskill_dda.data.stats import DatasetStats
-from maniskill_dda.nn.attention import AttentionStack, sinusoidal_embedding
+from maniskill_dda.nn.attention import AttentionStack, reusing_context_keys, sinusoidal_embedding
 from maniskill_dda.nn.backbone import ImageBackbone, WorkspaceNormalizer
 from maniskill_dda.nn.fps import gather_tokens, sample_tokens
 from maniskill_dda.nn.lifting import lift_scene
@@ -449,10 +449,11 @@ class DiffuserActor(Policy):
         noises come from torch's global RNG (``torch.manual_seed`` makes it deterministic).
         """
         b, t_len = gripper.shape[0], self.config.traj_len
-        result = self.diffusion.sample(
-            lambda p, r, t: self.denoise(p, r, t, context), (b, t_len, 3), (b, t_len, 6),
-            device=self._device, dtype=self._dtype,
-        )
+        with reusing_context_keys(self):  # the scene and the instruction are the same at every step
+            result = self.diffusion.sample(
+                lambda p, r, t: self.denoise(p, r, t, context), (b, t_len, 3), (b, t_len, 6),
+                device=self._device, dtype=self._dtype,
+            )
         self.last_num_denoiser_calls = result.num_model_calls
         positions = self.world_positions(result.position, gripper)
         quats = sixd_to_quat(result.rotation)

@@ -138,7 +138,7 @@ def test_a_running_sweep_reports_what_is_missing_and_what_is_provisional(local_s
     (copy / "results" / clean.name).write_text(json.dumps(partial))
     text = sweep_report(copy, tmp_path / "t.md", tmp_path / "p.png")
     assert "| 0.0 |" in text and "| 1 of 2 |" in text
-    assert "## Not run yet" in text and "1 of the 2 points of `sweep.toml` have no result yet" in text
+    assert "## Not run yet" in text and "1 of the 2 points of `sweep.toml` has no result yet" in text
     assert "- depth_noise=0.01" in text and "| 0.01 |" not in text
     (copy / "results" / noisy.name).write_text(noisy.read_text())
     text = sweep_report(copy, tmp_path / "t.md", tmp_path / "p.png")

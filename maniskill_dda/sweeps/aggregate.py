@@ -250,7 +250,8 @@ def sweep_report(folder: str | os.PathLike, out: str | os.PathLike | None = None
     done = {_key(r["sweep"]["point"]) for r in results}
     missing = [p.point() for p in planned if _key(p.point()) not in done]
     if missing:
-        lines += ["## Not run yet", "", f"{len(missing)} of the {len(planned)} points of `sweep.toml` have "
+        verb = "has" if len(missing) == 1 else "have"
+        lines += ["## Not run yet", "", f"{len(missing)} of the {len(planned)} points of `sweep.toml` {verb} "
                   "no result yet:", "", *(f"- {_label(p)}" for p in missing), ""]
     text = "\n".join(lines)
     write_text_atomic(Path(out) if out is not None else folder / "table.md", text)

@@ -359,17 +359,20 @@ def leaderboard_run(
     readme: Path = Path("README.md"),
     dry_run: bool = False,
     entry: tuple[str, ...] = (),
+    reevaluate: bool = False,
 ) -> None:
     """Train and evaluate the leaderboard entries (of --policy P only, of --entry E ... only) that
     lack a complete result, then regenerate leaderboard/table.md, plots/success.png and the README block.
 
     Entries and protocol are in --file (see leaderboard/PROTOCOL.md); training runs go to the
-    protocol's `runs` folder and resume there; --dry-run lists what would run.
+    protocol's `runs` folder and resume there; --dry-run lists what would run. --reevaluate
+    evaluates the selected entries again with today's code, from their committed checkpoints
+    (the previous result comes back if the new evaluation fails).
     """
     from maniskill_dda.sweeps.leaderboard import run_leaderboard
 
     status = run_leaderboard(file, policy=policy, jobs=jobs, backend=backend, address=address, readme=readme,
-                             dry_run=dry_run, entries=tuple(entry))
+                             dry_run=dry_run, entries=tuple(entry), reevaluate=reevaluate)
     if not dry_run:
         print(f"trained {status['train']}, evaluated {status['eval']}, failed {len(status['failed'])}")
         for f in status["failed"]:

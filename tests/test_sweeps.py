@@ -370,3 +370,44 @@ def test_leaderboard_installs_a_finished_run_as_its_checkpoint(tmp_path):
     assert (dest / "best" / "model.safetensors").read_bytes() == b"weights"
     assert (dest / "run.json").read_text() == '{"steps": 5}' and (dest / "validation.json").is_file()
     assert not (dest / "last").exists() and [p.name for p in dest.parent.iterdir()] == ["x"]
+
+
+def test_reevaluating_an_entry_replaces_its_result_or_gives_the_old_one_back(tmp_path, monkeypatch):
+    from maniskill_dda.tasks import suites
+
+    from maniskill_dda.sweeps import leaderboard as lb
+
+    monkeypatch.setitem(suites.SUITES, "tiny1", suites.Suite("tiny1", (CHEAP_TASK,), ("front",), 1, "one cheap task"))
+    (tmp_path / "results").mkdir()
+    (tmp_path / "lb.toml").write_text(textwrap.dedent(f"""\
+        [protocol]
+        episodes = 1
+        runs = "{tmp_path / 'runs'}"
+        [entries.o]
+        policy = "oracle"
+        eval_suite = "tiny1"
+        """))
+    result = tmp_path / "results" / "o.json"
+    assert lb.run_leaderboard(tmp_path / "lb.toml", readme=None)["eval"] == 1
+    old = json.loads(result.read_text())
+    old["created"] = old["updated"] = "2000-01-01T00:00:00+00:00"  # marks the result this test wrote
+    result.write_text(json.dumps(old))
+    assert lb.run_leaderboard(tmp_path / "lb.toml", readme=None)["eval"] == 0  # complete: nothing to do
+    assert lb.run_leaderboard(tmp_path / "lb.toml", readme=None, reevaluate=True, dry_run=True)["eval"] == 1
+
+    def broken(batch, workers=1):
+        return [{"name": j["name"], "kind": j["kind"], "ok": False, "error": "RuntimeError: boom", "seconds": 0.0}
+                for j in batch]
+
+    with monkeypatch.context() as m:
+        m.setattr("maniskill_dda.sweeps.executors.run_local", broken)
+        status = lb.run_leaderboard(tmp_path / "lb.toml", readme=None, reevaluate=True)
+    assert [f["name"] for f in status["failed"]] == ["o"]
+    assert json.loads(result.read_text()) == old  # the failed re-evaluation gave the old result back
+
+    assert lb.run_leaderboard(tmp_path / "lb.toml", readme=None, reevaluate=True)["eval"] == 1
+    new = json.loads(result.read_text())
+    assert new["created"] != old["created"]  # evaluated again, at today's code
+    assert [(e["task"], e["seed"], e["success"]) for e in new["episodes"]] == \
+        [(e["task"], e["seed"], e["success"]) for e in old["episodes"]]
+    assert {p.name for p in (tmp_path / "results").iterdir()} == {"o.json"}  # the set-aside result is gone

@@ -29,7 +29,8 @@
 An entry whose result holds every episode is done. One without a committed checkpoint is
 trained first (resumably, in ``runs``), and its ``best/`` weights, ``run.json`` and
 ``validation.json`` are copied to ``checkpoints/NAME``. Then the table, the plot and the
-README block are regenerated from every result.
+README block are regenerated from every result. ``--reevaluate`` evaluates finished entries
+again with today's code (see :func:`run_leaderboard`).
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ from typing import Any
 
 from maniskill_dda.io import read_json, read_toml
 
-__all__ = ["load_leaderboard", "leaderboard_jobs", "run_leaderboard"]
+__all__ = ["load_leaderboard", "selected_entries", "leaderboard_jobs", "run_leaderboard"]
 
 _PROTOCOL_KEYS = {"episodes", "seed", "runs"}
 _ENTRY_KEYS = {"policy", "preset", "train_suite", "demos_per_task", "steps", "seed", "set", "eval_suite",
@@ -95,33 +96,42 @@ def _complete(path: Path, tasks: tuple[str, ...], episodes: int) -> bool:
     return all(sum(t == task for t, _ in done) >= episodes for task in tasks)
 
 
+def selected_entries(board: dict[str, Any], only: str | None = None, entries_only: tuple[str, ...] = ()) -> list[str]:
+    """The entries of policy ``only`` (all policies if None) among ``entries_only`` (all if empty)."""
+    entries = board["entries"]
+    unknown = sorted(set(entries_only) - set(entries))
+    if unknown:
+        raise ValueError(f"unknown leaderboard entr{'y' if len(unknown) == 1 else 'ies'} {unknown}; "
+                         f"the entries are {sorted(entries)}")
+    names = []
+    for name, e in entries.items():
+        owner = entries[e["checkpoint_of"]] if "checkpoint_of" in e else e
+        if (only is None or owner.get("policy") == only) and (not entries_only or name in entries_only):
+            names.append(name)
+    return names
+
+
 def leaderboard_jobs(board: dict[str, Any], root: Path, only: str | None = None,
-                     entries_only: tuple[str, ...] = ()) -> tuple[list, list]:
+                     entries_only: tuple[str, ...] = (), reevaluate: bool = False) -> tuple[list, list]:
     """(training jobs, evaluation jobs) still missing.
 
     ``only`` keeps the entries of one policy; ``entries_only`` keeps the named entries (an entry
-    evaluated from another's checkpoint brings that training job along).
+    evaluated from another's checkpoint brings that training job along). ``reevaluate`` lists
+    the selected entries' evaluations even where a complete result exists.
     """
     from maniskill_dda.sweeps.spec import parse_sampler
     from maniskill_dda.tasks import get_suite
 
     protocol, entries = board["protocol"], board["entries"]
-    unknown = sorted(set(entries_only) - set(entries))
-    if unknown:
-        raise ValueError(f"unknown leaderboard entr{'y' if len(unknown) == 1 else 'ies'} {unknown}; "
-                         f"the entries are {sorted(entries)}")
     runs = Path(os.path.expanduser(protocol["runs"]))
     train_jobs, eval_jobs = [], []
-    for name, e in entries.items():
+    for name in selected_entries(board, only, entries_only):
+        e = entries[name]
         owner = entries[e["checkpoint_of"]] if "checkpoint_of" in e else e
-        if only is not None and owner.get("policy") != only:
-            continue
-        if entries_only and name not in entries_only:
-            continue
         eval_suite = get_suite(e["eval_suite"])
         tasks = eval_suite.tasks
         episodes = int(e.get("episodes", protocol["episodes"]))
-        if _complete(root / "results" / f"{name}.json", tasks, episodes):
+        if not reevaluate and _complete(root / "results" / f"{name}.json", tasks, episodes):
             continue
         ckpt_name = e.get("checkpoint_of", name)
         trained = "train_suite" in owner
@@ -171,21 +181,42 @@ def _install(job: dict[str, Any]) -> None:
     tmp.rename(dest)
 
 
+def _previous(result: Path) -> Path:
+    """Where a result waits while its entry is evaluated again (not a ``*.json``: reports skip it)."""
+    return result.with_name(f".{result.name}.previous")
+
+
 def run_leaderboard(path: str | os.PathLike, policy: str | None = None, jobs: int = 1, backend: str = "local",
                     address: str | None = None, readme: str | os.PathLike | None = "README.md",
-                    dry_run: bool = False, entries: tuple[str, ...] = ()) -> dict[str, Any]:
+                    dry_run: bool = False, entries: tuple[str, ...] = (), reevaluate: bool = False) -> dict[str, Any]:
     """Train and evaluate what the leaderboard at ``path`` lacks (of ``entries`` only, if given),
-    then regenerate its table, plot and README."""
+    then regenerate its table, plot and README.
+
+    ``reevaluate`` evaluates the selected entries again with today's code, from their committed
+    checkpoints: each result is set aside as ``results/.NAME.json.previous`` and removed once the
+    new one is complete; if the evaluation fails, the previous result is put back. An
+    interrupted re-evaluation resumes its new result when run again the same way.
+    """
     from maniskill_dda.report import report
     from maniskill_dda.sweeps.executors import describe, run_local, run_ray
 
     path = Path(path)
     root = path.parent
     board = load_leaderboard(path)
-    train_jobs, eval_jobs = leaderboard_jobs(board, root, policy, entries)
     if dry_run:
+        train_jobs, eval_jobs = leaderboard_jobs(board, root, policy, entries, reevaluate)
         print(describe([*train_jobs, *eval_jobs]) or "nothing to do")
         return {"train": len(train_jobs), "eval": len(eval_jobs), "failed": []}
+    set_aside = []
+    if reevaluate:
+        for name in selected_entries(board, policy, entries):
+            result = root / "results" / f"{name}.json"
+            if _previous(result).is_file():
+                set_aside.append(result)  # an interrupted re-evaluation: keep the first previous result
+            elif result.is_file():
+                os.replace(result, _previous(result))
+                set_aside.append(result)
+    train_jobs, eval_jobs = leaderboard_jobs(board, root, policy, entries)
 
     def execute(batch: list[dict[str, Any]]) -> list[dict[str, Any]]:
         if backend == "ray":
@@ -201,6 +232,13 @@ def run_leaderboard(path: str | os.PathLike, policy: str | None = None, jobs: in
             _install(job)
     runnable = [j for j in eval_jobs if j["checkpoint"] is None or Path(j["checkpoint"]).name not in failed]
     records += execute(runnable)
+    ok = {r["name"] for r in records if r["ok"]}
+    queued = {j["name"] for j in eval_jobs}
+    for result in set_aside:
+        if result.stem in ok or result.stem not in queued:  # not queued: complete before this run
+            _previous(result).unlink()
+        else:  # the new evaluation failed or could not run: nothing is lost
+            os.replace(_previous(result), result)
     if any((root / "results").glob("*.json")):
         paper = root / "paper_figures.toml"
         report([root / "results"], root / "table.md", readme, root / "plots" / "success.png",

@@ -39,7 +39,6 @@ def _coverage(label: str, env: gym.Env, seeds: list[int], options: dict | None =
 
 
 def _calvin(seeds: list[int], pinned: bool) -> None:
-    from maniskill_dda.tasks.calvin.chains import NEVER_SAMPLED
     from maniskill_dda.tasks.calvin.constants import VARIANTS
     from maniskill_dda.tasks.calvin.subtasks import SUBTASK_NAMES
 
@@ -47,8 +46,7 @@ def _calvin(seeds: list[int], pinned: bool) -> None:
         env = gym.make("CALVIN-PlayTable-v1", env_variant=variant, obs_mode="state_dict", render_every_step=False)
         _coverage(f"{variant}, drawn subtask", env, seeds)
         for name in SUBTASK_NAMES if pinned else ():
-            if name not in NEVER_SAMPLED:
-                _coverage(f"{variant}, {name}", env, seeds, {"subtask": name})
+            _coverage(f"{variant}, {name}", env, seeds, {"subtask": name})
         env.close()
 
 

@@ -7,7 +7,7 @@ import copy
 
 import numpy as np
 import pytest
-from maniskill_dda.tasks.calvin.chains import NEVER_SAMPLED, SymbolicDesk, path_to, sample_chain
+from maniskill_dda.tasks.calvin.chains import SymbolicDesk, path_to, sample_chain
 from maniskill_dda.tasks.calvin.constants import BLOCK_NAMES
 from maniskill_dda.tasks.calvin.subtasks import PUSH_ROOM, SUBTASK_NAMES, BlockState, SceneSnapshot, valid_subtasks
 
@@ -21,10 +21,11 @@ OPEN_AT, LEFT_AT = 0.10, 0.10
 
 
 def _snapshot(drawer: float = 0.0, slider: float = 0.0, led: bool = False, bulb: bool = False,
-              room: float = 0.3, **blocks: BlockState) -> SceneSnapshot:
+              room: float = 0.3, lane: tuple[str, ...] = (), **blocks: BlockState) -> SceneSnapshot:
     ys = {"red": -0.1, "blue": 0.0, "pink": 0.1}
-    state = {n: BlockState((-0.2, ys[n], 0.02), (1.0, 0.0, 0.0, 0.0), "table", room_left=room, room_right=room,
-                           over="table") for n in BLOCK_NAMES}
+    xs = {"red": -0.2, "blue": -0.25, "pink": -0.15}
+    state = {n: BlockState((xs[n], ys[n], 0.02), (1.0, 0.0, 0.0, 0.0), "table", room_left=room, room_right=room,
+                           over="table", in_drawer_lane=n in lane) for n in BLOCK_NAMES}
     state.update(blocks)
     return SceneSnapshot(drawer, slider, led, bulb, state)
 
@@ -35,7 +36,8 @@ def _sample(snap: SceneSnapshot, seed: int) -> list[str]:
 
 # ----------------------------------------------------------------------------- the symbolic model
 def test_sampled_chains_are_valid_step_by_step_and_depend_on_the_seed_only():
-    snaps = [_snapshot(), _snapshot(drawer=0.15, slider=0.2, led=True), _snapshot(room=0.05, bulb=True)]
+    snaps = [_snapshot(), _snapshot(drawer=0.15, slider=0.2, led=True), _snapshot(room=0.05, bulb=True),
+             _snapshot(lane=("blue",))]
     seen = set()
     for snap in snaps:
         for seed in range(40):
@@ -44,13 +46,12 @@ def test_sampled_chains_are_valid_step_by_step_and_depend_on_the_seed_only():
             assert len(chain) == 5 and chain[0] in valid_subtasks(snap)
             state = SymbolicDesk.from_snapshot(snap, OPEN_AT, LEFT_AT)
             for name in chain:
-                assert name not in NEVER_SAMPLED
                 state = state.after(name)
                 assert state is not None, f"{name} is not valid where the chain {chain} asks for it"
             seen.update(chain)
     # the walk reaches the subtasks a reset cannot start (placing, lifting from fixtures, unstacking)
-    assert {"place_in_drawer", "place_in_slider", "stack_block", "unstack_block"} <= seen
-    assert len(seen) >= 28
+    assert {"place_in_drawer", "place_in_slider", "stack_block", "unstack_block", "push_into_drawer"} <= seen
+    assert len(seen) >= 29
 
 
 def test_a_held_block_must_be_put_down_first():
@@ -98,7 +99,26 @@ def test_path_to_sets_up_a_subtask_a_reset_cannot_start():
     assert path_to(snap, "place_in_drawer", first, OPEN_AT, LEFT_AT) == ["open_drawer", "lift_red_block_table"]
     assert path_to(snap, "lift_blue_block_slider", first, OPEN_AT, LEFT_AT) == [
         "lift_blue_block_table", "place_in_slider"]
-    assert path_to(snap, "push_into_drawer", first, OPEN_AT, LEFT_AT) is None
+    assert path_to(snap, "push_into_drawer", first, OPEN_AT, LEFT_AT) is None  # no block in the drawer's lane
+    lane = _snapshot(lane=("red", "blue"))
+    assert path_to(lane, "push_into_drawer", valid_subtasks(lane), OPEN_AT, LEFT_AT) == ["open_drawer"]
+    # the block pushed in is then the one to lift from the drawer: the one nearest the desk edge
+    assert path_to(lane, "lift_blue_block_drawer", valid_subtasks(lane), OPEN_AT, LEFT_AT) == [
+        "open_drawer", "push_into_drawer"]
+
+
+def test_push_into_drawer_takes_the_lane_block_nearest_the_edge_into_an_empty_open_drawer():
+    """The chain model's push_into_drawer: only with a block in the drawer's lane, the drawer open and empty, and
+    every block where it started; the block nearest the desk edge (lowest x) goes into the drawer."""
+    closed = SymbolicDesk.from_snapshot(_snapshot(lane=("red", "blue")), OPEN_AT, LEFT_AT)
+    assert closed.lane == ("blue", "red") and closed.after("push_into_drawer") is None
+    state = closed.after("open_drawer")
+    pushed = state.after("push_into_drawer")
+    assert pushed.where == {"red": "table", "blue": "drawer", "pink": "table"} and pushed.moved
+    assert pushed.after("push_into_drawer") is None  # the drawer holds one block
+    assert pushed.after("lift_blue_block_drawer") is not None
+    assert SymbolicDesk.from_snapshot(_snapshot(drawer=0.15), OPEN_AT, LEFT_AT).after("push_into_drawer") is None
+    assert state.after("push_red_block_left").after("push_into_drawer") is None  # blocks moved: lane unknown
 
 
 # ----------------------------------------------------------------------------- metrics, schema, report

@@ -38,7 +38,7 @@ def test_a_sweep_records_each_subtask_and_a_rerun_does_no_work(tmp_path, monkeyp
     with pytest.raises(SystemExit, match="variant A with 1 seeds, not D with 1"):
         ces.sweep("D", 1, out, ["open_drawer"])
     with pytest.raises(SystemExit, match="no expert for"):
-        ces.sweep("A", 1, out, ["push_into_drawer"])
+        ces.sweep("A", 1, out, ["juggle_the_blocks"])
 
 
 def test_a_reset_that_raises_is_that_seeds_set_up_failure_and_the_sweep_goes_on(tmp_path, monkeypatch):

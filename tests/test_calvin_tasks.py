@@ -8,13 +8,17 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from maniskill_dda.tasks import TASKS, get_task
+from maniskill_dda.tasks.calvin.base import STAND_HALF_WIDTH
 from maniskill_dda.tasks.calvin.constants import (
     BLOCK_HALF,
     DESK_X,
     DESK_Y,
+    DRAWER_DEPTH,
     DRAWER_TRAVEL,
+    DRAWER_WIDTH,
     SLIDER_TRAVEL,
     SWITCH_TRAVEL,
+    TRAY_FLOOR_TOP,
     VARIANTS,
 )
 from maniskill_dda.tasks.calvin.experts import EXPERTS, prepare_subtask
@@ -98,12 +102,17 @@ def test_variants_differ_in_fixture_positions_and_desk(envs):
         env.reset(seed=0)
         positions[v] = env.unwrapped.fixture_positions()
         colours[v] = env.unwrapped.desk_colors()[0]
-        # the fixtures' footprints (the open drawer included) do not overlap
-        rects = env.unwrapped.footprints(drawer_q=DRAWER_TRAVEL)
+        # the footprints of the fixtures on the desk do not overlap, and none lies in the drawer's lane (the
+        # lane's width plus the pushing hand's) or over the drawer's housing under the desk
+        lay = VARIANTS[v]
+        rects = env.unwrapped.footprints()
+        lane = (DESK_X[0], DESK_X[0] + DRAWER_DEPTH, lay.drawer_y - DRAWER_WIDTH / 2, lay.drawer_y + DRAWER_WIDTH / 2)
         for i in range(len(rects)):
-            for j in range(i + 1, len(rects)):
-                a, b = rects[i], rects[j]
+            for b in rects[i + 1:] + [lane]:
+                a = rects[i]
                 assert a[1] <= b[0] or b[1] <= a[0] or a[3] <= b[2] or b[3] <= a[2], (v, a, b)
+        # the open tray and the hand gripping its knob (0.105 m either side) pass beside the robot's stand
+        assert abs(lay.drawer_y) - 0.105 > STAND_HALF_WIDTH, v
     variants = sorted(VARIANTS)
     for i, a in enumerate(variants):
         for b in variants[i + 1:]:
@@ -154,7 +163,7 @@ def _slider_spot(base: PlayTableEnv) -> np.ndarray:
 def _drawer_spot(base: PlayTableEnv) -> np.ndarray:
     pos, _ = base.pose_of(base.tray_link)
     lo, hi = drawer_tray_interior()
-    return pos + np.array([(lo[0] + hi[0]) / 2, 0.0, 0.014])
+    return pos + np.array([(lo[0] + hi[0]) / 2, 0.0, TRAY_FLOOR_TOP])
 
 
 def _put(base: PlayTableEnv, name: str, spot: np.ndarray, yaw: float = 0.0) -> None:
@@ -289,11 +298,52 @@ def test_valid_subtasks_follow_the_state(envs):
     base.set_drawer(DRAWER_TRAVEL)
     base.set_slider(SLIDER_TRAVEL)
     valid = valid_subtasks(base.snapshot())
-    assert {"close_drawer", "move_slider_right", "push_into_drawer", "lift_red_block_table"} <= set(valid)
+    assert {"close_drawer", "move_slider_right", "lift_red_block_table"} <= set(valid)
+    assert ("push_into_drawer" in valid) == any(b.in_drawer_lane for b in base.snapshot().blocks.values())
+    _put(base, "blue", _lane_spot(base, 0.12))
+    assert "push_into_drawer" in valid_subtasks(base.snapshot())
     assert not {"open_drawer", "move_slider_left", "place_in_slider", "place_in_drawer"} & set(valid)
     # As in CALVIN, a held block must be put down before anything else.
     _hold(base, "red")
     assert valid_subtasks(base.snapshot()) == ["place_in_slider", "place_in_drawer", "stack_block"]
+
+
+def _lane_spot(base: PlayTableEnv, from_edge: float, dy: float = 0.0) -> np.ndarray:
+    return np.array([DESK_X[0] + from_edge, base.layout.drawer_y + dy, 0.0])
+
+
+def test_a_block_is_in_the_drawers_lane_only_in_front_of_it_with_a_free_way_to_the_edge(envs):
+    """`in_drawer_lane`: on the desk in front of the drawer, near enough the edge, nothing between it and the edge
+    or where the fingers come down behind it; push_into_drawer needs such a block and an open, empty drawer."""
+    env, _ = envs("A")
+    base = env.unwrapped
+    env.reset(seed=3, options={"subtask": "turn_on_led"})
+    base.set_drawer(DRAWER_TRAVEL)
+    _put(base, "red", np.array([-0.15, -0.3, 0.0]))
+    _put(base, "pink", np.array([-0.15, 0.0, 0.0]))
+    for spot, expected in ((_lane_spot(base, 0.10), True), (_lane_spot(base, 0.24, dy=0.03), True),
+                           (_lane_spot(base, 0.10, dy=0.06), False), (_lane_spot(base, 0.30), False)):
+        _put(base, "blue", spot)
+        assert base.in_drawer_lane("blue") is expected, spot
+        assert ("push_into_drawer" in valid_subtasks(base.snapshot())) is expected, spot
+    _put(base, "blue", _lane_spot(base, 0.20))
+    _put(base, "pink", _lane_spot(base, 0.08, dy=0.02))  # in the way to the edge: pink is the one to push
+    assert not base.in_drawer_lane("blue") and base.in_drawer_lane("pink")
+    _put(base, "pink", _lane_spot(base, 0.27))  # where the fingers come down behind blue
+    assert not base.in_drawer_lane("blue")
+    _put(base, "pink", np.array([-0.15, 0.0, 0.0]))
+    base.set_drawer(0.0)
+    assert base.in_drawer_lane("blue") and "push_into_drawer" not in valid_subtasks(base.snapshot())
+
+
+def test_a_block_off_the_desk_rests_on_nothing(envs):
+    """A block fallen beside the desk (or onto the floor) is not on the table."""
+    env, _ = envs("A")
+    base = env.unwrapped
+    env.reset(seed=3, options={"subtask": "turn_on_led"})
+    base.set_drawer(0.0)
+    _put(base, "blue", np.array([DESK_X[0] - 0.08, -0.4, 0.0]))
+    assert base.snapshot().blocks["blue"].support is None
 
 
 def test_button_press_toggles_the_led_once(envs):

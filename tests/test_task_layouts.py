@@ -70,7 +70,7 @@ def test_place_cups_seeds_with_a_crowded_holder_still_reset_to_a_valid_layout(se
 def test_calvin_seed_with_little_room_in_environment_d_still_resets_blocks_clear_of_the_fixtures():
     """Environment D, unstack_block, seed 29: 500 joint draws miss, the blocks are placed one by one."""
     from maniskill_dda.tasks.calvin import play_table
-    from maniskill_dda.tasks.calvin.constants import BLOCK_SEPARATION, DRAWER_TRAVEL
+    from maniskill_dda.tasks.calvin.constants import BLOCK_SEPARATION
 
     env = gym.make("CALVIN-PlayTable-v1", env_variant="D", obs_mode="state_dict", render_every_step=False)
     env.reset(seed=29, options={"subtask": "unstack_block"})
@@ -79,7 +79,7 @@ def test_calvin_seed_with_little_room_in_environment_d_still_resets_blocks_clear
     d = np.linalg.norm(xy[:, None] - xy[None], axis=-1) + np.eye(len(xy))
     assert d.min() >= BLOCK_SEPARATION - 1e-6
     m = play_table.FOOTPRINT_MARGIN + 0.035
-    for x0, x1, y0, y1 in base.footprints(drawer_q=DRAWER_TRAVEL):
+    for x0, x1, y0, y1 in base.footprints():
         assert not np.any((xy[:, 0] > x0 - m) & (xy[:, 0] < x1 + m) & (xy[:, 1] > y0 - m) & (xy[:, 1] < y1 + m))
     env.close()
 

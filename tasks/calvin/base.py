@@ -31,6 +31,9 @@ from maniskill_dda.tasks.common.panda_env import HAND_CAMERA_POSE, ROBOT_BASE, P
 # The gripper camera sits where the RLBench mirror's wrist camera does: on the hand, looking
 # along the TCP's approach axis.
 GRIPPER_CAMERA_POSE = HAND_CAMERA_POSE
+# Half width (y) of the robot's stand: narrow enough that a hand reaching the drawer's knob beside it
+# (the drawer hangs under the desk edge at |y| of 0.30-0.37 m) passes above nothing.
+STAND_HALF_WIDTH = 0.14
 
 
 class CalvinMirrorEnv(PandaTableEnv):
@@ -116,7 +119,7 @@ class CalvinMirrorEnv(PandaTableEnv):
         self.desk = desk.build_static(name="desk")
         # The robot's own stand, level with the desk, and the floor far below.
         stand = self.scene.create_actor_builder()
-        add_box(stand, [0.2, 0.2, DESK_THICKNESS / 2], (0.3, 0.3, 0.32, 1.0),
+        add_box(stand, [0.2, STAND_HALF_WIDTH, DESK_THICKNESS / 2], (0.3, 0.3, 0.32, 1.0),
                 pose=sapien.Pose(p=[ROBOT_BASE[0] - 0.05, 0.0, -DESK_THICKNESS / 2]))
         stand.initial_pose = sapien.Pose()
         self.stand = stand.build_static(name="robot_stand")

@@ -20,9 +20,9 @@ geometry decides:
 - nothing is offered while a block is held except placing it (CALVIN's "grasped" rule);
 - the shelf behind the sliding door holds one block in each half; a block there can be
   lifted only from the half the door does not cover;
-- `push_into_drawer` is never offered: this mirror's drawer stands on the desk (its tray
-  walls rise 6.5 cm), so a block cannot be pushed into it from the desk top as in CALVIN,
-  where the drawer sits under the desk top.
+- `push_into_drawer` pushes the block that lies in the drawer's lane at the start (the
+  one nearest the desk edge, as its expert does) into the open drawer, which holds one
+  block at a time (as for placing).
 """
 
 from __future__ import annotations
@@ -40,12 +40,6 @@ from maniskill_dda.tasks.calvin.subtasks import (
 
 #: CALVIN's chain length
 CHAIN_LENGTH = 5
-#: subtasks a chain never contains, with the reason (see the module docstring)
-NEVER_SAMPLED: dict[str, str] = {
-    "push_into_drawer": "the mirror's drawer stands on the desk: a block cannot be pushed into it from the desk top",
-}
-
-
 #: the fixture and light subtasks: the field each sets, and the value it sets it to (valid only if it differs)
 _TOGGLES: dict[str, tuple[str, bool]] = {
     "open_drawer": ("drawer_open", True), "close_drawer": ("drawer_open", False),
@@ -62,7 +56,8 @@ class SymbolicDesk:
     where: per block "table", "slider", "drawer", "held" or "top" (on another block).
     base: the block under the stacked one, if any. shelf_half: for a block in the shelf,
     the half ("left" = +y, "right" = -y) it was put in. moved: some block is no longer where
-    the episode started it. room: free room (left, right) per block at the start.
+    the episode started it. room: free room (left, right) per block at the start. lane: the
+    blocks in the drawer's lane at the start, nearest the desk edge first.
     """
 
     drawer_open: bool
@@ -74,6 +69,7 @@ class SymbolicDesk:
     shelf_half: dict[str, str] = field(default_factory=dict)
     moved: bool = False
     room: dict[str, tuple[float, float]] = field(default_factory=dict)
+    lane: tuple[str, ...] = ()
 
     @classmethod
     def from_snapshot(cls, snap: SceneSnapshot, drawer_open_at: float, slider_left_at: float) -> SymbolicDesk:
@@ -89,7 +85,9 @@ class SymbolicDesk:
                 where[name] = b.support if b.support in ("table", "slider", "drawer") else "table"
         return cls(drawer_open=snap.drawer >= drawer_open_at, slider_left=snap.slider >= slider_left_at,
                    led=snap.led, bulb=snap.bulb, where=where, base=base,
-                   room={n: (b.room_left, b.room_right) for n, b in snap.blocks.items()})
+                   room={n: (b.room_left, b.room_right) for n, b in snap.blocks.items()},
+                   lane=tuple(sorted((n for n, b in snap.blocks.items() if b.in_drawer_lane),
+                                     key=lambda n: snap.blocks[n].position[0])))
 
     # -------------------------------------------------------------- queries
     def held(self) -> str | None:
@@ -110,8 +108,6 @@ class SymbolicDesk:
     # -------------------------------------------------------------- effects
     def after(self, name: str) -> SymbolicDesk | None:
         """The state after subtask `name`, or None when its symbolic precondition does not hold here."""
-        if name in NEVER_SAMPLED:
-            return None
         held = self.held()
         if name == "place_in_slider":
             half = self.exposed_half()
@@ -135,6 +131,11 @@ class SymbolicDesk:
                 return None
             top = next(n for n, w in self.where.items() if w == "top")
             return replace(self, where={**self.where, top: "table"}, base=None, moved=True)
+        if name == "push_into_drawer":
+            if not self.lane or self.moved or self.stacked() or not self.drawer_open \
+                    or "drawer" in self.where.values() or self.where[self.lane[0]] != "table":
+                return None
+            return replace(self, where={**self.where, self.lane[0]: "drawer"}, moved=True)
         if name in _TOGGLES:
             field_name, value = _TOGGLES[name]
             return None if getattr(self, field_name) == value else replace(self, **{field_name: value})
@@ -189,9 +190,8 @@ def path_to(snapshot: SceneSnapshot, target: str, first_valid: list[str], drawer
     [] if it is valid now, None if no list of at most `max_depth` subtasks gets there. The first
     subtask must be in `first_valid` (geometrically valid now). For setting up a subtask whose start
     state a reset does not produce (a held block, a block in the drawer)."""
+    get_subtask(target)
     start = SymbolicDesk.from_snapshot(snapshot, drawer_open_at, slider_left_at)
-    if get_subtask(target).name in NEVER_SAMPLED:
-        return None
     frontier: list[tuple[SymbolicDesk, list[str]]] = [(start, [])]
     seen = {repr(start)}
     for depth in range(max_depth + 1):

@@ -21,9 +21,10 @@ Language-Conditioned Policy Learning for Long-Horizon Robot Manipulation Tasks")
   0.1 m sideways, turned by more than 60 degrees about the vertical (tilting by less than 30
   degrees about the horizontal axes).
 
-This mirror's drawer unit stands on the desk (CALVIN's drawer is under the desktop; the Panda
-here is mounted at desk height and reaches it top-down), and the shelf behind the slider has
-no roof, so that a block in it can be taken from above.
+As in CALVIN, the drawer is under the desktop and opens out of the desk's front, here its
+robot-side edge, beside the robot (which is mounted at desk height and reaches into the tray
+top-down); the shelf behind the slider has no roof, so that a block in it can be taken from
+above.
 """
 
 from __future__ import annotations
@@ -36,10 +37,11 @@ import numpy as np
 CALVIN_CAMERAS: tuple[str, ...] = ("static", "gripper")
 STATIC_SIZE = 128  # default square resolution of the static camera
 GRIPPER_SIZE = 84  # default square resolution of the gripper camera (CALVIN's own is 84 px)
-# eye and look-at target of the static camera (world frame): behind the desk, high, looking
-# down over the slider cabinet at the desk and the robot
-STATIC_EYE = (0.35, -0.6, 0.85)
-STATIC_TARGET = (-0.12, 0.0, 0.0)
+# eye and look-at target of the static camera (world frame): behind the desk and to its right, high,
+# looking down over the slider cabinet at the whole desk, its robot-side edge and the open drawer
+# beside the robot included
+STATIC_EYE = (0.22, -0.42, 0.95)
+STATIC_TARGET = (-0.27, 0.0, -0.03)
 
 # ----------------------------------------------------------------------------- desk
 DESK_X = (-0.42, 0.30)  # extent of the desktop (x) in the world frame
@@ -62,16 +64,26 @@ KNOB_HALF = (0.025, 0.012, 0.012)  # half sizes (x out of the face, y, z)
 DOOR_KNOB_Z = 0.09
 
 # ----------------------------------------------------------------------------- drawer unit
-# Drawer-unit frame: origin on the desk at the middle of the front face, +x into the unit.
-DRAWER_DEPTH = 0.16
-DRAWER_WIDTH = 0.20
-DRAWER_HEIGHT = 0.09
+# The drawer hangs under the desktop at its robot-side edge, as CALVIN's does: it opens out of
+# the desk front towards the robot, beside the robot's stand, and a block pushed off the desk
+# edge in front of it falls into the open tray (push_into_drawer).
+# Drawer-unit frame: origin at the middle of the housing's front face, on the desk's top plane
+# (z = 0) at its robot-side edge; +x into the unit, which hangs below the desk's underside.
+DRAWER_DEPTH = 0.24
+DRAWER_WIDTH = 0.24
+DRAWER_HEIGHT = 0.09  # housing height below the desk's underside
 DRAWER_WALL = 0.01
-#: how far the drawer opens (m); positive q pulls it towards the robot
-DRAWER_TRAVEL = 0.17
-DRAWER_KNOB_Z = 0.05  # knob centre above the desk
+#: how far the drawer opens (m); positive q pulls it towards the robot, out from under the desk
+DRAWER_TRAVEL = 0.16
+DRAWER_KNOB_HALF = (0.03, 0.012, 0.012)  # the drawer's knob stands 6 cm off its front (x, y, z half sizes)
+DRAWER_KNOB_Z = -0.062  # knob centre, below the desk top
 TRAY_FLOOR = 0.006  # half thickness of the tray floor
-TRAY_WALL_TOP = 0.065  # tray walls reach this high above the desk
+TRAY_FLOOR_TOP = -0.10  # the tray floor's upper face, below the desk top
+TRAY_WALL_TOP = -0.05  # tray walls: 5 cm above its floor (a hand gripping a flat block in it stays above them)
+#: a block in this lane (m either side of the drawer's centre line, on the desk) can be pushed into the open drawer
+DRAWER_LANE_HALF = 0.045
+#: ... if it starts at most this far (m) from the desk edge in front of the drawer
+DRAWER_LANE_DEPTH = 0.26
 
 # ----------------------------------------------------------------------------- button and LED
 BUTTON_HOUSING_HALF = (0.03, 0.03, 0.012)
@@ -88,8 +100,8 @@ LED_ON_COLOR = (0.1, 1.0, 0.2, 1.0)
 LED_OFF_COLOR = (0.08, 0.2, 0.1, 1.0)
 
 # ----------------------------------------------------------------------------- switch and bulb
-# The switch sits on the drawer unit's top: a knob that slides along y in a slot; towards +y
-# (left) turns the bulb on.
+# The switch stands on the desk, on the other side from the drawer: a knob that slides along y in a slot;
+# towards +y (left) turns the bulb on.
 SWITCH_BASE_HALF = (0.025, 0.06, 0.006)
 SWITCH_KNOB_HALF = (0.012, 0.012, 0.02)
 SWITCH_TRAVEL = 0.07
@@ -115,7 +127,7 @@ BLOCK_COLOR: dict[str, tuple[float, float, float, float]] = {
     "pink": (1.0, 0.45, 0.7, 1.0),
 }
 BLOCK_DENSITY = 400.0
-BLOCK_REGION = ((-0.30, -0.17), (-0.11, 0.17))  # (low, high) xy where blocks start on the desk
+BLOCK_REGION = ((-0.30, -0.40), (-0.11, 0.40))  # (low, high) xy where blocks start on the desk
 BLOCK_SEPARATION = 0.10
 
 # ----------------------------------------------------------------------------- oracle thresholds
@@ -138,35 +150,41 @@ class VariantLayout:
     """Where the fixtures stand in one environment variant (world frame, metres).
 
     slider_y: y of the slider cabinet's centre (its front edge is at x = `SLIDER_FRONT_X`);
-    drawer_xy: front-face centre of the drawer unit; switch_local: the switch centre in the
-    drawer unit's frame (the switch stands on the unit's top); button_xy: the button centre.
+    drawer_y: y of the drawer's centre (its front is the desk's robot-side edge, `DESK_X[0]`);
+    switch_xy: the switch centre on the desk (on the other side from the drawer, whose lane it
+    leaves free); button_xy: the button centre.
     desk_color / trim_color: the desktop and its edge strips (CALVIN's variants differ in
     desk texture; here a colour and a stripe pattern).
     """
 
     slider_y: float
-    drawer_xy: tuple[float, float]
-    switch_local: tuple[float, float]
+    drawer_y: float
+    switch_xy: tuple[float, float]
     button_xy: tuple[float, float]
     desk_color: tuple[float, float, float, float]
     trim_color: tuple[float, float, float, float]
     stripes: int
+
+    @property
+    def drawer_xy(self) -> tuple[float, float]:
+        """The drawer unit's frame origin (world xy): the middle of its front, at the desk edge."""
+        return (DESK_X[0], self.drawer_y)
 
 
 SLIDER_FRONT_X = -0.03
 
 #: the four environments; D is the held-out one of the ABC->D protocol
 VARIANTS: dict[str, VariantLayout] = {
-    "A": VariantLayout(slider_y=-0.16, drawer_xy=(-0.14, 0.28), switch_local=(0.10, 0.0),
+    "A": VariantLayout(slider_y=-0.16, drawer_y=0.30, switch_xy=(-0.30, -0.43),
                        button_xy=(0.02, 0.14), desk_color=(0.72, 0.55, 0.36, 1.0),
                        trim_color=(0.45, 0.32, 0.2, 1.0), stripes=3),
-    "B": VariantLayout(slider_y=0.16, drawer_xy=(-0.12, -0.28), switch_local=(0.09, 0.02),
+    "B": VariantLayout(slider_y=0.16, drawer_y=-0.30, switch_xy=(-0.28, 0.43),
                        button_xy=(0.02, -0.14), desk_color=(0.35, 0.24, 0.16, 1.0),
                        trim_color=(0.2, 0.13, 0.08, 1.0), stripes=5),
-    "C": VariantLayout(slider_y=0.05, drawer_xy=(-0.17, -0.30), switch_local=(0.11, -0.02),
+    "C": VariantLayout(slider_y=0.05, drawer_y=-0.37, switch_xy=(-0.10, 0.44),
                        button_xy=(-0.27, 0.27), desk_color=(0.6, 0.63, 0.66, 1.0),
                        trim_color=(0.3, 0.33, 0.38, 1.0), stripes=2),
-    "D": VariantLayout(slider_y=-0.05, drawer_xy=(-0.08, 0.31), switch_local=(0.10, 0.0),
+    "D": VariantLayout(slider_y=-0.05, drawer_y=0.37, switch_xy=(-0.12, -0.45),
                        button_xy=(-0.27, -0.27), desk_color=(0.88, 0.86, 0.8, 1.0),
                        trim_color=(0.55, 0.5, 0.42, 1.0), stripes=4),
 }

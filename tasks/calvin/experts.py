@@ -22,8 +22,10 @@ from maniskill_dda.tasks.calvin.constants import (
     BLOCK_REGION,
     BUTTON_CAP_HALF_LENGTH,
     BUTTON_TRAVEL,
+    DESK_X,
     DOOR_KNOB_Z,
     DOOR_THICKNESS,
+    DRAWER_KNOB_HALF,
     DRAWER_KNOB_Z,
     DRAWER_TRAVEL,
     KNOB_HALF,
@@ -31,7 +33,7 @@ from maniskill_dda.tasks.calvin.constants import (
     SLIDER_TRAVEL,
     SWITCH_KNOB_HALF,
     SWITCH_TRAVEL,
-    TRAY_FLOOR,
+    TRAY_FLOOR_TOP,
     TRAY_WALL_TOP,
 )
 from maniskill_dda.tasks.calvin.fixtures import block_extent, drawer_tray_interior, slider_interior
@@ -63,6 +65,16 @@ DROP_CLEARANCE = 0.012  # a block is let go with its bottom this far above where
 FIXTURE_MARGIN = 0.03  # a drop point keeps this far from the tray's ends
 SHELF_HALF_OFFSET = 0.095  # drop point's y offset from the shelf's middle (inside the open half)
 FREE_SPOT_MARGIN = 0.09  # a free desk spot keeps this far from the fixtures' footprints
+DRAWER_KNOB_GRIP = 0.015  # the drawer knob is gripped this far in from its outer end
+HAND_HALF_THICK = 0.03  # half the Panda hand's thickness across its fingers' closing axis
+HAND_HALF_LONG_REAL = 0.105  # half the Panda hand's length along its fingers' closing axis
+DRAWER_GRASP_MAX_TURN = np.deg2rad(10.0)  # a block in the drawer turned further is gripped with the fingers along y
+DRAWER_HOVER_Z = 0.09  # TCP height above a block in the drawer before descending: clear of the blocks on the desk
+OPEN_FINGER_REACH = 0.065  # the open fingers' outer faces reach this far from the TCP along the closing axis
+DESK_EDGE_CLEARANCE = 0.008  # a hand reaching below the desk top keeps this far from the desk edge
+PUSH_PAST_EDGE = 0.05  # push_into_drawer's TCP ends this far beyond the desk edge: the block is shoved well past it
+LANE_STAGING = 0.07  # push_into_drawer's first stroke leaves the block's centre this far from the desk edge
+FINGER_HALF = 0.01  # half the closed fingers' thickness along a push
 
 
 def _grasp_slide(knob: np.ndarray, yaw: float, delta: np.ndarray) -> Iterator[Keypose]:
@@ -77,8 +89,9 @@ def _grasp_slide(knob: np.ndarray, yaw: float, delta: np.ndarray) -> Iterator[Ke
 
 
 def _drawer_knob(env: PlayTableEnv) -> np.ndarray:
+    # Grasp the knob's outer part: the hand then stays clear of the desk edge above the drawer front.
     pos, _ = env.pose_of(env.tray_link)
-    return pos + np.array([-KNOB_HALF[0] - 0.003, 0.0, DRAWER_KNOB_Z])
+    return pos + np.array([-2 * DRAWER_KNOB_HALF[0] + DRAWER_KNOB_GRIP, 0.0, DRAWER_KNOB_Z])
 
 
 def _door_knob(env: PlayTableEnv) -> np.ndarray:
@@ -131,14 +144,14 @@ def flip_switch(on: bool) -> Expert:
 
 
 def hand_clear(env: PlayTableEnv, centre: np.ndarray, yaw: float) -> bool:
-    """Whether a top-down hand at `centre` turned by `yaw` keeps clear of the slider cabinet and the drawer unit.
+    """Whether a top-down hand at `centre` turned by `yaw` keeps clear of the slider cabinet and the switch.
 
     The hand is a rectangle `HAND_HALF_LONG` along its fingers' closing axis (yaw + 90 deg) by
     `HAND_HALF_SHORT` across; the two fixtures stand taller than a low hand's palm.
     """
     long_axis = np.array([-np.sin(yaw), np.cos(yaw)])
     short_axis = np.array([np.cos(yaw), np.sin(yaw)])
-    tall = env.footprints()[:2]
+    tall = env.tall_footprints()
     for a in np.linspace(-HAND_HALF_LONG, HAND_HALF_LONG, 9):
         for b in (-HAND_HALF_SHORT, 0.0, HAND_HALF_SHORT):
             x, y = np.asarray(centre[:2]) + a * long_axis + b * short_axis
@@ -181,7 +194,7 @@ def lift_block(name: str) -> Expert:
 def _push_yaw(env: PlayTableEnv, start: np.ndarray, end: np.ndarray) -> float:
     """Hand yaw for a push along y from `start` to `end`: the hand's long side (its fingers' closing axis,
     ~0.21 m) along x, so that both fingers' flat side meets the block, unless that sweeps the hand into the
-    slider cabinet or the drawer unit; then along y (one finger pushes)."""
+    slider cabinet or the switch; then along y (one finger pushes)."""
     for yaw in (np.pi / 2, 0.0):
         if all(hand_clear(env, start + t * (end - start), yaw) for t in np.linspace(0.0, 1.0, 6)):
             return yaw
@@ -312,11 +325,11 @@ def _across_y_yaw(env: PlayTableEnv) -> float:
 
 
 def drawer_drop_point(env: PlayTableEnv) -> np.ndarray:
-    """Where a block goes into the open drawer: the middle of the tray's part outside the housing (world xy)."""
+    """Where a block goes into the open drawer: the middle of the tray's part out from under the desk (world xy)."""
     front, _ = env.pose_of(env.tray_link)
     lo, _ = drawer_tray_interior()
     x0 = front[0] + lo[0] + FIXTURE_MARGIN
-    x1 = env.layout.drawer_xy[0] - FIXTURE_MARGIN  # the housing's front face
+    x1 = DESK_X[0] - FIXTURE_MARGIN  # the desk edge, which the tray slides out from under
     return np.array([(x0 + x1) / 2, front[1]])
 
 
@@ -342,7 +355,7 @@ def _drop_height(env: PlayTableEnv, floor: float, walls: float) -> float:
 
 def place_in_drawer(env: PlayTableEnv) -> Iterator[Keypose]:
     """Carry the held block over the open drawer and let it down into the tray, fingers closing along y."""
-    bottom = _drop_height(env, floor=0.002 + 2 * TRAY_FLOOR, walls=TRAY_WALL_TOP + 0.002)
+    bottom = _drop_height(env, floor=TRAY_FLOOR_TOP, walls=TRAY_WALL_TOP)
     yield from _put_held_block(env, drawer_drop_point(env), bottom, _across_y_yaw(env))
 
 
@@ -352,19 +365,72 @@ def place_in_slider(env: PlayTableEnv) -> Iterator[Keypose]:
     yield from _put_held_block(env, shelf_drop_point(env), bottom, _across_y_yaw(env))
 
 
+def _drawer_grasp(env: PlayTableEnv, grasp: np.ndarray, block_yaw: float) -> tuple[np.ndarray, float]:
+    """(TCP grasp position, yaw) for a block in the drawer, whose tray lies below the desk top, so the palm reaches
+    below it: the fingers close along y (across the tray) unless the block's faces are within
+    `DRAWER_GRASP_MAX_TURN` of that (the closing jaws square a block turned further); the hand keeps
+    `DESK_EDGE_CLEARANCE` out from the desk edge and the open fingers inside the tray's side walls, so a block
+    nearer the edge or a wall is gripped off-centre."""
+    yaw = float(nearest_symmetric_yaw(block_yaw, np.pi / 2, 0.0))
+    if abs(yaw) > DRAWER_GRASP_MAX_TURN:
+        yaw = 0.0
+    reach_x = HAND_HALF_LONG_REAL * abs(np.sin(yaw)) + HAND_HALF_THICK * abs(np.cos(yaw))
+    grasp = grasp.copy()
+    grasp[0] = min(grasp[0], DESK_X[0] - DESK_EDGE_CLEARANCE - reach_x)
+    centre_y = env.pose_of(env.tray_link)[0][1]
+    room = drawer_tray_interior()[1][1] - OPEN_FINGER_REACH
+    grasp[1] = float(np.clip(grasp[1], centre_y - room, centre_y + room))
+    return grasp, yaw
+
+
 def lift_block_from_fixture(name: str) -> Expert:
     """Expert for lift_<name>_block_slider / _drawer: a top-down grasp with the fingers closing about y
-    (the hand's long side along the shelf or tray), then raise the block by 0.10 m."""
+    (the hand's long side along the shelf or tray), then raise the block by 0.10 m.
+
+    Over the drawer the hand first stops at `DRAWER_HOVER_Z`, above the blocks on the desk, and
+    grips as `_drawer_grasp` says; over the shelf it stops above the shelf's walls."""
 
     def expert(env: PlayTableEnv) -> Iterator[Keypose]:
         pos, quat = env.pose_of(env.blocks[name])
         grasp = np.array([pos[0], pos[1], pos[2] + BLOCK_HALF[name][2] - GRASP_DEPTH])
-        q = down_quat(nearest_symmetric_yaw(yaw_of(quat), np.pi / 2, 0.0))
-        yield Keypose(grasp + [0.0, 0.0, max(HOVER, SLIDER_HEIGHT + 0.02 - grasp[2])], q, True)
+        if grasp[2] < 0.0:  # in the drawer, below the desk top
+            grasp, yaw = _drawer_grasp(env, grasp, yaw_of(quat))
+            hover = DRAWER_HOVER_Z - grasp[2]
+        else:
+            yaw = nearest_symmetric_yaw(yaw_of(quat), np.pi / 2, 0.0)
+            hover = max(HOVER, SLIDER_HEIGHT + 0.02 - grasp[2])
+        q = down_quat(yaw)
+        yield Keypose(grasp + [0.0, 0.0, hover], q, True)
         yield Keypose(grasp, q, False)
         yield Keypose(grasp + [0.0, 0.0, LIFT], q, False)
 
     return expert
+
+
+def push_into_drawer(env: PlayTableEnv) -> Iterator[Keypose]:
+    """Push the block that lies in the drawer's lane (the one nearest the edge) towards the robot over the desk
+    edge, so that it drops into the open tray: closed fingers down behind it, the hand's long side across the
+    push, a first stroke to `LANE_STAGING` from the edge, then, aimed again at where the block went (a long push
+    turns it aside), a second one until the fingers pass the edge; then rise."""
+    snap = env.snapshot()
+    lane = [n for n in BLOCK_NAMES if snap.blocks[n].in_drawer_lane]
+    if not lane:
+        raise RuntimeError("push_into_drawer: no block lies in the drawer's lane")
+    name = min(lane, key=lambda n: snap.blocks[n].position[0])
+    q = down_quat(0.0)
+    up = np.array([0.0, 0.0, HOVER])
+    for final in (False, True):
+        pos, quat = env.pose_of(env.blocks[name])
+        ext = block_extent(BLOCK_HALF[name], quat)
+        start = np.array([pos[0] + ext[0] + PUSH_GAP, pos[1], PUSH_TCP_Z])
+        if not final and pos[0] - DESK_X[0] <= LANE_STAGING + 0.03:
+            continue  # near the edge already: one stroke
+        end_x = DESK_X[0] - PUSH_PAST_EDGE if final else DESK_X[0] + LANE_STAGING + ext[0] + FINGER_HALF
+        end = np.array([end_x, pos[1], PUSH_TCP_Z])
+        yield Keypose(start + (up if not final else up / 2), q, False)
+        yield Keypose(start, q, False)
+        yield Keypose(end, q, False)
+        yield Keypose(end + (up if final else up / 2), q, False)
 
 
 def _free_desk_spot(env: PlayTableEnv, moving: str) -> np.ndarray:
@@ -411,6 +477,7 @@ EXPERTS: dict[str, Expert] = {
     "unstack_block": unstack_block,
     "place_in_drawer": place_in_drawer,
     "place_in_slider": place_in_slider,
+    "push_into_drawer": push_into_drawer,
 }
 for _c in BLOCK_NAMES:
     EXPERTS[f"lift_{_c}_block_table"] = lift_block(_c)

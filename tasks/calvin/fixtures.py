@@ -4,8 +4,9 @@ Every fixture has a fixed base and one prismatic joint; nothing is loaded from d
 
 - slider cabinet: origin on the desk at the middle of the front edge, +x into the shelf; the
   door slides along +y (q = 0: the door covers the right half of the opening);
-- drawer unit: origin on the desk at the middle of the front face, +x into the unit; the drawer
-  opens along -x (towards the robot) for positive q;
+- drawer unit: origin at the middle of its front face on the desk's top plane, at the desk's
+  robot-side edge, +x into the unit (which hangs under the desk); the drawer opens along -x
+  (towards the robot) for positive q;
 - button: origin at the bottom of its housing; the cap moves down (q < 0 when pressed);
 - switch: origin at the bottom of its base plate; the knob slides along +y (q > 0 towards on).
 """
@@ -20,12 +21,14 @@ from maniskill_dda.tasks.calvin.constants import (
     BUTTON_CAP_REST_Z,
     BUTTON_HOUSING_HALF,
     BUTTON_TRAVEL,
+    DESK_THICKNESS,
     DOOR_HEIGHT,
     DOOR_KNOB_Z,
     DOOR_THICKNESS,
     DOOR_WIDTH,
     DRAWER_DEPTH,
     DRAWER_HEIGHT,
+    DRAWER_KNOB_HALF,
     DRAWER_KNOB_Z,
     DRAWER_TRAVEL,
     DRAWER_WALL,
@@ -40,6 +43,7 @@ from maniskill_dda.tasks.calvin.constants import (
     SWITCH_KNOB_HALF,
     SWITCH_TRAVEL,
     TRAY_FLOOR,
+    TRAY_FLOOR_TOP,
     TRAY_WALL_TOP,
 )
 from maniskill_dda.tasks.common.builders import add_box, build_push_button
@@ -110,37 +114,52 @@ def build_slider_cabinet(scene, name: str = "slider"):
 def drawer_tray_interior() -> tuple[np.ndarray, np.ndarray]:
     """(low, high) corners of the drawer tray's inside in the drawer link frame.
 
-    The frame's origin is the middle of the drawer front, on the desk plane; the tray extends to +x.
+    The frame's origin is the middle of the drawer front on the desk's top plane (z = 0); the tray
+    extends to +x and lies below the desk's underside. The box reaches 2 cm above the walls, so that
+    a block let go just above them already counts as in the drawer.
     """
     inner_w = DRAWER_WIDTH - 2 * DRAWER_WALL - 0.006
-    return (np.array([0.012, -inner_w / 2 + 0.006, 0.0]),
-            np.array([DRAWER_DEPTH - DRAWER_WALL - 0.012, inner_w / 2 - 0.006, TRAY_WALL_TOP + 0.02]))
+    depth = DRAWER_DEPTH - DRAWER_WALL - 0.004
+    return (np.array([0.012, -inner_w / 2 + 0.008, TRAY_FLOOR_TOP - 0.005]),
+            np.array([depth - 0.008, inner_w / 2 - 0.008, TRAY_WALL_TOP + 0.02]))
 
 
 def build_drawer_unit(scene, name: str = "drawer"):
-    """A box housing on the desk with one drawer that opens towards the robot, and a knob on its front."""
+    """A drawer hanging under the desktop at its edge: a housing (sides, back, bottom) below the desk's
+    underside and a tray that slides out towards the robot, with a knob standing off its front.
+
+    The housing's top is the desk itself; the tray's walls stop just under the desk's underside, so
+    the closed tray slides in under the desk and a block in it rides along.
+    """
     ab = scene.create_articulation_builder()
     ab.initial_pose = sapien.Pose()
     body = ab.create_link_builder()
     body.set_name(f"{name}_body")
     d, w, h, t = DRAWER_DEPTH, DRAWER_WIDTH, DRAWER_HEIGHT, DRAWER_WALL
-    add_box(body, [d / 2, w / 2, t / 2], WOOD, sapien.Pose(p=[d / 2, 0, h - t / 2]))  # top
+    top = -DESK_THICKNESS  # the desk's underside
+    bottom = top - h
     for s in (-1, 1):
-        add_box(body, [d / 2, t / 2, h / 2], WOOD, sapien.Pose(p=[d / 2, s * (w / 2 - t / 2), h / 2]))
-    add_box(body, [t / 2, w / 2, h / 2], WOOD, sapien.Pose(p=[d - t / 2, 0, h / 2]))  # back
+        add_box(body, [d / 2, t / 2, h / 2], WOOD, sapien.Pose(p=[d / 2, s * (w / 2 - t / 2), top - h / 2]))
+    add_box(body, [t / 2, w / 2, h / 2], WOOD, sapien.Pose(p=[d - t / 2, 0, top - h / 2]))  # back
+    add_box(body, [d / 2, w / 2, t / 2], WOOD, sapien.Pose(p=[d / 2, 0, bottom + t / 2]))  # bottom
     link = ab.create_link_builder(body)
     link.set_name(f"{name}_tray")
     inner_w = w - 2 * t - 0.006
     depth = d - t - 0.004
-    # Drawer frame: the middle of its front panel, on the desk plane; the tray extends to +x.
-    add_box(link, [0.006, inner_w / 2, (h - t) / 2 - 0.003], DOOR_COLOR, sapien.Pose(p=[0.006, 0, (h - t) / 2]))
-    add_box(link, [depth / 2, inner_w / 2, TRAY_FLOOR], DOOR_COLOR, sapien.Pose(p=[depth / 2, 0, 0.002 + TRAY_FLOOR]))
+    floor_z = TRAY_FLOOR_TOP - TRAY_FLOOR
+    wall_h = TRAY_WALL_TOP - floor_z
+    panel_top = top - 0.004
+    panel_bottom = bottom + t + 0.002
+    # Drawer frame: the middle of its front panel, on the desk's top plane; the tray extends to +x.
+    add_box(link, [0.006, inner_w / 2, (panel_top - panel_bottom) / 2], DOOR_COLOR,
+            sapien.Pose(p=[0.006, 0, (panel_top + panel_bottom) / 2]))
+    add_box(link, [depth / 2, inner_w / 2, TRAY_FLOOR], DOOR_COLOR, sapien.Pose(p=[depth / 2, 0, floor_z]))
     for s in (-1, 1):
-        add_box(link, [depth / 2, 0.004, TRAY_WALL_TOP / 2], DOOR_COLOR,
-                sapien.Pose(p=[depth / 2, s * (inner_w / 2 - 0.004), TRAY_WALL_TOP / 2 + 0.002]))
-    add_box(link, [0.004, inner_w / 2, TRAY_WALL_TOP / 2], DOOR_COLOR,
-            sapien.Pose(p=[depth - 0.004, 0, TRAY_WALL_TOP / 2 + 0.002]))
-    add_box(link, list(KNOB_HALF), KNOB_COLOR, sapien.Pose(p=[-KNOB_HALF[0], 0, DRAWER_KNOB_Z]))
+        add_box(link, [depth / 2, 0.004, wall_h / 2], DOOR_COLOR,
+                sapien.Pose(p=[depth / 2, s * (inner_w / 2 - 0.004), floor_z + wall_h / 2]))
+    add_box(link, [0.004, inner_w / 2, wall_h / 2], DOOR_COLOR,
+            sapien.Pose(p=[depth - 0.004, 0, floor_z + wall_h / 2]))
+    add_box(link, list(DRAWER_KNOB_HALF), KNOB_COLOR, sapien.Pose(p=[-DRAWER_KNOB_HALF[0], 0, DRAWER_KNOB_Z]))
     link.set_joint_name(f"{name}_joint")
     link.set_joint_properties(
         "prismatic",

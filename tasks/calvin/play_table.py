@@ -8,7 +8,7 @@ import numpy as np
 import sapien
 import torch
 from maniskill_dda.tasks.calvin.base import CalvinMirrorEnv
-from maniskill_dda.tasks.calvin.chains import CHAIN_LENGTH, NEVER_SAMPLED, path_to, sample_chain
+from maniskill_dda.tasks.calvin.chains import CHAIN_LENGTH, path_to, sample_chain
 from maniskill_dda.tasks.calvin.constants import (
     BLOCK_COLOR,
     BLOCK_DENSITY,
@@ -25,12 +25,12 @@ from maniskill_dda.tasks.calvin.constants import (
     BUTTON_PRESS_THRESHOLD,
     BUTTON_RELEASE_THRESHOLD,
     BUTTON_SPRING,
+    DESK_X,
     DESK_Y,
     DOOR_WIDTH,
-    DRAWER_DEPTH,
-    DRAWER_HEIGHT,
+    DRAWER_LANE_DEPTH,
+    DRAWER_LANE_HALF,
     DRAWER_TRAVEL,
-    DRAWER_WIDTH,
     HELD_DISTANCE,
     KNOB_HALF,
     LED_OFF_COLOR,
@@ -42,6 +42,7 @@ from maniskill_dda.tasks.calvin.constants import (
     SLIDER_TRAVEL,
     SLIDER_WIDTH,
     SUPPORT_TOL,
+    SWITCH_BASE_HALF,
     SWITCH_OFF_FRACTION,
     SWITCH_ON_FRACTION,
     SWITCH_TRAVEL,
@@ -83,6 +84,8 @@ from maniskill_dda.geometry import quat_angle
 
 # How often the reset redraws the block layout looking for one where a pinned subtask is valid.
 MAX_LAYOUT_TRIES = 300
+# Room (m) the pushing fingers need behind a block in the drawer's lane (experts.PUSH_GAP plus a finger).
+LANE_PUSH_GAP = 0.04
 # How far (m) the hand rises after letting go of what it held before the next subtask's expert.
 LET_GO_RISE = 0.06
 # Fixture footprints keep this clearance (m) from block centres at reset, besides 0.035 m for the block:
@@ -95,24 +98,25 @@ class PlayTableEnv(CalvinMirrorEnv):
     """
     **Task Description:**
     The CALVIN play desk: a Franka Panda at a desk with a sliding door in front of a roofless
-    shelf, a drawer unit (with the light switch and its bulb on top), a push button with a
-    green LED, and three blocks (a red cube, a blue bar, a pink flat square). An episode is one
+    shelf, a drawer under the desktop that opens out of the desk's robot-side edge beside the
+    robot, a light switch with its bulb, a push button with a green LED, and three blocks (a red
+    cube, a blue bar, a pink flat square). An episode is one
     of CALVIN's 34 subtasks (open_drawer, move_slider_left, turn_on_led, lift_red_block_table,
     push_blue_block_right, rotate_pink_block_left, stack_block, ...), named by its instruction.
     The environment variant (`env_variant`, "A" to "D", a constructor argument) fixes the desk
-    colour and stripes and where the slider cabinet, the drawer unit, the switch and the button
+    colour and stripes and where the slider cabinet, the drawer, the switch and the button
     stand; D is the held-out environment of CALVIN's ABC->D protocol.
 
     **Randomizations:**
-    - the subtask (the variation; one of those whose precondition holds in the drawn scene, never
-      push_into_drawer, which this desk's drawer does not allow: `chains.NEVER_SAMPLED`) and its
+    - the subtask (the variation; one of those whose precondition holds in the drawn scene) and its
       instruction paraphrase, from the episode seed
-    - the drawer closed or open by 0.13-0.17 m, the sliding door at the right (0-0.03 m) or the left
+    - the drawer closed or open by 0.13-0.16 m, the sliding door at the right (0-0.03 m) or the left
       (0.17-0.20 m), the LED on or off, the switch (and so the bulb) on or off
-    - the three blocks' positions on the desk, x in [-0.30, -0.11] m and y in [-0.17, 0.17] m, at least
-      0.10 m apart and clear of the fixtures, and their yaws
+    - the three blocks' positions on the desk, x in [-0.30, -0.11] m and y in [-0.40, 0.40] m, at least
+      0.10 m apart and clear of the fixtures on the desk, and their yaws (a block that lands in front
+      of the drawer, in its lane, can be pushed into it)
     - with a pinned subtask (reset option `subtask` or `variation`) the fixture state its precondition
-      needs is set, and the block layout is redrawn (up to 30 times) until the precondition holds
+      needs is set, and the block layout is redrawn (up to 300 times) until the precondition holds
     - reset option `chain` (subtask names, e.g. from `sample_chain`; `templates` their paraphrases)
       makes the episode that chain of instructions in the unpinned scene of the seed: the current
       subtask advances as soon as its oracle holds (play demos and their replay use it)
@@ -121,7 +125,8 @@ class PlayTableEnv(CalvinMirrorEnv):
     - CALVIN's task oracle for the current subtask holds between the snapshot taken when the subtask
       started and the current state (`subtasks.py`): e.g. the drawer moved out by more than 0.12 m,
       the door by more than 0.15 m to the left, the LED turned from off to on, the block lifted
-      by more than 0.05 m and held, pushed by more than 0.1 m, turned by more than 60 degrees
+      by more than 0.05 m and held, pushed by more than 0.1 m, turned by more than 60 degrees, a block
+      from the desk in the drawer
     - with reset option `chain`: every subtask of the chain done in order
     """
 
@@ -192,9 +197,9 @@ class PlayTableEnv(CalvinMirrorEnv):
         self.slider.set_pose(sapien.Pose(p=[SLIDER_FRONT_X, lay.slider_y, 0.0]))
         dx, dy = lay.drawer_xy
         self.drawer.set_pose(sapien.Pose(p=[dx, dy, 0.0]))
-        sx, sy = dx + lay.switch_local[0], dy + lay.switch_local[1]
-        self.switch.set_pose(sapien.Pose(p=[sx, sy, DRAWER_HEIGHT]))
-        self.bulb.set_pose(sapien.Pose(p=[sx + BULB_OFFSET[0], sy + BULB_OFFSET[1], DRAWER_HEIGHT]))
+        sx, sy = lay.switch_xy
+        self.switch.set_pose(sapien.Pose(p=[sx, sy, 0.0]))
+        self.bulb.set_pose(sapien.Pose(p=[sx + BULB_OFFSET[0], sy + BULB_OFFSET[1], 0.0]))
         bx, by = lay.button_xy
         self.button.set_pose(sapien.Pose(p=[bx, by, 0.0]))
         self.led.set_pose(sapien.Pose(p=[bx + LED_OFFSET[0], by + LED_OFFSET[1], 0.0]))
@@ -205,20 +210,49 @@ class PlayTableEnv(CalvinMirrorEnv):
             ("slider", self.slider), ("drawer", self.drawer), ("button", self.button), ("switch", self.switch),
             ("led", self.led), ("bulb", self.bulb))}
 
-    def footprints(self, drawer_q: float | None = None) -> list[tuple[float, float, float, float]]:
-        """Desk rectangles (x0, x1, y0, y1) the fixtures cover, the drawer's open tray and knobs included."""
+    def footprints(self) -> list[tuple[float, float, float, float]]:
+        """Desk rectangles (x0, x1, y0, y1) that the fixtures on the desk cover: the slider cabinet (knob
+        included), the switch with its bulb, and the button with its LED. The drawer is under the desk."""
         lay = self.layout
-        q = self.drawer_q if drawer_q is None else drawer_q
         knob = 2 * KNOB_HALF[0]
-        dx, dy = lay.drawer_xy
+        sx, sy = lay.switch_xy
         bx, by = lay.button_xy
         h = BUTTON_HOUSING_HALF[0]
         return [
             (SLIDER_FRONT_X - knob, SLIDER_FRONT_X + SLIDER_DEPTH, lay.slider_y - SLIDER_WIDTH / 2,
              lay.slider_y + SLIDER_WIDTH / 2),
-            (dx - q - knob, dx + DRAWER_DEPTH, dy - DRAWER_WIDTH / 2, dy + DRAWER_WIDTH / 2),
+            (sx - SWITCH_BASE_HALF[0], sx + BULB_OFFSET[0] + BULB_RADIUS, sy - SWITCH_BASE_HALF[1],
+             sy + SWITCH_BASE_HALF[1]),
             (bx - h, bx + LED_OFFSET[0] + LED_RADIUS, by - h, by + h),
         ]
+
+    def tall_footprints(self) -> list[tuple[float, float, float, float]]:
+        """The footprints of the fixtures that stand taller than a low hand's palm: the slider cabinet and
+        the switch with its bulb on a post."""
+        return self.footprints()[:2]
+
+    def on_desk(self, xy) -> bool:
+        """Whether a point (world xy) is over the desktop."""
+        return bool(DESK_X[0] <= xy[0] <= DESK_X[1] and DESK_Y[0] <= xy[1] <= DESK_Y[1])
+
+    def in_drawer_lane(self, name: str) -> bool:
+        """Whether block `name` lies on the desk in front of the drawer, where a push towards the robot sends it
+        over the desk edge into the open tray: its centre within `DRAWER_LANE_HALF` of the drawer's centre line,
+        at most `DRAWER_LANE_DEPTH` from the edge, and no other block between it and the edge or where the
+        pushing fingers come down behind it."""
+        pos, quat = self.pose_of(self.blocks[name])
+        ext = block_extent(BLOCK_HALF[name], quat)
+        if abs(pos[1] - self.layout.drawer_y) > DRAWER_LANE_HALF or pos[0] - DESK_X[0] > DRAWER_LANE_DEPTH:
+            return False
+        behind = pos[0] + ext[0] + LANE_PUSH_GAP
+        for other, block in self.blocks.items():
+            if other == name:
+                continue
+            opos, oquat = self.pose_of(block)
+            oext = block_extent(BLOCK_HALF[other], oquat)
+            if abs(opos[1] - pos[1]) < ext[1] + oext[1] + 0.015 and opos[0] - oext[0] < behind + 0.03:
+                return False
+        return True
 
     # ------------------------------------------------------------- fixture state
     @property
@@ -348,7 +382,7 @@ class PlayTableEnv(CalvinMirrorEnv):
             snap = self.snapshot()
             if pinned is None or get_subtask(pinned).is_valid(snap):
                 break
-        valid = [n for n in valid_subtasks(snap) if n not in NEVER_SAMPLED]
+        valid = valid_subtasks(snap)
         name = pinned if pinned is not None else valid[drawn_subtask % len(valid)]
         template = options.get("template", None)
         self.set_subtask(name, drawn_template % len(get_subtask(name).instructions) if template is None
@@ -371,9 +405,9 @@ class PlayTableEnv(CalvinMirrorEnv):
             self.set_subtask(self.chain[0], self.chain_templates[0])
 
     def _place_blocks(self, rng: np.random.RandomState) -> None:
-        """Draw the blocks' positions and yaws on the desk, clear of the fixtures (drawer opening included)."""
+        """Draw the blocks' positions and yaws on the desk, clear of the fixtures on it."""
         low, high = BLOCK_REGION
-        rects = self.footprints(drawer_q=DRAWER_TRAVEL)
+        rects = self.footprints()
         m = FOOTPRINT_MARGIN + 0.035
 
         def clear(p: np.ndarray) -> bool:
@@ -448,7 +482,7 @@ class PlayTableEnv(CalvinMirrorEnv):
                 if other != name and -SUPPORT_TOL < bottom - otop < tol and np.all(
                         np.abs(pos[:2] - opos[:2]) <= oext[:2] + 0.005):
                     return "block", other
-            return ("table" if bottom < tol else None), None
+            return ("table" if -SUPPORT_TOL < bottom < tol and self.on_desk(pos) else None), None
 
         support, under = surface(SUPPORT_TOL)
         tcp = self.tcp_position()
@@ -459,8 +493,9 @@ class PlayTableEnv(CalvinMirrorEnv):
         room_left = room_right = 0.0
         if support == "table":
             room_left, room_right = self._room(name, pos, ext)
+        lane = support == "table" and not held and self.in_drawer_lane(name)
         return BlockState(tuple(float(v) for v in pos), tuple(float(v) for v in quat), support, under, held,
-                          bool(behind), room_left, room_right, over)
+                          bool(behind), room_left, room_right, over, lane)
 
     def _room(self, name: str, pos: np.ndarray, ext: np.ndarray) -> tuple[float, float]:
         """Free distance (m) to the left (+y) and right (-y) of a block on the desk: fixtures, blocks, desk edge."""

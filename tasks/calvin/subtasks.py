@@ -51,6 +51,8 @@ class BlockState:
     room_left / room_right: free distance (m) beside the block on the desk, for pushing.
     over: what the block rests on or, if held, hangs just above (within `HELD_OVER` m): in a chain a
     subtask can start while the previous one still holds its block a little above the desk.
+    in_drawer_lane: the block lies on the desk in front of the drawer with a free way to the desk edge,
+    so that a push towards the robot sends it into the open drawer (`PlayTableEnv.in_drawer_lane`).
     """
 
     position: tuple[float, float, float]
@@ -62,6 +64,7 @@ class BlockState:
     room_left: float = 0.0
     room_right: float = 0.0
     over: str | None = None
+    in_drawer_lane: bool = False
 
 
 @dataclass(frozen=True)
@@ -208,7 +211,8 @@ def _build() -> dict[str, Subtask]:
                 lambda a, b: any(b.blocks[n].support == "table" and not b.blocks[n].held for n in a.stacked())),
         Subtask("push_into_drawer", ("push the block into the drawer", "slide a block from the desk into the drawer",
                                      "sweep the block into the open drawer"),
-                lambda s: s.drawer >= DRAWER_OPEN_ENOUGH and any(b.support == "table" for b in s.blocks.values()),
+                lambda s: s.drawer >= DRAWER_OPEN_ENOUGH and not any(b.support == "drawer" for b in s.blocks.values())
+                and any(b.in_drawer_lane for b in s.blocks.values()),
                 lambda a, b: any(a.blocks[n].support == "table" and b.blocks[n].support == "drawer"
                                  and not b.blocks[n].held for n in a.blocks)),
     ]

@@ -50,6 +50,13 @@ def tasks(
         print(f"{r['task']:<31} {r['variations']:>10} {r['max_keyposes']:>12}  {cams:<44} {r['example_instruction']}")
     print("-" * len(header))
     print(f"{f'total ({len(rows)} tasks)':<31} {sum(r['variations'] for r in rows):>10}")
+    classes = [get_task(r["task"]) for r in rows]
+    differ = [c for c in classes if c.benchmark_variations is not None]
+    if differ:  # e.g. RLBench's 249 for PerAct's 18 tasks
+        theirs = sum(c.benchmark_variations or c.num_variations for c in classes)
+        names = ", ".join(f"{c.__name__.removesuffix('Env')} {c.num_variations} (theirs {c.benchmark_variations})"
+                          for c in differ)
+        print(f"{'benchmark count':<31} {theirs:>10}  where ours differ: {names}; see each task's docstring")
 
 
 def collect(

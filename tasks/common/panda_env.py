@@ -53,6 +53,8 @@ class PandaTableEnv(BaseEnv):
     SUPPORTED_ROBOTS = ["panda"]
     agent: Panda
     num_variations: int = 1
+    #: the benchmark's own variation count where this mirror's differs (None: the same), for `mdda tasks`
+    benchmark_variations: int | None = None
     #: predictions allowed per evaluation episode (and the expert's keypose budget)
     max_keyposes: int = 25
     #: the cameras a task can render (what the evaluator checks a policy's cameras against)

@@ -96,6 +96,7 @@ class PushButtonsEnv(RLBenchMirrorEnv):
     """
 
     num_variations = sum(_count(k) for k in range(1, MAX_SEQUENCE + 1))
+    benchmark_variations = 50  # RLBench keeps the first 50 colour sequences
 
     @classmethod
     def instructions(cls, variation: int) -> list[str]:

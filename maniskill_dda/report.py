@@ -129,32 +129,37 @@ def short_task(task: str) -> str:
 def comparison_table(rows: Sequence[dict]) -> str:
     """Policies x tasks: success % (95% Wilson interval) per cell, then the mean and the worst task.
 
-    A task a policy was not evaluated on shows a dash; the worst task is the one with the
-    lowest success (ties: the first in task order), so an aggregate cannot hide it. When the
-    rows carry their results' commits (:func:`table_rows`), a last column names the code each
-    row was evaluated with (:func:`short_commit`).
+    Rows evaluated on the same set of tasks share a table, so that their means compare; each further
+    set of tasks (another suite) gets its own table, headed by its task count, in order of size. The
+    worst task is the one with the lowest success (ties: the first in task order), so an aggregate
+    cannot hide it. When the rows carry their results' commits (:func:`table_rows`), a last column
+    names the code each row was evaluated with (:func:`short_commit`).
     """
-    tasks = sorted({r["task"] for r in rows if r["task"] != "mean"})
     by_policy: dict[str, dict[str, dict]] = {}
     for r in rows:
         by_policy.setdefault(r["policy"], {})[r["task"]] = r
+    groups: dict[tuple[str, ...], list[str]] = {}
+    for label, cells in by_policy.items():
+        groups.setdefault(tuple(sorted(t for t in cells if t != "mean")), []).append(label)
+    code = any("commits" in r for r in rows)
 
-    def cell(r: dict | None) -> str:
-        if r is None:
-            return "-"
+    def cell(r: dict) -> str:
         return f"{100 * r['success']:.1f} ({100 * r['ci95'][0]:.1f}-{100 * r['ci95'][1]:.1f})"
 
-    code = any("commits" in r for r in rows)
-    lines = ["| policy | " + " | ".join(short_task(t) for t in tasks) + " | **mean** | worst task |"
-             + (" code |" if code else ""),
-             "| --- |" + " ---: |" * (len(tasks) + 1) + " --- |" + (" --- |" if code else "")]
-    for label, cells in by_policy.items():
-        evaluated = [cells[t] for t in tasks if t in cells]
-        worst = min(evaluated, key=lambda r: r["success"])
-        lines.append(f"| {label} | " + " | ".join(cell(cells.get(t)) for t in tasks)
-                     + f" | **{cell(cells['mean'])}** | {short_task(worst['task'])} {100 * worst['success']:.1f} |"
-                     + (f" {', '.join(cells['mean'].get('commits', []))} |" if code else ""))
-    return "\n".join(lines) + "\n"
+    tables = []
+    for tasks, labels in sorted(groups.items(), key=lambda kv: (len(kv[0]), kv[0])):
+        lines = [f"Evaluated on {len(tasks)} task{'s' * (len(tasks) != 1)}:", ""] if len(groups) > 1 else []
+        lines += ["| policy | " + " | ".join(short_task(t) for t in tasks) + " | **mean** | worst task |"
+                  + (" code |" if code else ""),
+                  "| --- |" + " ---: |" * (len(tasks) + 1) + " --- |" + (" --- |" if code else "")]
+        for label in labels:
+            cells = by_policy[label]
+            worst = min((cells[t] for t in tasks), key=lambda r: r["success"])
+            lines.append(f"| {label} | " + " | ".join(cell(cells[t]) for t in tasks)
+                         + f" | **{cell(cells['mean'])}** | {short_task(worst['task'])} {100 * worst['success']:.1f} |"
+                         + (f" {', '.join(cells['mean'].get('commits', []))} |" if code else ""))
+        tables.append("\n".join(lines) + "\n")
+    return "\n".join(tables)
 
 
 def chain_table(results: Sequence[dict]) -> str:

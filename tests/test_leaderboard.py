@@ -84,15 +84,20 @@ def test_comparison_table_shows_each_cell_the_mean_and_the_worst_task():
         {"policy": "b", "task": "RLB-TurnTap-v1", "success": 1.0, "ci95": (0.9, 1.0)},
         {"policy": "b", "task": "mean", "success": 1.0, "ci95": (0.9, 1.0)},
     ]
-    lines = comparison_table(rows).splitlines()
+    lines = comparison_table(rows[:3]).splitlines()
     assert lines[0] == "| policy | OpenDrawer | TurnTap | **mean** | worst task |"
     assert lines[2] == "| a | 80.0 (60.0-90.0) | 20.0 (10.0-40.0) | **50.0 (40.0-60.0)** | TurnTap 20.0 |"
-    assert lines[3] == "| b | - | 100.0 (90.0-100.0) | **100.0 (90.0-100.0)** | TurnTap 100.0 |"
+    # b was evaluated on other tasks than a: its mean does not compare, so it gets a table of its own
+    lines = comparison_table(rows).splitlines()
+    assert lines[:3] == ["Evaluated on 1 task:", "", "| policy | TurnTap | **mean** | worst task |"]
+    assert lines[4] == "| b | 100.0 (90.0-100.0) | **100.0 (90.0-100.0)** | TurnTap 100.0 |"
+    assert lines[6:8] == ["Evaluated on 2 tasks:", ""] and lines[10].startswith("| a | 80.0 (60.0-90.0) |")
     for r in rows:
         r["commits"] = ["1bdc8ab+", "a37f37f"] if r["policy"] == "a" else ["a37f37f"]
-    lines = comparison_table(rows).splitlines()
+    lines = comparison_table(rows[:3]).splitlines()
     assert lines[0].endswith("| **mean** | worst task | code |") and lines[1].endswith("| --- | --- |")
-    assert lines[2].endswith("| TurnTap 20.0 | 1bdc8ab+, a37f37f |") and lines[3].endswith("| a37f37f |")
+    assert lines[2].endswith("| TurnTap 20.0 | 1bdc8ab+, a37f37f |")
+    assert comparison_table(rows).splitlines()[4].endswith("| a37f37f |")
 
 
 def test_a_results_commit_is_shortened_and_marks_a_dirty_tree():

@@ -231,7 +231,7 @@ class PlayTableEnv(CalvinMirrorEnv):
         the switch with its bulb on a post."""
         return self.footprints()[:2]
 
-    def on_desk(self, xy) -> bool:
+    def on_desk(self, xy: np.ndarray) -> bool:
         """Whether a point (world xy) is over the desktop."""
         return bool(DESK_X[0] <= xy[0] <= DESK_X[1] and DESK_Y[0] <= xy[1] <= DESK_Y[1])
 

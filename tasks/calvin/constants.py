@@ -113,6 +113,11 @@ BULB_OFFSET = (0.055, 0.0)  # bulb position relative to the switch centre (xy, u
 BULB_ON_COLOR = (1.0, 0.9, 0.3, 1.0)
 BULB_OFF_COLOR = (0.35, 0.35, 0.32, 1.0)
 
+# ----------------------------------------------------------------------------- moving between places
+#: TCP height (m) for moving between places: above the shelf's walls and the bulb; the rest pose hangs
+#: just above the slider cabinet, so experts rise to this height before long moves
+TRAVEL_Z = 0.25
+
 # ----------------------------------------------------------------------------- blocks
 BLOCK_NAMES: tuple[str, ...] = ("red", "blue", "pink")
 #: half sizes (x, y, z) of each block: a cube, a bar, a flat square

@@ -33,6 +33,7 @@ from maniskill_dda.tasks.calvin.constants import (
     SLIDER_TRAVEL,
     SWITCH_KNOB_HALF,
     SWITCH_TRAVEL,
+    TRAVEL_Z,
     TRAY_FLOOR_TOP,
     TRAY_WALL_TOP,
 )
@@ -59,7 +60,6 @@ STACK_CLEARANCE = 0.03  # held block bottom above the lower block's top while ca
 RELEASE_GAP = 0.004
 HAND_HALF_LONG = 0.11  # half the Panda hand's length along its fingers' closing axis, with a margin
 HAND_HALF_SHORT = 0.04  # half the hand's width across its fingers' closing axis, with a margin
-CARRY_Z = 0.25  # TCP height for carrying a block between places: above the shelf walls and the bulb
 PALM_ABOVE_TCP = 0.045  # the hand's underside is this far above the TCP (the fingers are below it)
 DROP_CLEARANCE = 0.012  # a block is let go with its bottom this far above where it lands
 FIXTURE_MARGIN = 0.03  # a drop point keeps this far from the tray's ends
@@ -70,6 +70,7 @@ HAND_HALF_THICK = 0.03  # half the Panda hand's thickness across its fingers' cl
 HAND_HALF_LONG_REAL = 0.105  # half the Panda hand's length along its fingers' closing axis
 DRAWER_GRASP_MAX_TURN = np.deg2rad(10.0)  # a block in the drawer turned further is gripped with the fingers along y
 DRAWER_HOVER_Z = 0.09  # TCP height above a block in the drawer before descending: clear of the blocks on the desk
+OPEN_FINGER_GAP = 0.04  # the open fingers' inner faces are this far from the TCP along the closing axis
 OPEN_FINGER_REACH = 0.065  # the open fingers' outer faces reach this far from the TCP along the closing axis
 DESK_EDGE_CLEARANCE = 0.008  # a hand reaching below the desk top keeps this far from the desk edge
 PUSH_PAST_EDGE = 0.05  # push_into_drawer's TCP ends this far beyond the desk edge: the block is shoved well past it
@@ -258,7 +259,7 @@ def stack_block(env: PlayTableEnv) -> Iterator[Keypose]:
         q = down_quat(yaw)
         tcp = env.tcp_position()
         below_tcp = tcp[2] - env.pose_of(env.blocks[top_name])[0][2]
-        carry_z = max(base_top + STACK_CLEARANCE + 2 * BLOCK_HALF[top_name][2] + below_tcp, CARRY_Z)
+        carry_z = max(base_top + STACK_CLEARANCE + 2 * BLOCK_HALF[top_name][2] + below_tcp, TRAVEL_Z)
         yield Keypose([tcp[0], tcp[1], carry_z], q, False)
     else:
         others = [n for n in on_table if n != base]
@@ -305,18 +306,18 @@ def styled(keyposes: Iterator[Keypose], style: PlayStyle) -> Iterator[Keypose]:
 
 
 def _put_held_block(env: PlayTableEnv, target_xy: np.ndarray, bottom_z: float, yaw: float) -> Iterator[Keypose]:
-    """Carry the held block at `CARRY_Z` to above `target_xy`, lower it until its bottom is at `bottom_z`,
-    let go and rise back to `CARRY_Z`."""
+    """Carry the held block at `TRAVEL_Z` to above `target_xy`, lower it until its bottom is at `bottom_z`,
+    let go and rise back to `TRAVEL_Z`."""
     name = env.snapshot().held()[0]
     tcp = env.tcp_position()
     below_tcp = tcp[2] - env.pose_of(env.blocks[name])[0][2]
     q = down_quat(yaw)
     release = np.array([target_xy[0], target_xy[1], bottom_z + BLOCK_HALF[name][2] + below_tcp])
-    yield Keypose([tcp[0], tcp[1], CARRY_Z], down_quat(_hand_yaw(env)), False)
-    yield Keypose([release[0], release[1], CARRY_Z], q, False)
+    yield Keypose([tcp[0], tcp[1], TRAVEL_Z], down_quat(_hand_yaw(env)), False)
+    yield Keypose([release[0], release[1], TRAVEL_Z], q, False)
     yield Keypose(release, q, False)
     yield Keypose(release, q, True)
-    yield Keypose([release[0], release[1], CARRY_Z], q, True)
+    yield Keypose([release[0], release[1], TRAVEL_Z], q, True)
 
 
 def _across_y_yaw(env: PlayTableEnv) -> float:
@@ -388,7 +389,8 @@ def lift_block_from_fixture(name: str) -> Expert:
     (the hand's long side along the shelf or tray), then raise the block by 0.10 m.
 
     Over the drawer the hand first stops at `DRAWER_HOVER_Z`, above the blocks on the desk, and
-    grips as `_drawer_grasp` says; over the shelf it stops above the shelf's walls."""
+    grips as `_drawer_grasp` says; over the shelf it stops above the shelf's walls, and grips a block
+    near a side wall off-centre, so that the hand stays inside the walls."""
 
     def expert(env: PlayTableEnv) -> Iterator[Keypose]:
         pos, quat = env.pose_of(env.blocks[name])
@@ -396,9 +398,14 @@ def lift_block_from_fixture(name: str) -> Expert:
         if grasp[2] < 0.0:  # in the drawer, below the desk top
             grasp, yaw = _drawer_grasp(env, grasp, yaw_of(quat))
             hover = DRAWER_HOVER_Z - grasp[2]
-        else:
+        else:  # in the shelf: the hand's long side (along y) stays inside its side walls, gripping off-centre
             yaw = nearest_symmetric_yaw(yaw_of(quat), np.pi / 2, 0.0)
             hover = max(HOVER, SLIDER_HEIGHT + 0.02 - grasp[2])
+            middle = env.pose_of(env.slider)[0][1]
+            room = slider_interior()[1][1] - HAND_HALF_LONG_REAL - 0.005
+            # ... but never so far off-centre that an open finger would come down on the block
+            most = max(0.0, OPEN_FINGER_GAP - block_extent(BLOCK_HALF[name], quat)[1] - 0.005)
+            grasp[1] = float(np.clip(np.clip(grasp[1], middle - room, middle + room), pos[1] - most, pos[1] + most))
         q = down_quat(yaw)
         yield Keypose(grasp + [0.0, 0.0, hover], q, True)
         yield Keypose(grasp, q, False)

@@ -46,6 +46,7 @@ from maniskill_dda.tasks.calvin.constants import (
     SWITCH_OFF_FRACTION,
     SWITCH_ON_FRACTION,
     SWITCH_TRAVEL,
+    TRAVEL_Z,
     VARIANTS,
     VariantLayout,
 )
@@ -86,6 +87,8 @@ from maniskill_dda.geometry import quat_angle
 MAX_LAYOUT_TRIES = 300
 # Room (m) the pushing fingers need behind a block in the drawer's lane (experts.PUSH_GAP plus a finger).
 LANE_PUSH_GAP = 0.04
+# The longest vertical move (m) that stays one straight screw move of the keypose executor (its limit is 0.25)
+MAX_STRAIGHT_MOVE = 0.22
 # How far (m) the hand rises after letting go of what it held before the next subtask's expert.
 LET_GO_RISE = 0.06
 # Fixture footprints keep this clearance (m) from block centres at reset, besides 0.035 m for the block:
@@ -571,9 +574,20 @@ class PlayTableEnv(CalvinMirrorEnv):
         pos, quat = self.pose_of(self.agent.tcp)
         # Back to the rest pose first when the previous subtask left the arm elsewhere: every expert is
         # written from it (its wrist mid-range), and a turn from a far wrist angle can leave the joint range.
+        # The rest pose hangs just above the slider cabinet: a joint-space move there from low down would
+        # sweep through the cabinet, so the hand first rises straight up.
         if not keeps_block and (np.linalg.norm(pos - rest_pos) > 0.03 or quat_angle(quat, rest_quat) > 0.2):
+            up = min(TRAVEL_Z, pos[2] + MAX_STRAIGHT_MOVE)
+            if pos[2] < up - 0.01:
+                yield Keypose(np.array([pos[0], pos[1], up]), quat, True)
             yield Keypose(rest_pos, rest_quat, True)
-        yield from expert(self)
+        # Likewise the expert's first keypose is approached from straight above it, at `TRAVEL_Z` (or as high
+        # as one straight move down allows): the joint-space move from the rest pose stays high.
+        for i, kp in enumerate(expert(self)):
+            high = min(TRAVEL_Z, kp.position[2] + MAX_STRAIGHT_MOVE)
+            if i == 0 and not keeps_block and kp.position[2] < high - 0.01:
+                yield Keypose(np.array([kp.position[0], kp.position[1], high]), kp.quat, kp.gripper_open)
+            yield kp
 
 
 

@@ -86,8 +86,7 @@ class SymbolicDesk:
         return cls(drawer_open=snap.drawer >= drawer_open_at, slider_left=snap.slider >= slider_left_at,
                    led=snap.led, bulb=snap.bulb, where=where, base=base,
                    room={n: (b.room_left, b.room_right) for n, b in snap.blocks.items()},
-                   lane=tuple(sorted((n for n, b in snap.blocks.items() if b.in_drawer_lane),
-                                     key=lambda n: snap.blocks[n].position[0])))
+                   lane=tuple(snap.drawer_lane()))
 
     # -------------------------------------------------------------- queries
     def held(self) -> str | None:

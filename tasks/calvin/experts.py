@@ -419,11 +419,10 @@ def push_into_drawer(env: PlayTableEnv) -> Iterator[Keypose]:
     edge, so that it drops into the open tray: closed fingers down behind it, the hand's long side across the
     push, a first stroke to `LANE_STAGING` from the edge, then, aimed again at where the block went (a long push
     turns it aside), a second one until the fingers pass the edge; then rise."""
-    snap = env.snapshot()
-    lane = [n for n in BLOCK_NAMES if snap.blocks[n].in_drawer_lane]
+    lane = env.snapshot().drawer_lane()
     if not lane:
         raise RuntimeError("push_into_drawer: no block lies in the drawer's lane")
-    name = min(lane, key=lambda n: snap.blocks[n].position[0])
+    name = lane[0]
     q = down_quat(0.0)
     up = np.array([0.0, 0.0, HOVER])
     for final in (False, True):

@@ -85,6 +85,11 @@ class SceneSnapshot:
         """Names of the blocks in the gripper."""
         return [n for n, b in self.blocks.items() if b.held]
 
+    def drawer_lane(self) -> list[str]:
+        """Names of the blocks in the drawer's lane, nearest the desk edge (lowest x) first: the first is the
+        one push_into_drawer pushes."""
+        return sorted((n for n, b in self.blocks.items() if b.in_drawer_lane), key=lambda n: self.blocks[n].position[0])
+
 
 @dataclass(frozen=True)
 class Subtask:

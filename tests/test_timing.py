@@ -1,10 +1,13 @@
 """TOPPRA time-parameterisation: limits, rest-to-rest, waypoints, duplicates."""
 
+import logging
+
 import numpy as np
 
 from maniskill_dda.control.timing import (
     PANDA_ACCELERATION_LIMITS,
     PANDA_VELOCITY_LIMITS,
+    TINY_MOVE,
     dedupe_waypoints,
     time_parameterize,
 )
@@ -59,3 +62,16 @@ def test_slower_limits_take_longer():
     fast = time_parameterize(_path(), DT, 0.9, 0.9)
     slow = time_parameterize(_path(), DT, 0.3, 0.3)
     assert len(slow) > 1.5 * len(fast)
+
+
+def test_a_path_that_barely_moves_is_its_goal_without_toppra_warnings(caplog):
+    # the end-of-screw correction is often this small; TOPPRA alone returns None on it, noisily
+    start = _path()[0]
+    goal = start + np.array([1.5e-5, -1.0e-5, 0, 0, 0, 0, 0])
+    with caplog.at_level(logging.WARNING):
+        q = time_parameterize(np.stack([start, goal]), DT)
+    assert q is not None and q.shape == (1, 7) and np.allclose(q[0], goal, atol=0)
+    assert not [r for r in caplog.records if r.name.startswith("toppra")]
+    # just above the threshold it is timed as usual: rest to rest over several samples
+    farther = time_parameterize(np.stack([start, start + 2 * TINY_MOVE]), DT)
+    assert len(farther) > 1 and np.allclose(farther[-1], start + 2 * TINY_MOVE, atol=1e-9)

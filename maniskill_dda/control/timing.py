@@ -11,6 +11,12 @@ import toppra.constraint as constraint
 PANDA_VELOCITY_LIMITS = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
 PANDA_ACCELERATION_LIMITS = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
 
+#: rad: a path whose every waypoint lies this close to its start is not timed but sent as its last
+#: waypoint, one PD target. TOPPRA's reachability analysis is ill-conditioned on such paths (on a
+#: 1.5e-5 rad move it returns None after ~20 lines of warnings), and a move this small is far
+#: inside what the velocity limits allow in one control step (2e-3 rad in 0.05 s is 0.04 rad/s).
+TINY_MOVE = 2e-3
+
 ta.setup_logging("WARNING")
 
 
@@ -35,11 +41,12 @@ def time_parameterize(
     """Sample a time-optimal, rest-to-rest trajectory through the joint waypoints every `dt` seconds.
 
     Returns (T, dof) joint positions whose last row is the final waypoint, a (1, dof) array
-    for a path with a single distinct waypoint, or None when TOPPRA finds no parameterisation.
+    (the final waypoint) for a path that never leaves `TINY_MOVE` of its start, or None when
+    TOPPRA finds no parameterisation.
     """
     path = dedupe_waypoints(path)
-    if len(path) == 1:
-        return path.copy()
+    if np.abs(path - path[0]).max() < TINY_MOVE:
+        return path[-1:].copy()
     # Path parameter = cumulative joint-space arc length: strictly increasing after dedupe.
     ss = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
     ss = ss / ss[-1]

@@ -8,7 +8,8 @@ The whole trajectory is solved before anything moves:
 3. the joint path is split where the gripper state changes, and each piece is
    time-parameterised with TOPPRA under the Panda's velocity and acceleration limits
    (`control.timing.time_parameterize`, which also drops duplicate joint waypoints so the
-   path parameter strictly increases);
+   path parameter strictly increases, and sends a piece that barely moves, such as a gripper
+   change where the arm already is, as one target);
 4. the pieces are sampled at the control frequency and sent as `pd_joint_pos` targets; at
    the waypoint where the gripper state changes, and at the end, the arm settles on the
    waypoint's joint target (`KeyposeExecutor.settle`: the PD-controlled arm lags the plan
@@ -29,8 +30,6 @@ from maniskill_dda.actions import Trajectory
 from maniskill_dda.control.keypose_executor import GRIPPER_CLOSED, GRIPPER_OPEN, ExecutionOutcome, KeyposeExecutor
 from maniskill_dda.control.timing import time_parameterize
 from maniskill_dda.geometry import quat_angle
-
-TINY_MOVE = 2e-3  # rad: a piece whose every waypoint lies this close to the start is sent as one target
 
 
 def dedupe_poses(traj: Trajectory, pos_tol: float = 1e-4, rot_tol: float = 1e-3) -> list[int]:
@@ -112,11 +111,6 @@ class TrajectoryExecutor:
             pieces.append((np.asarray(segment), None))
         timed = []
         for path, grip in pieces:
-            if np.abs(path - path[0]).max() < TINY_MOVE:
-                # e.g. a gripper change where the arm already is: TOPPRA is ill-conditioned on a
-                # path of ~1e-4 rad (it can return None), and there is nothing to time
-                timed.append((path[-1:], grip))
-                continue
             samples = time_parameterize(path, dt, self.velocity_fraction, self.acceleration_fraction)
             if samples is None:
                 return None, "planning_failed", f"TOPPRA found no parameterisation of a {len(path)}-waypoint path"

@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 from maniskill_dda.tasks.calvin.chains import SymbolicDesk, path_to, sample_chain
 from maniskill_dda.tasks.calvin.constants import BLOCK_NAMES
-from maniskill_dda.tasks.calvin.subtasks import PUSH_ROOM, SUBTASK_NAMES, BlockState, SceneSnapshot, valid_subtasks
+from maniskill_dda.tasks.calvin.subtasks import (
+    PUSH_ROOM,
+    SUBTASK_NAMES,
+    BlockState,
+    SceneSnapshot,
+    subtask_success,
+    valid_subtasks,
+)
 
 from maniskill_dda.evaluation import evaluate, make_policy, summarize, validate_result
 from maniskill_dda.evaluation.statistics import chain_metrics
@@ -32,6 +39,23 @@ def _snapshot(drawer: float = 0.0, slider: float = 0.0, led: bool = False, bulb:
 
 def _sample(snap: SceneSnapshot, seed: int) -> list[str]:
     return sample_chain(snap, np.random.default_rng(seed), valid_subtasks(snap), OPEN_AT, LEFT_AT)
+
+
+def test_a_block_still_held_just_above_the_desk_starts_the_next_subtask_on_the_desk():
+    """A chain's next instruction can come while the hand still holds the block it just rotated, a
+    centimetre or two up; the subtasks that move a block from the desk count it as on the desk."""
+    held = BlockState((-0.3, 0.38, 0.032), (1.0, 0.0, 0.0, 0.0), None, held=True, over="table")
+    start = _snapshot(drawer=0.15, pink=held)
+    in_drawer = BlockState((-0.47, 0.37, -0.08), (1.0, 0.0, 0.0, 0.0), "drawer")
+    assert subtask_success("push_into_drawer", start, _snapshot(drawer=0.15, pink=in_drawer))
+    pushed = BlockState((-0.3, 0.52, 0.016), (1.0, 0.0, 0.0, 0.0), "table")
+    assert subtask_success("push_pink_block_left", start, _snapshot(drawer=0.15, pink=pushed))
+    lifted = BlockState((-0.3, 0.38, 0.15), (1.0, 0.0, 0.0, 0.0), None, held=True)
+    assert subtask_success("lift_pink_block_table", start, _snapshot(drawer=0.15, pink=lifted))
+    # but not one held over the drawer: dropping it in is place_in_drawer, not a push
+    over_drawer = BlockState((-0.47, 0.37, 0.02), (1.0, 0.0, 0.0, 0.0), None, held=True, over="drawer")
+    assert not subtask_success("push_into_drawer", _snapshot(drawer=0.15, pink=over_drawer),
+                               _snapshot(drawer=0.15, pink=in_drawer))
 
 
 # ----------------------------------------------------------------------------- the symbolic model

@@ -218,7 +218,7 @@ def _build() -> dict[str, Subtask]:
                                      "sweep the block into the open drawer"),
                 lambda s: s.drawer >= DRAWER_OPEN_ENOUGH and not any(b.support == "drawer" for b in s.blocks.values())
                 and any(b.in_drawer_lane for b in s.blocks.values()),
-                lambda a, b: any(a.blocks[n].support == "table" and b.blocks[n].support == "drawer"
+                lambda a, b: any(_starts_on(a.blocks[n], "table") and b.blocks[n].support == "drawer"
                                  and not b.blocks[n].held for n in a.blocks)),
     ]
     # As in CALVIN, a held block must be put down first: only the placing subtasks start from a held block.

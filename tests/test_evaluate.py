@@ -322,6 +322,12 @@ def test_cli_eval_with_video(tmp_path, capsys):
     assert ep["seed"] == EVAL_SEED_START + 3 and ep["success"]
     frames = imageio.mimread(ep["video"])
     assert len(frames) > 10 and frames[0].shape == (384, 384, 3)
+    # the held last frame shows the outcome (green) on its own lines, above the yellow prediction counter
+    last = np.asarray(frames[-1]).astype(int)
+    r, g, b = last[..., 0], last[..., 1], last[..., 2]
+    green_rows = np.nonzero(((g > 180) & (r < 110) & (b < 110)).any(axis=1))[0]
+    yellow_rows = np.nonzero(((r > 180) & (g > 180) & (b < 110)).any(axis=1))[0]
+    assert len(green_rows) and len(yellow_rows) and green_rows.max() < yellow_rows.min()
     assert ep["timings"]["video_s"] > 0
     assert json.loads(out.read_text())["settings"]["video_dir"] == str(videos)
 

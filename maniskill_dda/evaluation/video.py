@@ -51,14 +51,19 @@ class VideoRecorder:
             cv2.putText(img, text, (6, y), cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1, cv2.LINE_AA)
         return img
 
-    def capture(self) -> None:
-        """Add the current frame (timed into `seconds`)."""
-        t0 = time.perf_counter()
+    def _compose(self, outcome: list[tuple[str, tuple[int, int, int]]] | None = None) -> np.ndarray:
+        """The current frame with the instruction at the top and, at the bottom, the outcome lines
+        (if any) above the prediction counter."""
         img = self._frame()
         width = max(20, img.shape[1] // 8)
         img = self._annotate(img, [(t, (255, 255, 255)) for t in _wrap_text(self.instruction, width)], top=True)
-        img = self._annotate(img, [(f"prediction {self.prediction}", (255, 255, 0))], top=False)
-        self.frames.append(img)
+        bottom = [(t, colour) for text, colour in outcome or [] for t in _wrap_text(text, width)]
+        return self._annotate(img, [*bottom, (f"prediction {self.prediction}", (255, 255, 0))], top=False)
+
+    def capture(self) -> None:
+        """Add the current frame (timed into `seconds`)."""
+        t0 = time.perf_counter()
+        self.frames.append(self._compose())
         self.seconds += time.perf_counter() - t0
 
     def on_step(self) -> None:
@@ -72,11 +77,9 @@ class VideoRecorder:
         import imageio.v2 as imageio
 
         t0 = time.perf_counter()
-        self.capture()
         text = "SUCCESS" if success else f"FAILED: {reason}"
-        colour = (0, 255, 0) if success else (255, 64, 64)
-        last = self._annotate(self.frames[-1].copy(), [(t, colour) for t in _wrap_text(text, 40)], top=False)
-        frames = [*self.frames[:-1], *([last] * VIDEO_FPS)]
+        last = self._compose([(text, (0, 255, 0) if success else (255, 64, 64))])
+        frames = [*self.frames, *([last] * VIDEO_FPS)]
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_name(f".{self.path.stem}.tmp{self.path.suffix}")
         imageio.mimwrite(tmp, frames, fps=VIDEO_FPS, macro_block_size=1)

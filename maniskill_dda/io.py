@@ -1,10 +1,12 @@
-"""Atomic file and folder writes: write to a temporary path, then rename."""
+"""Atomic file and folder writes (write to a temporary path, then rename), and folder locks."""
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import shutil
+import socket
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -71,6 +73,32 @@ def replace_dir(tmp_dir: Path, final_dir: Path) -> None:
     os.replace(tmp_dir, final_dir)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
+
+
+class FolderInUseError(RuntimeError):
+    """Another process holds the folder's `exclusive_folder_lock`."""
+
+
+@contextmanager
+def exclusive_folder_lock(folder: str | os.PathLike, what: str) -> Iterator[None]:
+    """Hold an advisory lock on `folder/.lock` while the block runs, so that two runs never write the
+    same folder at once. The kernel drops the lock when its process dies, so a killed run leaves
+    nothing to clean up. A second holder gets `FolderInUseError` naming the first one's pid."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    fd = os.open(folder / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
+            raise FolderInUseError(f"{what} {folder} is in use by {holder}: wait for that run to finish, or stop "
+                                   "it and run again (the work resumes where it stopped)") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}".encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def _process_alive(pid: int) -> bool:

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 import test_train_loop as toy  # registers the toy policy
 
+from maniskill_dda.io import FolderInUseError
 from maniskill_dda.sweeps.aggregate import bootstrap_difference, configurations, sweep_report
 from maniskill_dda.sweeps.executors import run_job, shard_counts, shard_jobs
 from maniskill_dda.sweeps.runner import pending_jobs, run_sweep
@@ -115,6 +116,26 @@ def test_a_changed_sweep_file_is_refused_in_the_same_folder(local_sweep, tmp_pat
     other = _write(tmp_path, (out / "sweep.toml").read_text().replace("episodes = 1", "episodes = 3"))
     with pytest.raises(ValueError, match="holds another sweep file"):
         run_sweep(other, out)
+
+
+def test_a_sweep_folder_in_use_by_another_run_is_refused_and_free_once_that_run_dies(tmp_path):
+    import subprocess
+    import sys
+
+    spec, out = _oracle_sweep(tmp_path), tmp_path / "out"
+    holder = subprocess.Popen([sys.executable, "-c", (
+        "import sys, time\nfrom maniskill_dda.io import exclusive_folder_lock\n"
+        f"with exclusive_folder_lock({str(out)!r}, 'sweep folder'):\n"
+        "    print('held', flush=True)\n    time.sleep(600)\n")], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(FolderInUseError, match=rf"sweep folder {out} is in use by pid {holder.pid} on "):
+            run_sweep(spec, out)
+        assert not (out / "results").exists() and not (out / "status.json").exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    assert run_sweep(spec, out)["jobs_run"] == 2  # the kernel released the dead run's lock
 
 
 def test_sweep_report_tables_and_verdicts(local_sweep):

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from maniskill_dda.io import read_json, write_json_atomic, write_text_atomic
+from maniskill_dda.io import exclusive_folder_lock, read_json, write_json_atomic, write_text_atomic
 from maniskill_dda.sweeps.executors import BACKENDS, describe, run_local, run_ray
 from maniskill_dda.sweeps.spec import EvalPoint, SweepSpec, TrainPoint, load_sweep, parse_sampler
 
@@ -125,7 +125,12 @@ def run_sweep(spec_path: str | os.PathLike, out: str | os.PathLike, jobs: int = 
         train_jobs, ready, blocked = pending_jobs(spec, out, planned)
         print(describe([*train_jobs, *ready, *blocked]) or "nothing to do")
         return {"train": len(train_jobs), "eval": len(ready) + len(blocked), "failed": []}
-    out.mkdir(parents=True, exist_ok=True)
+    with exclusive_folder_lock(out, "sweep folder"):
+        return _run_unlocked(spec, spec_path, out, jobs, backend, address, gpus_per_job, data, t0)
+
+
+def _run_unlocked(spec: SweepSpec, spec_path: Path, out: Path, jobs: int, backend: str, address: str | None,
+                  gpus_per_job: float, data: tuple[str, ...] | None, t0: float) -> dict[str, Any]:
     _check_same_sweep(spec_path, out)
     data = _prepare_data(spec, out, data)
     train_jobs, ready, blocked = pending_jobs(spec, out, data)

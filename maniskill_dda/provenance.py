@@ -14,15 +14,21 @@ import subprocess
 from importlib import metadata
 from pathlib import Path
 
+#: files that runs write into the source tree (results, generated tables and plots): changing them
+#: does not change what runs, so they do not make a commit '+dirty'
+GENERATED_PATHS = ("leaderboard/results", "leaderboard/table.md", "leaderboard/plots", "README.md")
 
-def git_commit() -> str | None:
-    """The commit of the source tree this package runs from (with '+dirty' if modified), or None."""
-    root = Path(__file__).resolve().parent.parent
+
+def git_commit(root: Path | None = None) -> str | None:
+    """The commit of the source tree this package runs from (or of `root`), with '+dirty' if a tracked
+    file other than the `GENERATED_PATHS` is modified; None outside a git checkout."""
+    root = root or Path(__file__).resolve().parent.parent
     try:
         sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
                              timeout=5, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                               capture_output=True, text=True, timeout=5).stdout.strip()
+        excluded = [f":(exclude){p}" for p in GENERATED_PATHS]
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", *excluded],
+                               cwd=root, capture_output=True, text=True, timeout=5).stdout.strip()
         return sha + ("+dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return None

@@ -1,0 +1,34 @@
+"""Provenance: the commit a result names is '+dirty' only when code that runs was modified."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+from maniskill_dda.provenance import git_commit
+
+
+def _git(root: Path, *args: str) -> str:
+    return subprocess.run(["git", *args], cwd=root, check=True, capture_output=True, text=True).stdout.strip()
+
+
+def test_written_results_and_tables_leave_the_commit_clean_but_code_changes_do_not(tmp_path):
+    (tmp_path / "pkg").mkdir()
+    (tmp_path / "leaderboard" / "results").mkdir(parents=True)
+    files = {"pkg/policy.py": "x = 1\n", "leaderboard/results/a.json": "{}\n", "leaderboard/table.md": "|a|\n",
+             "README.md": "# r\n", "leaderboard/leaderboard.toml": "[entries]\n"}
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+    _git(tmp_path, "init", "-q")
+    _git(tmp_path, "add", ".")
+    _git(tmp_path, "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "init")
+    sha = _git(tmp_path, "rev-parse", "HEAD")
+    assert git_commit(tmp_path) == sha
+    for name in ("leaderboard/results/a.json", "leaderboard/table.md", "README.md"):
+        (tmp_path / name).write_text("regenerated\n")
+    assert git_commit(tmp_path) == sha, "results and generated tables are outputs, not code"
+    (tmp_path / "leaderboard" / "leaderboard.toml").write_text("[entries.x]\n")
+    assert git_commit(tmp_path) == sha + "+dirty", "the protocol file is an input"
+    _git(tmp_path, "checkout", "-q", "--", "leaderboard/leaderboard.toml")
+    (tmp_path / "pkg" / "policy.py").write_text("x = 2\n")
+    assert git_commit(tmp_path) == sha + "+dirty"

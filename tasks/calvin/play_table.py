@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
+from dataclasses import dataclass
 
 import numpy as np
 import sapien
@@ -77,11 +78,11 @@ from maniskill_dda.tasks.common.builders import (
     sample_separated_xy_one_by_one,
     set_color,
 )
-from maniskill_dda.tasks.common.poses import place_block, to_local
+from maniskill_dda.tasks.common.poses import place_block
 from maniskill_dda.tasks.common.registry import register_task
 
 from maniskill_dda.actions import Keypose
-from maniskill_dda.geometry import quat_angle
+from maniskill_dda.geometry import quat_angle, quat_to_matrix
 
 # How often the reset redraws the block layout looking for one where a pinned subtask is valid.
 MAX_LAYOUT_TRIES = 300
@@ -94,6 +95,20 @@ LET_GO_RISE = 0.06
 # Fixture footprints keep this clearance (m) from block centres at reset, besides 0.035 m for the block:
 # room for a top-down hand turned any way (its long side is ~0.21 m).
 FOOTPRINT_MARGIN = 0.065
+
+
+@dataclass(frozen=True)
+class _SnapshotFrame:
+    """What every block's state in one snapshot is measured against, read once per snapshot."""
+
+    tcp: np.ndarray
+    openness: float
+    slider_q: float
+    tray_pos: np.ndarray
+    tray_rot_t: np.ndarray  # world -> tray link rotation
+    slider_pos: np.ndarray
+    slider_rot_t: np.ndarray  # world -> slider cabinet rotation
+    footprints: list[tuple[float, float, float, float]]
 
 
 @register_task("CALVIN-PlayTable-v1", family="calvin")
@@ -238,24 +253,31 @@ class PlayTableEnv(CalvinMirrorEnv):
         """Whether a point (world xy) is over the desktop."""
         return bool(DESK_X[0] <= xy[0] <= DESK_X[1] and DESK_Y[0] <= xy[1] <= DESK_Y[1])
 
-    def in_drawer_lane(self, name: str) -> bool:
+    def in_drawer_lane(self, name: str,
+                       poses: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None) -> bool:
         """Whether block `name` lies on the desk in front of the drawer, where a push towards the robot sends it
         over the desk edge into the open tray: its centre within `DRAWER_LANE_HALF` of the drawer's centre line,
         at most `DRAWER_LANE_DEPTH` from the edge, and no other block between it and the edge or where the
-        pushing fingers come down behind it."""
-        pos, quat = self.pose_of(self.blocks[name])
-        ext = block_extent(BLOCK_HALF[name], quat)
+        pushing fingers come down behind it. `poses` are the blocks' `block_poses()`, if already read."""
+        poses = poses or self.block_poses()
+        pos, _, ext = poses[name]
         if abs(pos[1] - self.layout.drawer_y) > DRAWER_LANE_HALF or pos[0] - DESK_X[0] > DRAWER_LANE_DEPTH:
             return False
         behind = pos[0] + ext[0] + LANE_PUSH_GAP
-        for other, block in self.blocks.items():
+        for other, (opos, _, oext) in poses.items():
             if other == name:
                 continue
-            opos, oquat = self.pose_of(block)
-            oext = block_extent(BLOCK_HALF[other], oquat)
             if abs(opos[1] - pos[1]) < ext[1] + oext[1] + 0.015 and opos[0] - oext[0] < behind + 0.03:
                 return False
         return True
+
+    def block_poses(self) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Every block's (position, wxyz quaternion, world-axis half extent), read from the simulator once."""
+        poses = {}
+        for name, block in self.blocks.items():
+            pos, quat = self.pose_of(block)
+            poses[name] = (pos, quat, block_extent(BLOCK_HALF[name], quat))
+        return poses
 
     # ------------------------------------------------------------- fixture state
     @property
@@ -464,15 +486,16 @@ class PlayTableEnv(CalvinMirrorEnv):
         """Finger opening in [0, 1] (1 = fully open)."""
         return float(self.proprio_state()[7])
 
-    def _block_state(self, name: str, tops: dict[str, tuple[np.ndarray, np.ndarray, float]]) -> BlockState:
-        pos, quat = self.pose_of(self.blocks[name])
-        half = BLOCK_HALF[name]
-        ext = block_extent(half, quat)
+    def _block_state(self, name: str, poses: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+                     frame: _SnapshotFrame) -> BlockState:
+        pos, quat, ext = poses[name]
+        tops = {n: (p, e, p[2] + e[2]) for n, (p, _, e) in poses.items()}
         bottom = pos[2] - ext[2]
         lo, hi = drawer_tray_interior()
-        in_drawer = bool(np.all(to_local(self.tray_link, pos) >= lo) and np.all(to_local(self.tray_link, pos) <= hi))
+        local_t = frame.tray_rot_t @ (pos - frame.tray_pos)
+        in_drawer = bool(np.all(local_t >= lo) and np.all(local_t <= hi))
         slo, shi = slider_interior()
-        local_s = to_local(self.slider, pos)
+        local_s = frame.slider_rot_t @ (pos - frame.slider_pos)
         in_slider = bool(np.all(local_s >= slo) and np.all(local_s <= shi))
 
         def surface(tol: float) -> tuple[str | None, str | None]:
@@ -488,29 +511,28 @@ class PlayTableEnv(CalvinMirrorEnv):
             return ("table" if -SUPPORT_TOL < bottom < tol and self.on_desk(pos) else None), None
 
         support, under = surface(SUPPORT_TOL)
-        tcp = self.tcp_position()
-        held = bool(np.linalg.norm(pos - tcp) < HELD_DISTANCE and self.gripper_openness() < 0.9)
+        held = bool(np.linalg.norm(pos - frame.tcp) < HELD_DISTANCE and frame.openness < 0.9)
         over = support if support is not None or not held else surface(SUPPORT_TOL + HELD_OVER)[0]
-        door_y = slider_door_centre_y(self.slider_q)
+        door_y = slider_door_centre_y(frame.slider_q)
         behind = in_slider and abs(local_s[1] - door_y) < DOOR_WIDTH / 2
         room_left = room_right = 0.0
         if support == "table":
-            room_left, room_right = self._room(name, pos, ext)
-        lane = support == "table" and not held and self.in_drawer_lane(name)
+            room_left, room_right = self._room(name, poses, frame.footprints)
+        lane = support == "table" and not held and self.in_drawer_lane(name, poses)
         return BlockState(tuple(float(v) for v in pos), tuple(float(v) for v in quat), support, under, held,
                           bool(behind), room_left, room_right, over, lane)
 
-    def _room(self, name: str, pos: np.ndarray, ext: np.ndarray) -> tuple[float, float]:
+    def _room(self, name: str, poses: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+              footprints: list[tuple[float, float, float, float]]) -> tuple[float, float]:
         """Free distance (m) to the left (+y) and right (-y) of a block on the desk: fixtures, blocks, desk edge."""
+        pos, _, ext = poses[name]
         rooms = []
         for sign in (1.0, -1.0):
             edge = pos[1] + sign * ext[1]
             free = DESK_Y[1] - edge if sign > 0 else edge - DESK_Y[0]
-            obstacles = list(self.footprints())
-            for other, block in self.blocks.items():
+            obstacles = list(footprints)
+            for other, (opos, _, oext) in poses.items():
                 if other != name:
-                    opos, oquat = self.pose_of(block)
-                    oext = block_extent(BLOCK_HALF[other], oquat)
                     obstacles.append((opos[0] - oext[0], opos[0] + oext[0], opos[1] - oext[1], opos[1] + oext[1]))
             for x0, x1, y0, y1 in obstacles:
                 # the block's x band plus a gripper's width
@@ -523,13 +545,16 @@ class PlayTableEnv(CalvinMirrorEnv):
         return rooms[0], rooms[1]
 
     def snapshot(self) -> SceneSnapshot:
-        """The state the subtask oracles compare: fixture joints, lights, block poses and supports."""
-        tops = {}
-        for name, block in self.blocks.items():
-            pos, quat = self.pose_of(block)
-            ext = block_extent(BLOCK_HALF[name], quat)
-            tops[name] = (pos, ext, pos[2] + ext[2])
-        blocks = {name: self._block_state(name, tops) for name in self.blocks}
+        """The state the subtask oracles compare: fixture joints, lights, block poses and supports.
+
+        It runs at every control step of a chain, so each pose is read from the simulator once."""
+        poses = self.block_poses()
+        tray_pos, tray_quat = self.pose_of(self.tray_link)
+        slider_pos, slider_quat = self.pose_of(self.slider)
+        frame = _SnapshotFrame(tcp=self.tcp_position(), openness=self.gripper_openness(), slider_q=self.slider_q,
+                               tray_pos=tray_pos, tray_rot_t=quat_to_matrix(tray_quat).T, slider_pos=slider_pos,
+                               slider_rot_t=quat_to_matrix(slider_quat).T, footprints=self.footprints())
+        blocks = {name: self._block_state(name, poses, frame) for name in self.blocks}
         return SceneSnapshot(self.drawer_q, self.slider_q, bool(self.led_on), bool(self.bulb_on), blocks)
 
     # ------------------------------------------------------------- success

@@ -1,8 +1,8 @@
 """Seconds per CALVIN play sequence, and what the state snapshot costs in it.
 
 A chain tracks its subtasks at every control step, and each tracking step takes a
-`PlayTableEnv.snapshot()`, so the snapshot's cost is paid about once per 2.5 physics steps of
-collection and of chained evaluation. Prints ms per snapshot, then for a short collection the
+`PlayTableEnv.snapshot()`, so the snapshot's cost is paid at every control step of collection
+and of chained evaluation. Prints ms per snapshot, then for a short collection the
 seconds per sequence, snapshots per sequence and the share of the time spent in them. Usage:
     python benchmarks/calvin_play_speed.py [--variant B] [--sequences 2] [--snapshots 300]
 """

@@ -109,7 +109,7 @@ def test_a_wrong_outcome_is_not_success(task, env_cache):
     for seed in range(3):
         env.reset(seed=seed)
         wrong_outcome(env)
-        assert not env.unwrapped._success(), f"seed {seed}: a wrong outcome counted as success"
+        assert not env.unwrapped.evaluate()["success"][0], f"seed {seed}: a wrong outcome counted as success"
 
 
 @pytest.mark.parametrize("task", TASK_IDS)

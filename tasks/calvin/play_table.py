@@ -573,7 +573,6 @@ class PlayTableEnv(CalvinMirrorEnv):
     def _success(self) -> bool:
         if not self.chain:
             return subtask_success(self.subtask, self.start_snapshot, self.snapshot())
-        self._track_state()
         return self.chain_index == len(self.chain)  # every subtask of the chain done, in order
 
     # ------------------------------------------------------------- expert

@@ -136,19 +136,21 @@ class PandaTableEnv(BaseEnv):
         raise NotImplementedError
 
     def evaluate(self) -> dict:
+        """ManiSkill's evaluation: the bookkeeping brought up to date, then the success test."""
+        self._track_state()
         return dict(success=torch.tensor([bool(self._success())], device=self.device))
 
     def _track_state(self) -> None:
         """Per-step bookkeeping that the success test reads (an order of presses, a chain's progress).
 
         Runs at every step and reset whether or not the success test does, so skipping the test
-        (``success_every_step=False``) changes no outcome. It must be idempotent: `_success` may
-        call it again in the same state."""
+        (``success_every_step=False``) changes no outcome, and before every `evaluate()`. It must
+        be idempotent: `evaluate()` after a step runs it again in the same state."""
 
     def get_info(self) -> dict:
-        self._track_state()
         if self.success_every_step:
-            return super().get_info()
+            return super().get_info()  # it calls evaluate(), which tracks the state once
+        self._track_state()
         return dict(elapsed_steps=self.elapsed_steps)
 
     def compute_dense_reward(self, obs, action, info):

@@ -149,7 +149,6 @@ class PushButtonsEnv(RLBenchMirrorEnv):
                 self.press_history.append(i)
 
     def _success(self) -> bool:
-        self._track_state()
         return self.press_history == self.target_buttons
 
     def cap_top(self, i: int) -> np.ndarray:
@@ -177,7 +176,7 @@ def wrong_outcome(env) -> None:
     for i in wrong:
         base.buttons[i].set_qpos(np.full((1, 1), -TRAVEL, dtype=np.float32))
         base.buttons[i].set_qvel(np.zeros((1, 1), dtype=np.float32))
-        base._success()
+        base._track_state()  # record this press before the next one
         hold = np.append(base.agent.robot.get_qpos()[0, :7].cpu().numpy(), 1.0).astype(np.float32)
         for _ in range(3):
             env.step(hold)

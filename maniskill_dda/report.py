@@ -180,12 +180,40 @@ def chain_table(results: Sequence[dict]) -> str:
         return ""
     length = max(m["length"] for _, _, m in rows)
     lines = ["| policy | task | chains | " + " | ".join(f"{i}/{length}" for i in range(1, length + 1))
-             + " | **avg. length** |",
-             "| --- | --- | ---: |" + " ---: |" * (length + 1)]
+             + " | **avg. length** | worst subtask (done/given) |",
+             "| --- | --- | ---: |" + " ---: |" * (length + 1) + " --- |"]
     for label, task, m in rows:
         at = [f"{100 * p:.1f}" for p in m["success_at"]] + [""] * (length - m["length"])
+        worst = m["worst_subtask"]
+        w = m["subtasks"].get(worst, {})
+        worst_cell = f"{worst} {w['successes']}/{w['attempts']}" if worst else ""
         lines.append(f"| {label} | {short_task(task)} | {m['chains']} | " + " | ".join(at)
-                     + f" | **{m['avg_len']:.2f}** ({m['avg_len_std']:.2f}) |")
+                     + f" | **{m['avg_len']:.2f}** ({m['avg_len_std']:.2f}) | {worst_cell} |")
+    return "\n".join(lines) + "\n"
+
+
+def subtask_table(results: Sequence[dict]) -> str:
+    """Every subtask given in the chained results: one row per subtask, one column per (policy, task),
+    each cell 'done/given' (the chains' instructions, up to each chain's first failure). Empty when no
+    result has chains."""
+    from maniskill_dda.evaluation.statistics import subtask_counts
+
+    columns = []
+    for res in results:
+        by_task: dict[str, list[dict]] = {}
+        for ep in res["episodes"]:
+            if "chain" in ep:
+                by_task.setdefault(ep["task"], []).append(ep)
+        for task, eps in sorted(by_task.items()):
+            columns.append((f"{policy_label(res)} {short_task(task)}", subtask_counts(eps)))
+    if not columns:
+        return ""
+    names = sorted({name for _, counts in columns for name in counts})
+    lines = ["| subtask | " + " | ".join(label for label, _ in columns) + " |",
+             "| --- |" + " ---: |" * len(columns)]
+    for name in names:
+        cells = [f"{c[name]['successes']}/{c[name]['attempts']}" if name in c else "" for _, c in columns]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -293,7 +321,10 @@ def report(paths: Iterable[str | os.PathLike], out: str | os.PathLike | None = N
     if plot is not None:
         plot_success(rows, plot)
     if out is not None:
-        write_text_atomic(Path(out), text + ("\n" + comparison if comparison else ""))
+        subtasks = subtask_table(results)
+        if subtasks:
+            subtasks = "\nChained instructions per subtask (done/given):\n\n" + subtasks
+        write_text_atomic(Path(out), text + subtasks + ("\n" + comparison if comparison else ""))
     if readme is not None:
         readme = Path(readme)
         if not readme.is_file():

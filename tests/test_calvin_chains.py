@@ -21,7 +21,7 @@ from maniskill_dda.tasks.calvin.subtasks import (
 from maniskill_dda.evaluation import evaluate, make_policy, summarize, validate_result
 from maniskill_dda.evaluation.statistics import chain_metrics
 from maniskill_dda.policies.base import Policy
-from maniskill_dda.report import chain_table, table_rows
+from maniskill_dda.report import chain_table, subtask_table, table_rows
 
 TASK = "CALVIN-PlayTable-v1"
 OPEN_AT, LEFT_AT = 0.10, 0.10
@@ -168,6 +168,20 @@ def test_chain_metrics_count_chains_that_reached_each_length():
     assert m["avg_len"] == pytest.approx(16 / 6) == pytest.approx(sum(m["success_at"]))
     assert all(lo <= p <= hi for p, (lo, hi) in zip(m["success_at"], m["success_at_ci95"], strict=True))
     assert summarize(eps)["tasks"][TASK]["chain"] == m
+    # per subtask: given up to each chain's first failure (16 turn_on_led done, 4 open_drawer failed)
+    assert m["subtasks"] == {"open_drawer": {"attempts": 4, "successes": 0},
+                             "turn_on_led": {"attempts": 16, "successes": 16}}
+    assert m["worst_subtask"] == "open_drawer"
+
+
+def test_the_worst_subtask_is_the_least_successful_and_of_equals_the_most_tried():
+    from maniskill_dda.evaluation.statistics import worst_subtask
+
+    counts = {"a": {"attempts": 2, "successes": 1}, "b": {"attempts": 10, "successes": 5},
+              "c": {"attempts": 4, "successes": 4}}
+    assert worst_subtask(counts) == "b"
+    assert worst_subtask({**counts, "d": {"attempts": 1, "successes": 0}}) == "d"
+    assert worst_subtask({}) is None
 
 
 def test_result_schema_checks_chain_records():
@@ -189,7 +203,10 @@ def test_result_schema_checks_chain_records():
     # chained episodes stay out of the single-instruction table and fill the chain table
     assert table_rows([result]) == []
     table = chain_table([result])
-    assert "env_variant=D" in table and "| 2 | 100.0 | 100.0 | 50.0 | 50.0 | 50.0 | **3.50** (1.50) |" in table
+    assert "env_variant=D" in table
+    assert "| 2 | 100.0 | 100.0 | 50.0 | 50.0 | 50.0 | **3.50** (1.50) | open_drawer 0/1 |" in table
+    per_subtask = subtask_table([result])
+    assert "| open_drawer | 0/1 |" in per_subtask and "| turn_on_led | 7/7 |" in per_subtask
 
 
 # ----------------------------------------------------------------------------- the chained runner

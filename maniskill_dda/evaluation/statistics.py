@@ -33,15 +33,38 @@ def zero_timings() -> dict[str, float]:
 
 def chain_metrics(episodes: Sequence[dict]) -> dict:
     """CALVIN's metrics of chained episodes: the rate of chains that completed at least 1, 2, ..., L
-    subtasks (`success_at`, with 95% Wilson intervals) and the average number completed (`avg_len`,
-    with the std over chains)."""
+    subtasks (`success_at`, with 95% Wilson intervals), the average number completed (`avg_len`,
+    with the std over chains), and per subtask how often it was given and done (`subtasks`), with
+    the `worst_subtask`."""
     length = max(int(e["chain"]["length"]) for e in episodes)
     done = np.array([int(e["chain"]["completed"]) for e in episodes])
     n = len(done)
     at = [int((done >= i).sum()) for i in range(1, length + 1)]
+    subtasks = subtask_counts(episodes)
     return {"length": length, "chains": n, "success_at": [k / n for k in at],
             "success_at_ci95": [list(wilson_interval(k, n)) for k in at],
-            "avg_len": float(done.mean()), "avg_len_std": float(done.std())}
+            "avg_len": float(done.mean()), "avg_len_std": float(done.std()),
+            "subtasks": subtasks, "worst_subtask": worst_subtask(subtasks)}
+
+
+def subtask_counts(episodes: Sequence[dict]) -> dict[str, dict[str, int]]:
+    """{subtask: {"attempts", "successes"}} over the chained episodes, by name. A subtask is attempted
+    when its instruction was given: the subtasks after a chain's first failure never are."""
+    counts: dict[str, dict[str, int]] = {}
+    for ep in episodes:
+        for r in ep["chain"]["results"]:
+            c = counts.setdefault(r["subtask"], {"attempts": 0, "successes": 0})
+            c["attempts"] += 1
+            c["successes"] += bool(r["success"])
+    return dict(sorted(counts.items()))
+
+
+def worst_subtask(counts: dict[str, dict[str, int]]) -> str | None:
+    """The subtask with the lowest success rate; of equal rates the most attempted (the surer one),
+    then the first by name. None when nothing was attempted."""
+    if not counts:
+        return None
+    return min(counts, key=lambda s: (counts[s]["successes"] / counts[s]["attempts"], -counts[s]["attempts"], s))
 
 
 def summarize(episodes: Sequence[dict]) -> dict:

@@ -15,6 +15,22 @@ evaluated on has a figure, and its number of cameras matches ``views``. The tabl
 per task, our success with its 95% Wilson interval, the published figure and the difference,
 and a last row with both means over the tasks evaluated (not the paper's all-task average,
 which covers tasks we may not have run).
+
+A setting with ``kind = "chains"`` holds CALVIN-style chained figures instead::
+
+    [settings.calvin_abc_d]
+    source = "..."
+    views = "multi"
+    kind = "chains"
+    task = "CALVIN-PlayTable-v1"   # the chained task
+    env_variant = "D"              # the environment evaluated on
+    [settings.calvin_abc_d.methods.3dda]
+    success_at = [93.8, 80.3, 66.2, 53.3, 41.2]   # % of chains with at least 1..5 subtasks done
+    avg_len = 3.35
+
+Its table compares a result's chains on that task and environment (from a trained checkpoint)
+row by row: ours (with 95% Wilson intervals), the paper's, and the difference. Since the
+average length is the sum of the success-at rates, the file's two must agree (within 0.05).
 """
 
 from __future__ import annotations
@@ -54,6 +70,12 @@ def load_paper_figures(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
         methods = s.get("methods")
         if not isinstance(methods, dict) or not methods:
             raise ValueError(f"{where}: no [settings.{name}.methods.POLICY] tables")
+        kind = s.get("kind", "per_task")
+        if kind == "chains":
+            _check_chain_setting(where, s)
+            continue
+        if kind != "per_task":
+            raise ValueError(f"{where}: 'kind' must be 'per_task' or 'chains', got {kind!r}")
         for method, figures in methods.items():
             for task, value in figures.items():
                 if task not in TASKS:
@@ -61,6 +83,57 @@ def load_paper_figures(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
                 if not isinstance(value, (int, float)) or not 0 <= value <= 100:
                     raise ValueError(f"{where}.methods.{method}.{task}: a success % in 0-100, got {value!r}")
     return settings
+
+
+def _check_chain_setting(where: str, setting: dict[str, Any]) -> None:
+    from maniskill_dda.tasks import get_task
+
+    try:
+        chained = getattr(get_task(str(setting.get("task"))), "episode_kind", None) == "calvin_chain"
+    except ValueError:
+        chained = False
+    if not chained:
+        raise ValueError(f"{where}: 'task' must name a registered chained task, got {setting.get('task')!r}")
+    if not isinstance(setting.get("env_variant"), str):
+        raise ValueError(f"{where}: 'env_variant' (the environment the chains ran on) is required")
+    for method, figures in setting["methods"].items():
+        at, avg = figures.get("success_at"), figures.get("avg_len")
+        if (not isinstance(at, list) or not at
+                or not all(isinstance(v, (int, float)) and 0 <= v <= 100 for v in at)
+                or any(b > a for a, b in zip(at, at[1:], strict=False))):
+            raise ValueError(f"{where}.methods.{method}: 'success_at' must list non-increasing % in 0-100, got {at!r}")
+        if not isinstance(avg, (int, float)) or abs(avg - sum(at) / 100) > 0.05:
+            raise ValueError(f"{where}.methods.{method}: 'avg_len' {avg!r} must equal the sum of success_at / 100 "
+                             f"({sum(at) / 100:.3f}): check the transcription")
+
+
+def _chain_results(result: dict, setting: dict) -> list[dict]:
+    """The result's chained episodes that compare with a chains setting (none for an untrained policy)."""
+    if result["policy"]["name"] not in setting["methods"] or result["policy"].get("checkpoint") is None:
+        return []
+    if (result["settings"].get("env_kwargs") or {}).get("env_variant") != setting["env_variant"]:
+        return []
+    return [ep for ep in result["episodes"] if ep["task"] == setting["task"] and "chain" in ep]
+
+
+def _chain_comparison(result: dict, episodes: list[dict], figures: dict[str, Any]) -> str:
+    from maniskill_dda.evaluation.statistics import chain_metrics
+    from maniskill_dda.report import policy_label
+
+    m = chain_metrics(episodes)
+    paper_at = [float(v) for v in figures["success_at"]]
+    n = min(len(paper_at), m["length"])
+    head = " | ".join(f"{i}/{m['length']}" for i in range(1, n + 1))
+    ours = [f"{100 * p:.1f} ({100 * lo:.1f}-{100 * hi:.1f})"
+            for p, (lo, hi) in zip(m["success_at"][:n], m["success_at_ci95"][:n], strict=True)]
+    diff = [f"{100 * p - q:+.1f}" for p, q in zip(m["success_at"][:n], paper_at[:n], strict=True)]
+    avg = float(figures["avg_len"])
+    lines = [f"**{policy_label(result)}** ({m['chains']} chains) against the paper's `{result['policy']['name']}`:",
+             "", f"| | {head} | avg. length |", "| --- |" + " ---: |" * (n + 1),
+             f"| ours % (95% Wilson) | {' | '.join(ours)} | {m['avg_len']:.2f} |",
+             f"| paper % | {' | '.join(f'{q:.1f}' for q in paper_at[:n])} | {avg:.2f} |",
+             f"| ours - paper | {' | '.join(diff)} | {m['avg_len'] - avg:+.2f} |"]
+    return "\n".join(lines) + "\n"
 
 
 def _per_task(result: dict) -> dict[str, tuple[int, int]]:
@@ -89,6 +162,12 @@ def paper_comparison(results: Sequence[dict], settings: dict[str, dict[str, Any]
 
     blocks = []
     for name, setting in settings.items():
+        if setting.get("kind") == "chains":
+            chained = [(res, eps) for res in results if (eps := _chain_results(res, setting))]
+            if chained:
+                blocks.append(f"Setting `{name}`, figures from {setting['source']}.\n")
+            blocks += [_chain_comparison(res, eps, setting["methods"][res["policy"]["name"]]) for res, eps in chained]
+            continue
         matching = [res for res in results if _matches(res, setting)]
         if matching:
             blocks.append(f"Setting `{name}`, figures from {setting['source']}.\n")

@@ -164,3 +164,53 @@ def test_paper_comparison_matches_by_method_tasks_and_views(tmp_path):
     figures.write_text('[settings.x]\nsource = "t"\nviews = "both"\n[settings.x.methods.3dda]\n')
     with pytest.raises(ValueError, match="views"):
         load_paper_figures(figures)
+
+
+_CHAIN_SETTING = ('[settings.calvin]\nsource = "a chain table"\nviews = "multi"\nkind = "chains"\n'
+                  'task = "CALVIN-PlayTable-v1"\nenv_variant = "D"\n[settings.calvin.methods.3dda]\n')
+
+
+def _chain_result(policy: str, checkpoint: str | None, variant: str, completed: list[int]) -> dict:
+    episodes = [{"task": "CALVIN-PlayTable-v1", "seed": i, "success": c == 5,
+                 "chain": {"length": 5, "completed": c,
+                           "results": [{"subtask": "open_drawer", "success": j < c} for j in range(min(c + 1, 5))]}}
+                for i, c in enumerate(completed)]
+    return {"policy": {"name": policy, "preset": "cpu", "checkpoint": checkpoint, "config": {"cameras": ["a", "b"]}},
+            "settings": {"depth_noise": 0.0, "env_kwargs": {"env_variant": variant}}, "episodes": episodes}
+
+
+def test_chained_figures_compare_success_after_each_subtask_and_the_average_length(tmp_path):
+    from maniskill_dda.paper_figures import load_paper_figures, paper_comparison
+
+    figures = tmp_path / "figures.toml"
+    figures.write_text(_CHAIN_SETTING + "success_at = [90.0, 70.0, 50.0, 30.0, 10.0]\navg_len = 2.5\n")
+    settings = load_paper_figures(figures)
+    ours = _chain_result("3dda", "run/best", "D", [5, 3, 1, 0])  # at least 1..5: 3, 2, 2, 1, 1 of 4
+    text = paper_comparison([ours], settings)
+    assert "| ours % (95% Wilson) | 75.0 (30.1-95.4) | 50.0 (15.0-85.0) | 50.0 (15.0-85.0) | 25.0 (4.6-69.9) " \
+           "| 25.0 (4.6-69.9) | 2.25 |" in text
+    assert "| paper % | 90.0 | 70.0 | 50.0 | 30.0 | 10.0 | 2.50 |" in text
+    assert "| ours - paper | -15.0 | -20.0 | +0.0 | -5.0 | +15.0 | -0.25 |" in text
+    # only a trained policy of a method with figures, on the environment of the figures
+    for other in (_chain_result("oracle", None, "D", [5]), _chain_result("3dda", None, "D", [5]),
+                  _chain_result("3dda", "run/best", "A", [5]), _chain_result("act3d", "run/best", "D", [5])):
+        assert paper_comparison([other], settings) == ""
+    # the average length is the sum of the success-at rates: a transcription slip is caught
+    figures.write_text(_CHAIN_SETTING + "success_at = [90.0, 70.0, 50.0, 30.0, 10.0]\navg_len = 3.5\n")
+    with pytest.raises(ValueError, match="must equal the sum of success_at"):
+        load_paper_figures(figures)
+    figures.write_text(_CHAIN_SETTING + "success_at = [50.0, 70.0]\navg_len = 1.2\n")
+    with pytest.raises(ValueError, match="non-increasing"):
+        load_paper_figures(figures)
+    figures.write_text(_CHAIN_SETTING.replace("CALVIN-PlayTable-v1", "RLB-OpenDrawer-v1")
+                       + "success_at = [50.0]\navg_len = 0.5\n")
+    with pytest.raises(ValueError, match="registered chained task"):
+        load_paper_figures(figures)
+
+
+def test_committed_chain_figures_sum_to_their_average_length():
+    """A transcription check of the paper's CALVIN table: each row's success-at rates sum to its average length."""
+    from maniskill_dda.paper_figures import load_paper_figures
+
+    setting = load_paper_figures(ROOT / "leaderboard" / "paper_figures.toml")["calvin_abc_d"]
+    assert setting["methods"]["3dda"]["avg_len"] == 3.35 and setting["methods"]["dp3"]["avg_len"] == 0.31

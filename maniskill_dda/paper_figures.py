@@ -49,7 +49,8 @@ _VIEWS = ("single", "multi")
 
 
 def load_paper_figures(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
-    """Read and check a figures file; returns ``{setting: {"source", "views", "methods": {policy: {task: %}}}}``.
+    """Read and check a figures file; returns ``{setting: {"source", "views", "methods": {policy: {task: %}}}}``
+    (a ``kind = "chains"`` setting: ``"methods": {policy: {"success_at": [%...], "avg_len"}}``).
 
     Raises ValueError naming the file and the bad entry: a missing source, an unknown
     ``views``, a task id that no registered task has, or a figure outside 0-100.

@@ -198,6 +198,8 @@ def eval_(
 ) -> None:
     """Closed-loop evaluation of --checkpoint RUN (or a registered --policy such as `oracle`) on --task T...
 
+    A --policy given with --checkpoint must be the checkpoint's own (a check, not a choice).
+
     Episode seeds are held out from every demo (1 000 000 + SEED + i). The result JSON at
     --out is rewritten after every episode; rerunning with the same --out resumes, skipping
     finished episodes. --video DIR writes an mp4 per episode; --depth-noise SIGMA adds
@@ -209,10 +211,13 @@ def eval_(
     from maniskill_dda.evaluation import evaluate, make_policy
     from maniskill_dda.report import chain_table, markdown_table, table_rows
 
-    if (checkpoint is None) == (policy is None):
-        raise ValueError("give exactly one of --checkpoint RUN or --policy NAME (e.g. --policy oracle)")
-    if preset is not None and policy is None:
-        raise ValueError("--preset applies to --policy only (a checkpoint carries its own config)")
+    if checkpoint is None and policy is None:
+        raise ValueError("give --checkpoint RUN (a trained policy) or --policy NAME (e.g. --policy oracle)")
+    if checkpoint is not None:
+        if preset is not None:
+            raise ValueError("--preset applies to --policy alone (a checkpoint carries its own config)")
+        if policy is not None:
+            _check_checkpoint_policy(checkpoint, policy)
     target = checkpoint if checkpoint is not None else make_policy(policy, preset)
     result = evaluate(target, list(task), episodes, seed, out, video_dir=video, depth_noise=depth_noise,
                       sampler=sampler, sampler_steps=sampler_steps, progress=True,
@@ -220,6 +225,18 @@ def eval_(
     rows = table_rows([result])
     print((markdown_table(rows) if rows else "") + chain_table([result]), end="")
     print(f"results: {out}")
+
+
+def _check_checkpoint_policy(checkpoint: Path, policy: str) -> None:
+    """--policy next to --checkpoint must name the checkpoint's own policy."""
+    from maniskill_dda.policies.checkpoint import read_configs, resolve_checkpoint
+
+    if not Path(checkpoint).is_dir():
+        raise ValueError(f"checkpoint folder not found: {checkpoint} (give a run folder written by `mdda train`)")
+    held = read_configs(resolve_checkpoint(checkpoint))[0].name
+    if held != policy:
+        raise ValueError(f"--checkpoint {checkpoint} holds a '{held}' policy, not '{policy}': drop --policy "
+                         "(a checkpoint names its own) or give the checkpoint you meant")
 
 
 def merge_results(shards: tyro.conf.Positional[tuple[Path, ...]], out: Path,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import json
 from dataclasses import dataclass
+from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
@@ -302,10 +303,21 @@ def test_bad_arguments_are_clear_errors(tmp_path):
         evaluate(make_policy("oracle"), [CHEAP_TASK], 1, 0, out, sampler="ddim", sampler_steps=10)
     with pytest.raises(ValueError, match="--seed must be >= 0"):
         evaluate(make_policy("oracle"), [CHEAP_TASK], 1, -1, out)
-    with pytest.raises(ValueError, match="exactly one of --checkpoint"):
-        from maniskill_dda.cli import eval_
+    from maniskill_dda.cli import eval_
 
+    with pytest.raises(ValueError, match="give --checkpoint RUN .* or --policy NAME"):
         eval_(task=(CHEAP_TASK,), out=out)
+    # --policy beside --checkpoint must name the checkpoint's own policy
+    committed = Path(__file__).resolve().parents[1] / "leaderboard" / "checkpoints" / "dp3_cpu_foundation"
+    from maniskill_dda.cli import _check_checkpoint_policy
+
+    assert _check_checkpoint_policy(committed, "dp3") is None  # the matching name is accepted
+    with pytest.raises(ValueError, match=r"holds a 'dp3' policy, not '3dda': drop --policy"):
+        eval_(task=(CHEAP_TASK,), out=out, checkpoint=committed, policy="3dda")
+    with pytest.raises(ValueError, match="--preset applies to --policy alone"):
+        eval_(task=(CHEAP_TASK,), out=out, checkpoint=committed, preset="cpu")
+    with pytest.raises(ValueError, match="checkpoint folder not found"):
+        eval_(task=(CHEAP_TASK,), out=out, checkpoint=tmp_path / "nope", policy="dp3")
     assert not out.exists()
 
 

@@ -34,8 +34,15 @@ def git_commit(root: Path | None = None) -> str | None:
         return None
 
 
+def loaded_commit() -> str | None:
+    """The commit of the code this process runs: `git_commit()` as it was when this module was first
+    imported, so that a long run which writes its result at the end names the code it loaded, not
+    a checkout that moved on while it ran."""
+    return _LOADED_COMMIT
+
+
 def provenance() -> dict:
-    """Versions and commit to store next to every artefact."""
+    """Versions and commit (`loaded_commit`) to store next to every artefact."""
     def version(name: str) -> str | None:
         try:
             return metadata.version(name)
@@ -47,7 +54,7 @@ def provenance() -> dict:
         "mani_skill": version("mani-skill"),
         "sapien": version("sapien"),
         "torch": version("torch"),
-        "git_commit": git_commit(),
+        "git_commit": loaded_commit(),
         "platform": {"cpu": cpu_model(), "renderer": renderer()},
     }
 
@@ -77,3 +84,6 @@ def renderer() -> str | None:
         if line.strip().startswith("GPU:"):
             return line.split(":", 1)[1].strip()
     return summary.strip().splitlines()[0] if summary.strip() else None
+
+
+_LOADED_COMMIT = git_commit()

@@ -32,3 +32,17 @@ def test_written_results_and_tables_leave_the_commit_clean_but_code_changes_do_n
     _git(tmp_path, "checkout", "-q", "--", "leaderboard/leaderboard.toml")
     (tmp_path / "pkg" / "policy.py").write_text("x = 2\n")
     assert git_commit(tmp_path) == sha + "+dirty"
+
+
+def test_a_process_names_the_commit_it_loaded_even_after_the_checkout_moves(tmp_path):
+    """A long run writes its provenance at the end; a checkout updated meanwhile must not change it."""
+    import maniskill_dda.provenance as prov
+
+    loaded = prov.loaded_commit()
+    assert (loaded or "").split("+")[0] == (prov.git_commit() or "").split("+")[0]  # this checkout's commit
+    original = prov.git_commit
+    try:
+        prov.git_commit = lambda root=None: "f" * 40  # the checkout moved on
+        assert prov.provenance()["git_commit"] == loaded
+    finally:
+        prov.git_commit = original

@@ -162,20 +162,25 @@ def comparison_table(rows: Sequence[dict]) -> str:
     return "\n".join(tables)
 
 
+def _chained_episodes(results: Sequence[dict]) -> list[tuple[dict, str, list[dict]]]:
+    """(result, task, its chained episodes) for every result and task with chains, tasks sorted."""
+    out = []
+    for res in results:
+        by_task: dict[str, list[dict]] = {}
+        for ep in res["episodes"]:
+            if "chain" in ep:
+                by_task.setdefault(ep["task"], []).append(ep)
+        out += [(res, task, eps) for task, eps in sorted(by_task.items())]
+    return out
+
+
 def chain_table(results: Sequence[dict]) -> str:
     """CALVIN's metrics of every result with chained episodes, one row per (policy, task): the chains,
     the rate of chains that completed at least 1..L subtasks (%), and the average length (std over chains).
     Empty when no result has chains."""
     from maniskill_dda.evaluation.statistics import chain_metrics
 
-    rows = []
-    for res in results:
-        by_task: dict[str, list[dict]] = {}
-        for ep in res["episodes"]:
-            if "chain" in ep:
-                by_task.setdefault(ep["task"], []).append(ep)
-        for task, eps in sorted(by_task.items()):
-            rows.append((policy_label(res), task, chain_metrics(eps)))
+    rows = [(policy_label(res), task, chain_metrics(eps)) for res, task, eps in _chained_episodes(results)]
     if not rows:
         return ""
     length = max(m["length"] for _, _, m in rows)
@@ -198,14 +203,8 @@ def subtask_table(results: Sequence[dict]) -> str:
     result has chains."""
     from maniskill_dda.evaluation.statistics import subtask_counts
 
-    columns = []
-    for res in results:
-        by_task: dict[str, list[dict]] = {}
-        for ep in res["episodes"]:
-            if "chain" in ep:
-                by_task.setdefault(ep["task"], []).append(ep)
-        for task, eps in sorted(by_task.items()):
-            columns.append((f"{policy_label(res)} {short_task(task)}", subtask_counts(eps)))
+    columns = [(f"{policy_label(res)} {short_task(task)}", subtask_counts(eps))
+               for res, task, eps in _chained_episodes(results)]
     if not columns:
         return ""
     names = sorted({name for _, counts in columns for name in counts})

@@ -393,6 +393,67 @@ def test_leaderboard_installs_a_finished_run_as_its_checkpoint(tmp_path):
     assert not (dest / "last").exists() and [p.name for p in dest.parent.iterdir()] == ["x"]
 
 
+def test_a_checkpoint_too_large_for_git_is_refused_and_stays_in_its_run(tmp_path):
+    from maniskill_dda.sweeps.leaderboard import MAX_CHECKPOINT_BYTES, _install
+
+    run = tmp_path / "runs" / "x"
+    (run / "best").mkdir(parents=True)
+    with open(run / "best" / "model.safetensors", "wb") as f:
+        f.truncate(MAX_CHECKPOINT_BYTES + 1)  # sparse: costs no disk
+    dest = tmp_path / "checkpoints" / "x"
+    dest.parent.mkdir()
+    with pytest.raises(ValueError, match=r"50\.0 MiB, more than the 50 MiB.*smaller preset"):
+        _install({"run_dir": str(run), "install_to": str(dest)})
+    assert list(dest.parent.iterdir()) == [] and (run / "best" / "model.safetensors").is_file()
+    with open(run / "best" / "model.safetensors", "r+b") as f:
+        f.truncate(MAX_CHECKPOINT_BYTES)  # at the limit: installed
+    _install({"run_dir": str(run), "install_to": str(dest)})
+    assert (dest / "best" / "model.safetensors").stat().st_size == MAX_CHECKPOINT_BYTES
+
+
+def test_an_oversized_checkpoint_fails_its_entry_and_the_others_still_run(tmp_path, monkeypatch):
+    from maniskill_dda.tasks import suites
+
+    from maniskill_dda.sweeps import executors
+    from maniskill_dda.sweeps import leaderboard as lb
+
+    monkeypatch.setitem(suites.SUITES, "tiny1", suites.Suite("tiny1", (CHEAP_TASK,), ("front",), 1, "one cheap task"))
+    (tmp_path / "results").mkdir()
+    (tmp_path / "lb.toml").write_text(textwrap.dedent(f"""\
+        [protocol]
+        episodes = 1
+        runs = "{tmp_path / 'runs'}"
+        [entries.big]
+        policy = "3dda"
+        preset = "cpu"
+        train_suite = "tiny1"
+        demos_per_task = 1
+        steps = 1
+        eval_suite = "tiny1"
+        [entries.o]
+        policy = "oracle"
+        eval_suite = "tiny1"
+        """))
+    real_run_local = executors.run_local
+
+    def train_huge(batch, workers=1):  # a "training" that leaves weights too large for git
+        if batch and batch[0]["kind"] == "train":
+            for j in batch:
+                (Path(j["run_dir"]) / "best").mkdir(parents=True)
+                with open(Path(j["run_dir"]) / "best" / "model.safetensors", "wb") as f:
+                    f.truncate(lb.MAX_CHECKPOINT_BYTES + 1)
+            return [{"name": j["name"], "kind": "train", "ok": True, "error": None, "seconds": 0.0} for j in batch]
+        return real_run_local(batch, workers=workers)
+
+    monkeypatch.setattr(lb, "_prepare_suite_data", lambda job, jobs=1: None)
+    monkeypatch.setattr("maniskill_dda.sweeps.executors.run_local", train_huge)
+    status = lb.run_leaderboard(tmp_path / "lb.toml", readme=None)
+    assert [(f["name"], f["kind"]) for f in status["failed"]] == [("big", "train")]
+    assert "MiB" in status["failed"][0]["error"] and status["eval"] == 1
+    assert not (tmp_path / "checkpoints" / "big").exists()
+    assert {p.name for p in (tmp_path / "results").iterdir()} == {"o.json"}  # the oracle was still evaluated
+
+
 def test_reevaluating_an_entry_replaces_its_result_or_gives_the_old_one_back(tmp_path, monkeypatch):
     from maniskill_dda.tasks import suites
 

@@ -169,9 +169,22 @@ def _prepare_suite_data(job: dict[str, Any], jobs: int = 1) -> None:
                        progress=False)
 
 
+MAX_CHECKPOINT_BYTES = 50 * 2**20
+"""The most a committed checkpoint folder may hold (50 MiB): checkpoints live in git."""
+
+
 def _install(job: dict[str, Any]) -> None:
-    """Copy a finished run's best weights and records into the leaderboard's checkpoint folder."""
+    """Copy a finished run's best weights and records into the leaderboard's checkpoint folder.
+
+    ValueError, with nothing copied, when the best weights exceed :data:`MAX_CHECKPOINT_BYTES`;
+    the run folder keeps them.
+    """
     run, dest = Path(job["run_dir"]), Path(job["install_to"])
+    size = sum(f.stat().st_size for f in (run / "best").rglob("*") if f.is_file())
+    if size > MAX_CHECKPOINT_BYTES:
+        raise ValueError(f"{run / 'best'} holds {size / 2**20:.1f} MiB, more than the "
+                         f"{MAX_CHECKPOINT_BYTES / 2**20:.0f} MiB a committed checkpoint may take: "
+                         "train the entry with a smaller preset; the weights stay in the run folder")
     tmp = dest.with_name(dest.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     shutil.copytree(run / "best", tmp / "best")
@@ -229,7 +242,11 @@ def run_leaderboard(path: str | os.PathLike, policy: str | None = None, jobs: in
     failed = {r["name"] for r in records if not r["ok"]}
     for job in train_jobs:
         if job["name"] not in failed:
-            _install(job)
+            try:
+                _install(job)
+            except ValueError as e:  # its evaluation is skipped; the other entries go on
+                failed.add(job["name"])
+                records.append({"name": job["name"], "kind": "train", "ok": False, "seconds": 0.0, "error": str(e)})
     runnable = [j for j in eval_jobs if j["checkpoint"] is None or Path(j["checkpoint"]).name not in failed]
     records += execute(runnable)
     ok = {r["name"] for r in records if r["ok"]}

@@ -17,6 +17,7 @@ from maniskill_dda.report import (
     results_text,
     splice_readme,
 )
+from maniskill_dda.sweeps.leaderboard import MAX_CHECKPOINT_BYTES
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "leaderboard" / "results"
@@ -72,7 +73,7 @@ def test_committed_results_point_at_committed_checkpoints():
         assert folder.is_dir(), f"result references {ckpt}, which is not committed"
         assert any((folder / w / "model.safetensors").is_file() for w in ("best", "last"))
         sizes = [p.stat().st_size for p in folder.rglob("*") if p.is_file()]
-        assert sum(sizes) <= 50 * 2**20
+        assert sum(sizes) <= MAX_CHECKPOINT_BYTES, f"{ckpt} is too large to commit"
         assert res["provenance"]["git_commit"], "a result must record its commit"
 
 

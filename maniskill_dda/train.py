@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -33,6 +34,9 @@ from maniskill_dda.policies.checkpoint import (
     set_rng_state,
 )
 from maniskill_dda.train_config import TrainConfig, split_values
+
+if TYPE_CHECKING:
+    from torch.utils.data import ConcatDataset
 
 
 @dataclass
@@ -81,8 +85,9 @@ def merge_stats(stats: list[DatasetStats]) -> DatasetStats:
     )
 
 
-def load_datasets(paths: list[Path], split: str, config: Any, augment: bool):
-    """A concatenated KeyposeDataset over `paths` for `split`, and the merged statistics."""
+def load_datasets(paths: list[Path], split: str, config: Any, augment: bool
+                  ) -> tuple[ConcatDataset, DatasetStats, Callable[[list[dict]], dict]]:
+    """A concatenated KeyposeDataset over `paths` for `split`, the merged statistics and the batch collate."""
     from torch.utils.data import ConcatDataset
 
     from maniskill_dda.data.keypose_dataset import KeyposeDataset, collate

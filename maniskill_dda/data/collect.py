@@ -78,6 +78,7 @@ class CollectRequest:
 
     @property
     def attempt_limit(self) -> int:
+        """The most episodes tried for `episodes` successes: `max_attempts`, else 2 x episodes + 10."""
         return self.max_attempts if self.max_attempts is not None else 2 * self.episodes + 10
 
 

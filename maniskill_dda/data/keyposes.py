@@ -173,10 +173,12 @@ class KeyposeMatch:
 
     @property
     def precision(self) -> float:
+        """Share of predicted keyposes that match an expected one (1.0 when none is predicted)."""
         return self.true_positives / self.predicted if self.predicted else 1.0
 
     @property
     def recall(self) -> float:
+        """Share of expected keyposes that a predicted one matches (1.0 when none is expected)."""
         return self.true_positives / self.expected if self.expected else 1.0
 
     def __add__(self, other: KeyposeMatch) -> KeyposeMatch:

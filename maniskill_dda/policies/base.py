@@ -19,6 +19,7 @@ V cameras in the config's order, T target poses:
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -200,7 +201,8 @@ class PolicyEntry:
 POLICIES: dict[str, PolicyEntry] = {}
 
 
-def register_policy(config_cls: type[PolicyConfig], presets: dict[str, dict[str, Any]] | None = None):
+def register_policy(config_cls: type[PolicyConfig], presets: dict[str, dict[str, Any]] | None = None
+                    ) -> Callable[[type[Policy]], type[Policy]]:
     """Class decorator for a Policy subclass: registers it under `config_cls.name`."""
 
     def wrap(policy_cls: type[Policy]) -> type[Policy]:

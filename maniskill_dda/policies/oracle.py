@@ -45,6 +45,7 @@ class OracleConfig(PolicyConfig):
     trajectory_step: float = 0.02  # metres between trajectory waypoints (action_mode="trajectory")
 
     def validate(self) -> None:
+        """ValueError on an unknown action mode or a non-positive trajectory step."""
         super().validate()
         if self.action_mode not in ACTION_MODES:
             raise ValueError(f"config.action_mode must be one of {ACTION_MODES}, got '{self.action_mode}'")
@@ -89,10 +90,12 @@ class OraclePolicy(Policy):
         self.reset()
 
     def reset(self) -> None:
+        """Forget the expert's plan; the next act() asks the env for a fresh one."""
         self._keyposes = None
         self._gripper_open: bool | None = None  # the last commanded state (a held object keeps fingers apart)
 
     def act(self, obs: PosedObservation) -> Keypose | Trajectory | None:
+        """The expert's next keypose (or a straight trajectory to it); None once the expert is done."""
         if self._env is None:
             raise RuntimeError("the oracle needs the env: call attach_env(env, executor) after reset")
         if self._keyposes is None:

@@ -493,3 +493,29 @@ def test_reevaluating_an_entry_replaces_its_result_or_gives_the_old_one_back(tmp
     assert [(e["task"], e["seed"], e["success"]) for e in new["episodes"]] == \
         [(e["task"], e["seed"], e["success"]) for e in old["episodes"]]
     assert {p.name for p in (tmp_path / "results").iterdir()} == {"o.json"}  # the set-aside result is gone
+
+
+def test_a_suite_sweep_collects_its_demos_with_the_sweeps_jobs_once(tmp_path, monkeypatch):
+    from maniskill_dda.data import collect, training_set
+    from maniskill_dda.sweeps import runner
+
+    calls = []
+
+    def fake_collect(suite, out, episodes=None, jobs=1, **_):
+        calls.append((suite, episodes, jobs))
+        Path(out).mkdir(parents=True, exist_ok=True)
+
+    def fake_build(folders, out, progress=True):
+        Path(out).write_bytes(b"built")
+
+    monkeypatch.setattr(collect, "collect_suite", fake_collect)
+    monkeypatch.setattr(training_set, "build_training_set", fake_build)
+    raw = json.loads(json.dumps(TRAINED))
+    del raw["train"]["data"]
+    raw["train"].update(suite="foundation5", demos_per_task=3)
+    spec = validate_spec(raw)
+    data = runner._prepare_data(spec, tmp_path, jobs=2)
+    assert data == (str(tmp_path / "data" / "foundation5-3.h5"),)
+    assert calls == [("foundation5", 3, 2)]
+    runner._prepare_data(spec, tmp_path, jobs=2)  # built already: nothing is collected again
+    assert len(calls) == 1

@@ -28,10 +28,12 @@ from maniskill_dda.sweeps.spec import EvalPoint, SweepSpec, TrainPoint, load_swe
 __all__ = ["run_sweep", "pending_jobs"]
 
 
-def _prepare_data(spec: SweepSpec, out: Path, data: tuple[str, ...] | None = None) -> tuple[str, ...] | None:
+def _prepare_data(spec: SweepSpec, out: Path, data: tuple[str, ...] | None = None,
+                  jobs: int = 1) -> tuple[str, ...] | None:
     """A suite's training set (collected and built once, resumably); None when the file lists data.
 
     ``data`` (``--data``) replaces both: existing training sets or demo folders to train on.
+    ``jobs`` collects that many tasks of the suite at once (the sweep's ``--jobs``).
     """
     if data is not None:
         missing = [d for d in data if not Path(d).exists()]
@@ -48,7 +50,7 @@ def _prepare_data(spec: SweepSpec, out: Path, data: tuple[str, ...] | None = Non
     demos = out / "data" / f"{suite}-{n}"
     built = out / "data" / f"{suite}-{n}.h5"
     if not built.is_file():
-        collect_suite(suite, demos, episodes=n)
+        collect_suite(suite, demos, episodes=n, jobs=jobs)
         build_training_set([demos / t for t in get_suite(suite).tasks], built, progress=False)
     return (str(built),)
 
@@ -132,7 +134,7 @@ def run_sweep(spec_path: str | os.PathLike, out: str | os.PathLike, jobs: int = 
 def _run_unlocked(spec: SweepSpec, spec_path: Path, out: Path, jobs: int, backend: str, address: str | None,
                   gpus_per_job: float, data: tuple[str, ...] | None, t0: float) -> dict[str, Any]:
     _check_same_sweep(spec_path, out)
-    data = _prepare_data(spec, out, data)
+    data = _prepare_data(spec, out, data, jobs)
     train_jobs, ready, blocked = pending_jobs(spec, out, data)
 
     def execute(batch: list[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -519,3 +519,39 @@ def test_a_suite_sweep_collects_its_demos_with_the_sweeps_jobs_once(tmp_path, mo
     assert calls == [("foundation5", 3, 2)]
     runner._prepare_data(spec, tmp_path, jobs=2)  # built already: nothing is collected again
     assert len(calls) == 1
+
+
+def test_a_trained_suite_sweep_evaluates_without_collecting_its_demos_again(tmp_path, monkeypatch):
+    from maniskill_dda.data import collect
+    from maniskill_dda.sweeps import runner
+
+    def no_collect(*_, **__):
+        raise AssertionError("every point is trained: no demos should be collected")
+
+    spec_path = tmp_path / "sweep.toml"
+    spec_path.write_text(textwrap.dedent("""\
+        name = "attn"
+        [train]
+        policy = "3dda"
+        preset = "cpu"
+        suite = "foundation5"
+        demos_per_task = 3
+        steps = 10
+        seeds = [0]
+        grid = { attention = ["relative", "absolute"] }
+        [eval]
+        tasks = ["RLB-SlideBlock-v1"]
+        episodes = 2
+        grid = { sampler = ["ddim-10"] }
+        """))
+    out = tmp_path / "out"
+    spec = load_sweep(spec_path)
+    train_jobs, _, _ = pending_jobs(spec, out, runner._planned_data(spec, out))
+    for job in train_jobs:  # the trainings finished earlier; the demos were cleaned up since
+        Path(job["run_dir"]).mkdir(parents=True)
+        (Path(job["run_dir"]) / "sweep_point.json").write_text(json.dumps({"config": job["config"]}))
+    ran = []
+    monkeypatch.setattr(collect, "collect_suite", no_collect)
+    monkeypatch.setattr(runner, "run_local", lambda batch, workers, done: ran.extend(batch) or [])
+    run_sweep(spec_path, out)
+    assert sorted(j["kind"] for j in ran) == ["eval", "eval"]

@@ -134,7 +134,11 @@ def run_sweep(spec_path: str | os.PathLike, out: str | os.PathLike, jobs: int = 
 def _run_unlocked(spec: SweepSpec, spec_path: Path, out: Path, jobs: int, backend: str, address: str | None,
                   gpus_per_job: float, data: tuple[str, ...] | None, t0: float) -> dict[str, Any]:
     _check_same_sweep(spec_path, out)
-    data = _prepare_data(spec, out, data, jobs)
+    planned = _planned_data(spec, out) if data is None else None
+    if planned is not None and not pending_jobs(spec, out, planned)[0]:
+        data = planned  # every point is trained: evaluation needs no demos, so none are collected
+    else:
+        data = _prepare_data(spec, out, data, jobs)
     train_jobs, ready, blocked = pending_jobs(spec, out, data)
 
     def execute(batch: list[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -189,6 +189,11 @@ def selection_error(val: dict[str, float]) -> float:
     return max(parts) if parts else val["val/position_error_cm"]
 
 
+def best_validation(history: list[dict[str, float]]) -> dict[str, float] | None:
+    """The validation row whose weights are in ``best``: the first with the lowest `selection_error`."""
+    return min(history, key=selection_error) if history else None
+
+
 def check_trainable(policy: str) -> PolicyEntry:
     """The registry entry of `policy`; ValueError when it is unknown or has no training loss (the oracle)."""
     entry = get_policy_entry(policy)

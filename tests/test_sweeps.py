@@ -555,3 +555,41 @@ def test_a_trained_suite_sweep_evaluates_without_collecting_its_demos_again(tmp_
     monkeypatch.setattr(runner, "run_local", lambda batch, workers, done: ran.extend(batch) or [])
     run_sweep(spec_path, out)
     assert sorted(j["kind"] for j in ran) == ["eval", "eval"]
+
+
+def test_an_evaluated_training_point_records_the_validation_of_the_weights_it_evaluated(tmp_path):
+    from maniskill_dda.sweeps.executors import _training_record
+    from maniskill_dda.train import best_validation, selection_error
+
+    rows = [{"step": 1000, "val/first_position_error_cm": 9.0, "val/later_position_error_cm": 4.0},
+            {"step": 2000, "val/first_position_error_cm": 5.0, "val/later_position_error_cm": 6.0},
+            {"step": 3000, "val/first_position_error_cm": 7.0, "val/later_position_error_cm": 2.0},
+            {"step": 4000, "val/first_position_error_cm": 6.0, "val/later_position_error_cm": 1.0}]
+    # best = the lowest max(first, later): step 2000 (6.0) ties step 4000 (6.0); training kept the first.
+    assert [selection_error(r) for r in rows] == [9.0, 6.0, 7.0, 6.0]
+    assert best_validation(rows)["step"] == 2000 and best_validation([]) is None
+    run = tmp_path / "run"
+    (run / "best").mkdir(parents=True)
+    (run / "validation.json").write_text(json.dumps(rows))
+    trained = {"checkpoint": str(run / "best"), "record": {"train": {"steps": 4000}}}
+    assert _training_record(trained) == {"validation": rows[1]}
+    assert _training_record({**trained, "record": {"train": None}}) == {}  # a committed checkpoint: not ours
+    assert _training_record({**trained, "checkpoint": str(tmp_path / "elsewhere" / "best")}) == {}
+
+
+def test_the_report_shows_first_and_later_keypose_validation_beside_success(tmp_path):
+    def result(attention: str, seed: int, first: float) -> dict:
+        return {"sweep": {"point": {"attention": attention, "seed": seed},
+                          "validation": {"val/first_position_error_cm": first, "val/later_position_error_cm": 2.0}},
+                "settings": {"tasks": ["T"], "episodes": 1}, "episodes": [{"task": "T", "success": True}]}
+
+    from maniskill_dda.sweeps.aggregate import _axis_table
+
+    configs = configurations([result("relative", 0, 4.0), result("relative", 1, 6.0), result("absolute", 0, 9.0)])
+    table = _axis_table(configs, "attention", ["T"])
+    assert "val. first keypose (cm) | val. later keyposes (cm) |" in table
+    assert "| 5.0 ± 1.4 | 2.0 ± 0.0 | 2 | 2 |" in table  # relative: two seeds
+    assert "| 9.0 | 2.0 | 1 | 1 |" in table
+    plain = _axis_table(configurations([{**result("relative", 0, 4.0), "sweep": {"point": {"attention": "relative"}}}]),
+                        "attention", ["T"])
+    assert "val." not in plain  # evaluation-only sweeps keep their columns

@@ -3,7 +3,9 @@
 Results are grouped by configuration: the values of every sweep axis except the training
 seed. Per configuration and task the success rate is pooled over seeds, with its 95% Wilson
 interval; the overall rate pools every episode, and the mean and std over seeds come from
-each seed's overall rate. Each axis gets a table (its values, the other axes shown beside)
+each seed's overall rate. A point that the sweep trained also shows its offline localisation:
+the validation first- and later-keypose position errors of the weights evaluated, mean and
+std over seeds. Each axis gets a table (its values, the other axes shown beside)
 and a verdict per pair of its values whose other axes are equal: the difference in overall
 success with a 95% bootstrap interval that resamples seeds, then episodes within each seed.
 
@@ -67,8 +69,10 @@ def configurations(results: Sequence[dict]) -> list[dict]:
     for res in results:
         point = dict(res["sweep"]["point"])
         seed = point.pop("seed", None)
-        g = groups.setdefault(_key(point), {"axes": point, "seeds": {}, "planned_episodes": 0})
+        g = groups.setdefault(_key(point), {"axes": point, "seeds": {}, "planned_episodes": 0, "validation": {}})
         g["planned_episodes"] += len(res["settings"]["tasks"]) * int(res["settings"]["episodes"])
+        if res["sweep"].get("validation"):
+            g["validation"][seed] = res["sweep"]["validation"]
         per_task = g["seeds"].setdefault(seed, {})
         for ep in res["episodes"]:
             per_task.setdefault(ep["task"], []).append(bool(ep["success"]))
@@ -141,11 +145,24 @@ def _order(value: Any) -> tuple:
     return (1, 0.0, tuple((0, int(p), "") if p.isdigit() else (1, 0, p) for p in parts))
 
 
+VALIDATION_COLUMNS = (("val/first_position_error_cm", "val. first keypose (cm)"),
+                      ("val/later_position_error_cm", "val. later keyposes (cm)"))
+
+
+def _mean_std(values: list[float], fmt: str = "{:.1f}") -> str:
+    if not values:
+        return "-"
+    std = f" ± {fmt.format(float(np.std(values, ddof=1)))}" if len(values) > 1 else ""
+    return fmt.format(float(np.mean(values))) + std
+
+
 def _axis_table(configs: list[dict], axis: str, tasks: list[str]) -> str:
     others = sorted({k for c in configs for k in c["axes"] if k != axis})
+    val_cols = [(k, h) for k, h in VALIDATION_COLUMNS if any(k in v for c in configs for v in c["validation"].values())]
     head = f"| {axis} | " + "".join(f"{o} | " for o in others) + "".join(f"{short_task(t)} | " for t in tasks) + \
-        "overall (95% Wilson) | mean ± std over seeds | seeds | episodes |"
-    lines = [head, "| --- |" + " --- |" * len(others) + " ---: |" * (len(tasks) + 4)]
+        "overall (95% Wilson) | mean ± std over seeds | " + "".join(f"{h} | " for _, h in val_cols) + \
+        "seeds | episodes |"
+    lines = [head, "| --- |" + " --- |" * len(others) + " ---: |" * (len(tasks) + len(val_cols) + 4)]
     for c in sorted(configs, key=lambda c: ([_order(c["axes"].get(o)) for o in others], _order(c["axes"].get(axis)))):
         cells = [f"{c['axes'].get(axis)}", *(str(c["axes"].get(o)) for o in others)]
         for t in tasks:
@@ -153,7 +170,9 @@ def _axis_table(configs: list[dict], axis: str, tasks: list[str]) -> str:
             cells.append("-" if r is None else f"{_fmt(r['success'])} ({_fmt(r['ci95'][0])}-{_fmt(r['ci95'][1])})")
         cells.append(f"**{_fmt(c['success'])}** ({_fmt(c['ci95'][0])}-{_fmt(c['ci95'][1])})")
         std = "" if c["seed_std"] is None else f" ± {_fmt(c['seed_std'])}"
-        cells += [f"{_fmt(c['seed_mean'])}{std}", str(len(c["seeds"])), _episodes(c)]
+        cells.append(f"{_fmt(c['seed_mean'])}{std}")
+        cells += [_mean_std([v[k] for v in c["validation"].values() if k in v]) for k, _ in val_cols]
+        cells += [str(len(c["seeds"])), _episodes(c)]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -77,8 +77,20 @@ def _evaluate(job: dict[str, Any]) -> None:
     evaluate(target, job["tasks"], job["episodes"], job["seed"], out, depth_noise=job["depth_noise"],
              sampler=job["sampler"], sampler_steps=job["sampler_steps"], env_kwargs=job.get("env_kwargs"))
     result = read_json(out, "evaluation result")
-    result[job.get("record_key", "sweep")] = job["record"]
+    result[job.get("record_key", "sweep")] = {**job["record"], **_training_record(job)}
     write_json_atomic(out, result)
+
+
+def _training_record(job: dict[str, Any]) -> dict[str, Any]:
+    """For a point trained by the sweep: the validation row of the weights evaluated (first and later
+    keypose errors), so that the report can show localisation beside success from result JSONs alone."""
+    from maniskill_dda.io import read_json
+    from maniskill_dda.train import best_validation
+
+    history = Path(job["checkpoint"]).parent / "validation.json" if job.get("checkpoint") else None
+    if not job["record"].get("train") or history is None or not history.is_file():
+        return {}
+    return {"validation": best_validation(read_json(history, "validation history"))}
 
 
 def _report(done: Callable[[dict[str, Any]], None] | None, rec: dict[str, Any]) -> dict[str, Any]:

@@ -339,6 +339,7 @@ def sweep_run(
     gpus_per_job: float = 0.0,
     dry_run: bool = False,
     data: tuple[Path, ...] | None = None,
+    evaluate_only: bool = False,
 ) -> None:
     """Train and evaluate every point of the sweep file SWEEP that OUT does not hold yet.
 
@@ -346,17 +347,21 @@ def sweep_run(
     --backend ray runs them as Ray tasks (--address of a running cluster, else a local Ray),
     with --gpus-per-job GPUs each. Rerunning skips finished points and resumes interrupted
     ones; --dry-run lists what would run; --data replaces the file's training data (training
-    sets or demo folders, e.g. one already built for its suite). Then `mdda sweep report OUT`.
+    sets or demo folders, e.g. one already built for its suite); --evaluate-only evaluates the
+    points whose training has finished and trains nothing (early results from a long sweep).
+    Then `mdda sweep report OUT`.
     """
     from maniskill_dda.sweeps.runner import run_sweep
 
     status = run_sweep(sweep, out, jobs=jobs, backend=backend, address=address, gpus_per_job=gpus_per_job,
-                       dry_run=dry_run, data=tuple(map(str, data)) if data else None)
+                       dry_run=dry_run, data=tuple(map(str, data)) if data else None, evaluate_only=evaluate_only)
     if dry_run:
         return
     print(f"ran {status['jobs_run']} job(s) in {status['wall_seconds']:.0f} s; failed: {len(status['failed'])}"
           + (f"; skipped after a failed training: {len(status['skipped_after_failed_training'])}"
-             if status["skipped_after_failed_training"] else ""))
+             if status["skipped_after_failed_training"] else "")
+          + (f"; waiting for their training: {len(status['waiting_for_training'])}"
+             if status.get("waiting_for_training") else ""))
     for f in status["failed"]:
         print(f"  FAILED {f['kind']} {f['name']}: {f['error'].splitlines()[0]}")
     if status["failed"]:

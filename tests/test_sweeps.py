@@ -528,8 +528,17 @@ def test_a_trained_suite_sweep_evaluates_without_collecting_its_demos_again(tmp_
     def no_collect(*_, **__):
         raise AssertionError("every point is trained: no demos should be collected")
 
-    spec_path = tmp_path / "sweep.toml"
-    spec_path.write_text(textwrap.dedent("""\
+    spec_path, out = _two_arm_suite_sweep(tmp_path), tmp_path / "out"
+    _mark_trained(spec_path, out, 2)  # the trainings finished earlier; the demos were cleaned up since
+    ran = []
+    monkeypatch.setattr(collect, "collect_suite", no_collect)
+    monkeypatch.setattr(runner, "run_local", lambda batch, workers, done: ran.extend(batch) or [])
+    run_sweep(spec_path, out)
+    assert sorted(j["kind"] for j in ran) == ["eval", "eval"]
+
+
+def _two_arm_suite_sweep(tmp_path: Path) -> Path:
+    return _write(tmp_path, """\
         name = "attn"
         [train]
         policy = "3dda"
@@ -543,18 +552,35 @@ def test_a_trained_suite_sweep_evaluates_without_collecting_its_demos_again(tmp_
         tasks = ["RLB-SlideBlock-v1"]
         episodes = 2
         grid = { sampler = ["ddim-10"] }
-        """))
-    out = tmp_path / "out"
+        """)
+
+
+def _mark_trained(spec_path: Path, out: Path, n: int) -> list[str]:
+    """Mark the first ``n`` training points of the sweep as finished; returns their names."""
+    from maniskill_dda.sweeps import runner
+
     spec = load_sweep(spec_path)
     train_jobs, _, _ = pending_jobs(spec, out, runner._planned_data(spec, out))
-    for job in train_jobs:  # the trainings finished earlier; the demos were cleaned up since
+    for job in train_jobs[:n]:
         Path(job["run_dir"]).mkdir(parents=True)
         (Path(job["run_dir"]) / "sweep_point.json").write_text(json.dumps({"config": job["config"]}))
-    ran = []
-    monkeypatch.setattr(collect, "collect_suite", no_collect)
-    monkeypatch.setattr(runner, "run_local", lambda batch, workers, done: ran.extend(batch) or [])
-    run_sweep(spec_path, out)
-    assert sorted(j["kind"] for j in ran) == ["eval", "eval"]
+    return [j["name"] for j in train_jobs[:n]]
+
+
+def test_evaluate_only_evaluates_the_trained_points_and_trains_nothing(tmp_path, monkeypatch):
+    from maniskill_dda.data import collect
+    from maniskill_dda.sweeps import runner
+
+    spec_path, out = _two_arm_suite_sweep(tmp_path), tmp_path / "out"
+    (trained,) = _mark_trained(spec_path, out, 1)
+    monkeypatch.setattr(collect, "collect_suite", lambda *a, **k: pytest.fail("nothing may be collected"))
+    batches = []
+    monkeypatch.setattr(runner, "run_local", lambda batch, workers, done: batches.append(batch) or [])
+    status = run_sweep(spec_path, out, evaluate_only=True)
+    ran = [j for b in batches for j in b]
+    assert [j["kind"] for j in ran] == ["eval"] and Path(ran[0]["checkpoint"]).parent.name == trained
+    assert len(status["waiting_for_training"]) == 1 and trained not in status["waiting_for_training"][0]
+    assert run_sweep(spec_path, out, evaluate_only=True, dry_run=True) == {"train": 0, "eval": 1, "failed": []}
 
 
 def test_an_evaluated_training_point_records_the_validation_of_the_weights_it_evaluated(tmp_path):

@@ -112,10 +112,12 @@ def _check_same_sweep(spec_path: Path, out: Path) -> None:
 
 def run_sweep(spec_path: str | os.PathLike, out: str | os.PathLike, jobs: int = 1, backend: str = "local",
               address: str | None = None, gpus_per_job: float = 0.0, dry_run: bool = False,
-              data: tuple[str, ...] | None = None) -> dict[str, Any]:
+              data: tuple[str, ...] | None = None, evaluate_only: bool = False) -> dict[str, Any]:
     """Run what is missing of the sweep at ``spec_path`` into ``out``; returns this invocation's status.
 
     ``data`` replaces the file's training data (e.g. a training set already built for its suite).
+    ``evaluate_only`` runs only the evaluations whose training point has finished; the status lists
+    the evaluations left waiting for their training under ``waiting_for_training``.
     """
     if backend not in BACKENDS:
         raise ValueError(f"--backend must be one of {BACKENDS}, got '{backend}'")
@@ -125,21 +127,27 @@ def run_sweep(spec_path: str | os.PathLike, out: str | os.PathLike, jobs: int = 
     if dry_run:
         planned = tuple(data) if data is not None else _planned_data(spec, out)
         train_jobs, ready, blocked = pending_jobs(spec, out, planned)
+        if evaluate_only:
+            train_jobs, blocked = [], []
         print(describe([*train_jobs, *ready, *blocked]) or "nothing to do")
         return {"train": len(train_jobs), "eval": len(ready) + len(blocked), "failed": []}
     with exclusive_folder_lock(out, "sweep folder"):
-        return _run_unlocked(spec, spec_path, out, jobs, backend, address, gpus_per_job, data, t0)
+        return _run_unlocked(spec, spec_path, out, jobs, backend, address, gpus_per_job, data, t0, evaluate_only)
 
 
 def _run_unlocked(spec: SweepSpec, spec_path: Path, out: Path, jobs: int, backend: str, address: str | None,
-                  gpus_per_job: float, data: tuple[str, ...] | None, t0: float) -> dict[str, Any]:
+                  gpus_per_job: float, data: tuple[str, ...] | None, t0: float,
+                  evaluate_only: bool = False) -> dict[str, Any]:
     _check_same_sweep(spec_path, out)
     planned = _planned_data(spec, out) if data is None else None
-    if planned is not None and not pending_jobs(spec, out, planned)[0]:
+    if planned is not None and (evaluate_only or not pending_jobs(spec, out, planned)[0]):
         data = planned  # every point is trained: evaluation needs no demos, so none are collected
     else:
         data = _prepare_data(spec, out, data, jobs)
     train_jobs, ready, blocked = pending_jobs(spec, out, data)
+    waiting = [j["name"] for j in blocked] if evaluate_only else []
+    if evaluate_only:
+        train_jobs, blocked = [], []
 
     def execute(batch: list[dict[str, Any]]) -> list[dict[str, Any]]:
         def done(rec: dict[str, Any]) -> None:
@@ -156,8 +164,7 @@ def _run_unlocked(spec: SweepSpec, spec_path: Path, out: Path, jobs: int, backen
     runnable = ready + [j for j in blocked if Path(j["checkpoint"]).parent.name not in failed_train]
     skipped = [j["name"] for j in blocked if Path(j["checkpoint"]).parent.name in failed_train]
     records += execute(runnable)
-    status = _update_status(out, spec, records, skipped, time.perf_counter() - t0, backend)
-    return status
+    return _update_status(out, spec, records, skipped, time.perf_counter() - t0, backend, waiting)
 
 
 def _planned_data(spec: SweepSpec, out: Path) -> tuple[str, ...] | None:
@@ -171,13 +178,13 @@ def _planned_data(spec: SweepSpec, out: Path) -> tuple[str, ...] | None:
 
 
 def _update_status(out: Path, spec: SweepSpec, records: list[dict[str, Any]], skipped: list[str],
-                   seconds: float, backend: str) -> dict[str, Any]:
+                   seconds: float, backend: str, waiting: list[str] = ()) -> dict[str, Any]:
     path = out / "status.json"
     status = read_json(path, "sweep status") if path.is_file() else {"sweep": spec.name, "invocations": []}
     failed = [{"name": r["name"], "kind": r["kind"], "error": r["error"]} for r in records if not r["ok"]]
     entry = {"finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "backend": backend,
              "wall_seconds": seconds, "jobs_run": len(records), "failed": failed,
-             "skipped_after_failed_training": skipped,
+             "skipped_after_failed_training": skipped, "waiting_for_training": list(waiting),
              "job_seconds": {r["name"]: r["seconds"] for r in records}}
     status["invocations"].append(entry)
     status["wall_seconds_total"] = sum(i["wall_seconds"] for i in status["invocations"])

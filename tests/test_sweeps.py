@@ -619,3 +619,31 @@ def test_the_report_shows_first_and_later_keypose_validation_beside_success(tmp_
     plain = _axis_table(configurations([{**result("relative", 0, 4.0), "sweep": {"point": {"attention": "relative"}}}]),
                         "attention", ["T"])
     assert "val." not in plain  # evaluation-only sweeps keep their columns
+
+
+COMMITTED_RUNS = sorted(p.parent for p in (Path(__file__).resolve().parents[1] / "leaderboard" / "sweeps")
+                        .glob("*/runs/*/sweep_point.json"))
+
+
+@pytest.mark.parametrize("run", COMMITTED_RUNS, ids=[f"{p.parents[1].name}/{p.name}" for p in COMMITTED_RUNS])
+def test_committed_sweep_weights_restore_as_trained_points_of_their_sweep(run, tmp_path):
+    import shutil
+
+    from safetensors import safe_open
+
+    from maniskill_dda.sweeps.leaderboard import MAX_CHECKPOINT_BYTES
+    from maniskill_dda.sweeps.runner import _trained
+
+    marker = json.loads((run / "sweep_point.json").read_text())
+    spec = load_sweep(run.parents[1] / "sweep.toml")
+    (point,) = [p for p in spec.train_points(tuple(marker["config"]["data"])) if p.name == run.name]
+    assert marker["config"] == point.config() and marker["step"] == point.steps
+    config = json.loads((run / "best" / "config.json").read_text())
+    assert point.axes and all(config[k] == v for k, v in point.axes.items())  # the weights are of their point
+    with safe_open(run / "best" / "model.safetensors", "pt") as f:
+        assert len(list(f.keys())) > 0
+    assert sum(p.stat().st_size for p in run.rglob("*") if p.is_file()) <= MAX_CHECKPOINT_BYTES
+    out = tmp_path / "out"
+    assert not _trained(point, out)
+    shutil.copytree(run, out / "runs" / run.name)
+    assert _trained(point, out)  # what the PROTOCOL promises: copied into OUT/runs, the point needs no training

@@ -647,3 +647,15 @@ def test_committed_sweep_weights_restore_as_trained_points_of_their_sweep(run, t
     assert not _trained(point, out)
     shutil.copytree(run, out / "runs" / run.name)
     assert _trained(point, out)  # what the PROTOCOL promises: copied into OUT/runs, the point needs no training
+
+
+def test_a_verdict_is_provisional_while_training_seeds_are_missing(tmp_path):
+    sweep = Path(__file__).resolve().parents[1] / "leaderboard" / "sweeps" / "attention"
+    (tmp_path / "results").mkdir()
+    (tmp_path / "sweep.toml").write_text((sweep / "sweep.toml").read_text())
+    for arm in ("relative", "absolute"):  # one evaluated training seed per arm, of the three the file plans
+        first = sorted((sweep / "results").glob(f"attention={arm},seed=0-*.json"))[0]
+        (tmp_path / "results" / first.name).write_text(first.read_text())
+    text = sweep_report(tmp_path, tmp_path / "t.md", tmp_path / "p.png")
+    assert text.count("| 1 of 3 | 125 |") == 2
+    assert "Provisional: absolute has 1 of 3 training seeds; relative has 1 of 3 training seeds." in text

@@ -99,6 +99,11 @@ def planned_points(spec_path: str | os.PathLike) -> tuple[str, list[EvalPoint]]:
     return spec.name, spec.eval_points(spec.train_points(), spec.eval_tasks())
 
 
+def _seeds(c: dict) -> str:
+    n, planned = len(c["seeds"]), c.get("planned_seeds", 0)
+    return str(n) if n >= planned else f"{n} of {planned}"
+
+
 def _episodes(c: dict) -> str:
     n, planned = c["episodes"], c["planned_episodes"]
     return str(n) if n >= planned else f"{n} of {planned}"
@@ -172,7 +177,7 @@ def _axis_table(configs: list[dict], axis: str, tasks: list[str]) -> str:
         std = "" if c["seed_std"] is None else f" ± {_fmt(c['seed_std'])}"
         cells.append(f"{_fmt(c['seed_mean'])}{std}")
         cells += [_mean_std([v[k] for v in c["validation"].values() if k in v]) for k, _ in val_cols]
-        cells += [str(len(c["seeds"])), _episodes(c)]
+        cells += [_seeds(c), _episodes(c)]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -193,9 +198,11 @@ def _verdicts(configs: list[dict], axis: str) -> list[str]:
             else:
                 word = "no clear difference (the interval contains 0)"
             ctx = "" if rest == "{}" else f" (with {', '.join(f'{k}={v}' for k, v in json.loads(rest).items())})"
-            short = [c for c in (a, b) if c["episodes"] < c["planned_episodes"]]
-            caveat = "" if not short else " Provisional: " + "; ".join(
-                f"{c['axes'][axis]} has {_episodes(c)} episodes" for c in short) + "."
+            short = [f"{c['axes'][axis]} has {_episodes(c)} episodes" for c in (a, b)
+                     if c["episodes"] < c["planned_episodes"]]
+            short += [f"{c['axes'][axis]} has {_seeds(c)} training seeds" for c in (a, b)
+                      if len(c["seeds"]) < c.get("planned_seeds", 0)]
+            caveat = "" if not short else " Provisional: " + "; ".join(short) + "."
             lines.append(f"- {axis}: {a['axes'][axis]} - {b['axes'][axis]}{ctx}: {100 * d:+.1f} points, "
                          f"95% bootstrap interval [{100 * lo:+.1f}, {100 * hi:+.1f}] over seeds and episodes: "
                          f"{word}.{caveat}")
@@ -241,6 +248,9 @@ def sweep_report(folder: str | os.PathLike, out: str | os.PathLike | None = None
     results = load_sweep_results(folder, planned, sweep)
     name = results[0]["sweep"]["sweep"]
     configs = configurations(results)
+    for c in configs:  # seeds the sweep file plans for this configuration, evaluated or not
+        c["planned_seeds"] = len({p.point().get("seed") for p in planned
+                                  if {k: v for k, v in p.point().items() if k != "seed"} == c["axes"]})
     tasks = sorted({t for c in configs for t in c["tasks"]})
     axes = list(dict.fromkeys(k for c in configs for k in c["axes"]))
     train = results[0]["sweep"].get("train")
@@ -249,7 +259,8 @@ def sweep_report(folder: str | os.PathLike, out: str | os.PathLike | None = None
         lines.append(f"Training: policy `{train['policy']}`, preset `{train['preset']}`, {train['steps']} steps per "
                      f"run, data {', '.join(Path(d).name for d in train['data'])}.")
     ev = results[0]["sweep"]["eval"]
-    what = f" of checkpoint `{results[0]['sweep']['checkpoint']}`" if results[0]["sweep"].get("checkpoint") else ""
+    what = " of each point's best weights (its lowest validation error)" if train is not None else \
+        f" of checkpoint `{results[0]['sweep']['checkpoint']}`" if results[0]["sweep"].get("checkpoint") else ""
     lines += [f"Evaluation{what}: {ev['episodes']} held-out episodes per task and point, evaluation seed "
               f"{ev['seed']}.", ""]
     platforms = sorted({json.dumps(r["provenance"].get("platform"), sort_keys=True) for r in results})

@@ -601,6 +601,7 @@ def test_an_evaluated_training_point_records_the_validation_of_the_weights_it_ev
     assert _training_record(trained) == {"validation": rows[1]}
     assert _training_record({**trained, "record": {"train": None}}) == {}  # a committed checkpoint: not ours
     assert _training_record({**trained, "checkpoint": str(tmp_path / "elsewhere" / "best")}) == {}
+    assert _training_record({**trained, "record_key": "leaderboard"}) == {}  # leaderboard records stay as they are
 
 
 def test_the_report_shows_first_and_later_keypose_validation_beside_success(tmp_path):

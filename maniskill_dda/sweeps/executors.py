@@ -88,7 +88,8 @@ def _training_record(job: dict[str, Any]) -> dict[str, Any]:
     from maniskill_dda.train import best_validation
 
     history = Path(job["checkpoint"]).parent / "validation.json" if job.get("checkpoint") else None
-    if not job["record"].get("train") or history is None or not history.is_file():
+    if job.get("record_key", "sweep") != "sweep" or not job["record"].get("train") or history is None \
+            or not history.is_file():
         return {}
     return {"validation": best_validation(read_json(history, "validation history"))}
 

@@ -154,11 +154,11 @@ VALIDATION_COLUMNS = (("val/first_position_error_cm", "val. first keypose (cm)")
                       ("val/later_position_error_cm", "val. later keyposes (cm)"))
 
 
-def _mean_std(values: list[float], fmt: str = "{:.1f}") -> str:
+def _mean_std(values: list[float]) -> str:
     if not values:
         return "-"
-    std = f" ± {fmt.format(float(np.std(values, ddof=1)))}" if len(values) > 1 else ""
-    return fmt.format(float(np.mean(values))) + std
+    std = f" ± {np.std(values, ddof=1):.1f}" if len(values) > 1 else ""
+    return f"{np.mean(values):.1f}{std}"
 
 
 def _axis_table(configs: list[dict], axis: str, tasks: list[str]) -> str:

@@ -141,7 +141,7 @@ def _run_unlocked(spec: SweepSpec, spec_path: Path, out: Path, jobs: int, backen
     _check_same_sweep(spec_path, out)
     planned = _planned_data(spec, out) if data is None else None
     if planned is not None and (evaluate_only or not pending_jobs(spec, out, planned)[0]):
-        data = planned  # every point is trained: evaluation needs no demos, so none are collected
+        data = planned  # no training will run: evaluation needs no demos, so none are collected
     else:
         data = _prepare_data(spec, out, data, jobs)
     train_jobs, ready, blocked = pending_jobs(spec, out, data)

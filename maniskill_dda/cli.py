@@ -368,15 +368,25 @@ def sweep_run(
         sys.exit(1)
 
 
-def sweep_report(folder: tyro.conf.Positional[Path], out: Path | None = None, plot: Path | None = None) -> None:
+def sweep_report(folder: tyro.conf.Positional[Path], out: Path | None = None, plot: Path | None = None,
+                 readme: Path | None = None) -> None:
     """Tables per axis (pooled Wilson intervals per task and overall, mean and std over seeds),
     a bootstrap verdict per compared pair, and a plot, from the result JSONs under FOLDER.
 
-    Written to FOLDER/table.md and FOLDER/plot.png unless --out / --plot say otherwise.
+    Written to FOLDER/table.md and FOLDER/plot.png unless --out / --plot say otherwise. With
+    --readme README.md, a short summary (overall success, worst task, verdicts against the best
+    value) also replaces the sweep's block in that README, between its sweep:NAME markers.
     """
     from maniskill_dda.sweeps.aggregate import sweep_report as make
+    from maniskill_dda.sweeps.aggregate import write_readme_summary
 
     print(make(folder, out, plot), end="")
+    if readme is not None:
+        try:
+            write_readme_summary(folder, readme)
+        except ValueError as e:
+            raise SystemExit(f"mdda sweep report: {readme}: {e}") from None
+        print(f"README block written: {readme}")
 
 
 def leaderboard_run(

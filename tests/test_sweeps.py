@@ -10,7 +10,15 @@ import pytest
 import test_train_loop as toy  # registers the toy policy
 
 from maniskill_dda.io import FolderInUseError
-from maniskill_dda.sweeps.aggregate import bootstrap_difference, configurations, sweep_report
+from maniskill_dda.report import readme_table
+from maniskill_dda.sweeps.aggregate import (
+    bootstrap_difference,
+    configurations,
+    readme_markers,
+    readme_summary,
+    sweep_report,
+    write_readme_summary,
+)
 from maniskill_dda.sweeps.executors import run_job, shard_counts, shard_jobs
 from maniskill_dda.sweeps.runner import pending_jobs, run_sweep
 from maniskill_dda.sweeps.spec import load_sweep, parse_sampler, validate_spec
@@ -313,6 +321,10 @@ def test_committed_sweep_files_validate_and_their_tables_regenerate(path, tmp_pa
     if (path.parent / "results").is_dir():
         assert sweep_report(path.parent, tmp_path / "table.md", tmp_path / "plot.png") == \
             (path.parent / "table.md").read_text(), f"stale: run `mdda sweep report {path.parent}`"
+        readme = path.parents[3] / "README.md"
+        name, summary = readme_summary(path.parent, readme)
+        assert readme_table(readme.read_text(), *readme_markers(name)) == summary, \
+            f"stale README block: run `mdda sweep report {path.parent.relative_to(readme.parent)} --readme README.md`"
 
 
 def test_committed_leaderboard_lists_every_result_and_runs_only_what_is_missing():
@@ -660,3 +672,43 @@ def test_a_verdict_is_provisional_while_training_seeds_are_missing(tmp_path):
     text = sweep_report(tmp_path, tmp_path / "t.md", tmp_path / "p.png")
     assert text.count("| 1 of 3 | 125 |") == 2
     assert "Provisional: absolute has 1 of 3 training seeds; relative has 1 of 3 training seeds." in text
+
+
+def test_the_readme_summary_repeats_the_reports_verdicts_against_the_best_value_and_splices_in_place(
+        tmp_path, monkeypatch):
+    import maniskill_dda.sweeps.aggregate as agg
+
+    def result(sampler: str, successes: dict[str, list[bool]]) -> dict:
+        episodes = [{"task": t, "success": o, "seed": i} for t, outs in successes.items() for i, o in enumerate(outs)]
+        return {"sweep": {"sweep": "s", "point": {"sampler": sampler}, "eval": {"episodes": 4, "seed": 1_000_000},
+                          "checkpoint": "ck"}, "provenance": {},
+                "settings": {"tasks": list(successes), "episodes": 4}, "episodes": episodes}
+
+    arms = {"ddim-1": {"RLB-A-v1": [False] * 4, "RLB-B-v1": [True, False, False, False]},
+            "ddim-10": {"RLB-A-v1": [True] * 4, "RLB-B-v1": [True, True, True, False]},
+            "ddim-5": {"RLB-A-v1": [True, True, False, False], "RLB-B-v1": [False] * 4}}
+    results = [result(k, v) for k, v in arms.items()]
+    monkeypatch.setattr(agg, "load_sweep_results", lambda *a, **k: results)  # these results, not files
+    folder = tmp_path / "s"
+    folder.mkdir()
+    report = sweep_report(folder)
+    readme = tmp_path / "README.md"
+    name, summary = readme_summary(folder, readme)
+    start, end = readme_markers(name)
+    readme.write_text(f"# top\n\n{start}\nold\n{end}\n\ntail\n")
+    assert write_readme_summary(folder, readme) == summary
+    spliced = readme.read_text()
+    assert write_readme_summary(folder, readme) == summary and readme.read_text() == spliced  # idempotent
+    assert name == "s" and spliced.startswith("# top\n") and spliced.endswith(f"{end}\n\ntail\n")
+    assert readme_table(spliced, start, end) == summary and "old" not in summary
+    (tmp_path / "bare.md").write_text("# no block\n")
+    with pytest.raises(ValueError, match="sweep:s:start"):
+        write_readme_summary(folder, tmp_path / "bare.md")
+    verdicts = [line for line in summary.splitlines() if line.startswith("- sampler:")]
+    # two lines, each against the best arm (ddim-10, 7 of 8), each the very line of table.md
+    assert len(verdicts) == 2 and all("ddim-10" in v and v in report for v in verdicts)
+    assert "ddim-1 - ddim-5" not in summary and "ddim-1 - ddim-5" in report
+    rows = {line.split(" | ")[0].strip("| "): line for line in summary.splitlines() if line.startswith("| ddim")}
+    assert [*rows] == ["ddim-1", "ddim-5", "ddim-10"]  # in the axis' own order
+    assert "| A 0.0 |" in rows["ddim-1"] and "| B 0.0 |" in rows["ddim-5"] and "| B 75.0 |" in rows["ddim-10"]
+    assert "**87.5**" in rows["ddim-10"] and "[s/table.md](s/table.md)" in summary

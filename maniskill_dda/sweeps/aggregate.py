@@ -13,6 +13,10 @@ A sweep still running is reported as it stands, and says so: a configuration who
 hold fewer episodes than their settings ask for shows "N of M" episodes and its verdicts are
 marked provisional; with the sweep file beside the results (``FOLDER/sweep.toml``), the points
 it declares that have no result yet are listed under "Not run yet".
+
+For the README, :func:`readme_summary` condenses a sweep to one row per configuration (overall
+success, worst task, validation first-keypose error) and the verdicts against each axis' best
+value; :func:`write_readme_summary` splices it between the sweep's README markers.
 """
 
 from __future__ import annotations
@@ -29,10 +33,11 @@ import numpy as np
 
 from maniskill_dda.evaluation import validate_result, wilson_interval
 from maniskill_dda.io import atomic_output, write_text_atomic
-from maniskill_dda.report import find_results, short_task
+from maniskill_dda.report import find_results, short_task, splice_readme
 from maniskill_dda.sweeps.spec import EvalPoint, load_sweep
 
-__all__ = ["load_sweep_results", "configurations", "bootstrap_difference", "planned_points", "sweep_report"]
+__all__ = ["load_sweep_results", "configurations", "bootstrap_difference", "planned_points", "sweep_report",
+           "readme_markers", "readme_summary", "write_readme_summary"]
 
 BOOTSTRAP_SAMPLES = 2000
 
@@ -182,31 +187,38 @@ def _axis_table(configs: list[dict], axis: str, tasks: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _verdicts(configs: list[dict], axis: str) -> list[str]:
-    lines = []
+def _groups_by_rest(configs: list[dict], axis: str) -> list[tuple[str, list[dict]]]:
+    """The configurations that set ``axis``, grouped by their other axes' values (comparable ones together)."""
     by_rest: dict[str, list[dict]] = {}
     for c in configs:
         if axis in c["axes"]:
             by_rest.setdefault(_key({k: v for k, v in c["axes"].items() if k != axis}), []).append(c)
-    for rest, group in sorted(by_rest.items(), key=lambda kv: [_order(v) for v in json.loads(kv[0]).values()]):
-        for a, b in itertools.combinations(sorted(group, key=lambda c: _order(c["axes"][axis])), 2):
-            d, lo, hi = bootstrap_difference(a, b)
-            if lo > 0:
-                word = f"**{a['axes'][axis]}** is better"
-            elif hi < 0:
-                word = f"**{b['axes'][axis]}** is better"
-            else:
-                word = "no clear difference (the interval contains 0)"
-            ctx = "" if rest == "{}" else f" (with {', '.join(f'{k}={v}' for k, v in json.loads(rest).items())})"
-            short = [f"{c['axes'][axis]} has {_episodes(c)} episodes" for c in (a, b)
-                     if c["episodes"] < c["planned_episodes"]]
-            short += [f"{c['axes'][axis]} has {_seeds(c)} training seeds" for c in (a, b)
-                      if len(c["seeds"]) < c.get("planned_seeds", 0)]
-            caveat = "" if not short else " Provisional: " + "; ".join(short) + "."
-            lines.append(f"- {axis}: {a['axes'][axis]} - {b['axes'][axis]}{ctx}: {100 * d:+.1f} points, "
-                         f"95% bootstrap interval [{100 * lo:+.1f}, {100 * hi:+.1f}] over seeds and episodes: "
-                         f"{word}.{caveat}")
-    return lines
+    return sorted(((rest, sorted(group, key=lambda c: _order(c["axes"][axis]))) for rest, group in by_rest.items()),
+                  key=lambda kv: [_order(v) for v in json.loads(kv[0]).values()])
+
+
+def _verdict(a: dict, b: dict, axis: str, rest: str) -> str:
+    """One verdict line: overall success of ``a`` minus ``b`` with its bootstrap interval and any caveat."""
+    d, lo, hi = bootstrap_difference(a, b)
+    if lo > 0:
+        word = f"**{a['axes'][axis]}** is better"
+    elif hi < 0:
+        word = f"**{b['axes'][axis]}** is better"
+    else:
+        word = "no clear difference (the interval contains 0)"
+    ctx = "" if rest == "{}" else f" (with {', '.join(f'{k}={v}' for k, v in json.loads(rest).items())})"
+    short = [f"{c['axes'][axis]} has {_episodes(c)} episodes" for c in (a, b)
+             if c["episodes"] < c["planned_episodes"]]
+    short += [f"{c['axes'][axis]} has {_seeds(c)} training seeds" for c in (a, b)
+              if len(c["seeds"]) < c.get("planned_seeds", 0)]
+    caveat = "" if not short else " Provisional: " + "; ".join(short) + "."
+    return (f"- {axis}: {a['axes'][axis]} - {b['axes'][axis]}{ctx}: {100 * d:+.1f} points, "
+            f"95% bootstrap interval [{100 * lo:+.1f}, {100 * hi:+.1f}] over seeds and episodes: {word}.{caveat}")
+
+
+def _verdicts(configs: list[dict], axis: str) -> list[str]:
+    return [_verdict(a, b, axis, rest) for rest, group in _groups_by_rest(configs, axis)
+            for a, b in itertools.combinations(group, 2)]
 
 
 def plot_configurations(configs: list[dict], out: str | os.PathLike, title: str) -> Path:
@@ -240,19 +252,32 @@ def plot_configurations(configs: list[dict], out: str | os.PathLike, title: str)
     return out
 
 
-def sweep_report(folder: str | os.PathLike, out: str | os.PathLike | None = None,
-                 plot: str | os.PathLike | None = None) -> str:
-    """The sweep's markdown report (default: written to FOLDER/table.md and FOLDER/plot.png)."""
-    folder = Path(folder)
+def _sweep(folder: Path) -> tuple[str, list[dict], list[dict], list[EvalPoint], list[str], list[str]]:
+    """A sweep folder's name, results, configurations (with their planned seeds), planned points,
+    tasks and axes."""
     sweep, planned = planned_points(folder / "sweep.toml") if (folder / "sweep.toml").is_file() else ("", [])
     results = load_sweep_results(folder, planned, sweep)
-    name = results[0]["sweep"]["sweep"]
     configs = configurations(results)
     for c in configs:  # seeds the sweep file plans for this configuration, evaluated or not
         c["planned_seeds"] = len({p.point().get("seed") for p in planned
                                   if {k: v for k, v in p.point().items() if k != "seed"} == c["axes"]})
     tasks = sorted({t for c in configs for t in c["tasks"]})
     axes = list(dict.fromkeys(k for c in configs for k in c["axes"]))
+    return results[0]["sweep"]["sweep"], results, configs, planned, tasks, axes
+
+
+def _varied(configs: list[dict], axes: list[str]) -> tuple[dict[str, Any], list[str]]:
+    """The axes with one value across the sweep (and that value), and the axes that vary."""
+    fixed = {a: configs[0]["axes"][a] for a in axes
+             if len({json.dumps(c["axes"].get(a)) for c in configs}) == 1}
+    return fixed, [a for a in axes if a not in fixed]
+
+
+def sweep_report(folder: str | os.PathLike, out: str | os.PathLike | None = None,
+                 plot: str | os.PathLike | None = None) -> str:
+    """The sweep's markdown report (default: written to FOLDER/table.md and FOLDER/plot.png)."""
+    folder = Path(folder)
+    name, results, configs, planned, tasks, axes = _sweep(folder)
     train = results[0]["sweep"].get("train")
     lines = [f"# Sweep `{name}`", ""]
     if train is not None:
@@ -268,11 +293,9 @@ def sweep_report(folder: str | os.PathLike, out: str | os.PathLike | None = None
         lines += ["Platform (CPU, renderer): " + "; ".join(
             ", ".join(str(v) for v in json.loads(p).values()) if p != "null" else "not recorded" for p in platforms)
             + ".", ""]
-    fixed = {a: configs[0]["axes"][a] for a in axes
-             if len({json.dumps(c["axes"].get(a)) for c in configs}) == 1}
+    fixed, varied = _varied(configs, axes)
     if fixed:
         lines += ["Fixed across the sweep: " + ", ".join(f"{a} = {v}" for a, v in fixed.items()) + ".", ""]
-    varied = [a for a in axes if a not in fixed]
     for axis in varied or ["(none)"]:
         lines += [f"## {axis}", "", _axis_table(configs, axis, tasks)]
         lines += _verdicts(configs, axis) or ["- one value only: nothing to compare."]
@@ -288,3 +311,66 @@ def sweep_report(folder: str | os.PathLike, out: str | os.PathLike | None = None
     configs = sorted(configs, key=lambda c: [_order(c["axes"].get(a)) for a in axes])
     plot_configurations(configs, Path(plot) if plot is not None else folder / "plot.png", f"sweep {name}")
     return text
+
+
+def readme_markers(name: str) -> tuple[str, str]:
+    """The two README lines between which ``mdda sweep report --readme`` writes sweep ``name``'s summary."""
+    return (f"<!-- sweep:{name}:start (generated by `mdda sweep report FOLDER --readme README.md`; do not edit) -->",
+            f"<!-- sweep:{name}:end -->")
+
+
+def _worst_task(c: dict) -> str:
+    worst = min(sorted(c["tasks"]), key=lambda t: c["tasks"][t]["success"])
+    return f"{short_task(worst)} {_fmt(c['tasks'][worst]['success'])}"
+
+
+def readme_summary(folder: str | os.PathLike, readme: str | os.PathLike) -> tuple[str, str]:
+    """The sweep's name and a short summary of the sweep in FOLDER for a README: per configuration the overall success
+    (95% Wilson), its mean and std over seeds, the worst task and the validation first-keypose
+    error, then the bootstrap verdict of every other value of each axis against its best value (the
+    same line as in ``table.md``).
+    The full report (``table.md``) is linked relative to ``readme``."""
+    folder = Path(folder)
+    name, results, configs, _, _, axes = _sweep(folder)
+    fixed, varied = _varied(configs, axes)
+    train, ev = results[0]["sweep"].get("train"), results[0]["sweep"]["eval"]
+    what = f"`{train['policy']}`, preset `{train['preset']}`, {train['steps']} training steps per run" \
+        if train is not None else f"checkpoint `{results[0]['sweep'].get('checkpoint')}`"
+    link = Path(os.path.relpath(folder.resolve() / "table.md", Path(readme).resolve().parent)).as_posix()
+    lines = [f"**Sweep `{name}`**: {what}; {ev['episodes']} held-out episodes per task and point"
+             + ("; fixed: " + ", ".join(f"{a} = {v}" for a, v in fixed.items()) if fixed else "")
+             + f". Full table: [{link}]({link}).", ""]
+    first = VALIDATION_COLUMNS[0]
+    has_val = any(first[0] in v for c in configs for v in c["validation"].values())
+    for axis in varied or axes[:1]:
+        others = [a for a in varied if a != axis]
+        lines += [f"| {axis} | " + "".join(f"{o} | " for o in others) + "overall (95% Wilson) | mean ± std over seeds"
+                  " | worst task | " + (f"{first[1]} | " if has_val else "") + "seeds |",
+                  "| --- |" + " --- |" * len(others) + " ---: | ---: | --- |" + " ---: |" * (1 + has_val)]
+        for _, group in _groups_by_rest(configs, axis):
+            for c in group:
+                std = "" if c["seed_std"] is None else f" ± {_fmt(c['seed_std'])}"
+                cells = [str(c["axes"][axis]), *(str(c["axes"].get(o)) for o in others),
+                         f"**{_fmt(c['success'])}** ({_fmt(c['ci95'][0])}-{_fmt(c['ci95'][1])})",
+                         f"{_fmt(c['seed_mean'])}{std}", _worst_task(c)]
+                if has_val:
+                    cells.append(_mean_std([v[first[0]] for v in c["validation"].values() if first[0] in v]))
+                cells.append(_seeds(c))
+                lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+        for rest, group in _groups_by_rest(configs, axis):
+            best = max(group, key=lambda c: c["success"])
+            # in the group's order, so that each line is the very line of table.md for that pair
+            lines += [_verdict(*sorted((best, c), key=group.index), axis, rest) for c in group if c is not best]
+        lines.append("")
+    return name, "\n".join(lines).rstrip("\n") + "\n"
+
+
+def write_readme_summary(folder: str | os.PathLike, readme: str | os.PathLike) -> str:
+    """Replace sweep FOLDER's block in ``readme`` (between :func:`readme_markers`) by :func:`readme_summary`;
+    atomic. Returns the summary."""
+    readme = Path(readme)
+    name, summary = readme_summary(folder, readme)
+    write_text_atomic(readme, splice_readme(readme.read_text(), summary, *readme_markers(name)))
+    return summary
+

@@ -166,9 +166,24 @@ def _mean_std(values: list[float]) -> str:
     return f"{np.mean(values):.1f}{std}"
 
 
+def _validation_columns(configs: list[dict]) -> list[tuple[str, str]]:
+    """The validation columns (key, header) that at least one configuration has values for."""
+    return [(k, h) for k, h in VALIDATION_COLUMNS if any(k in v for c in configs for v in c["validation"].values())]
+
+
+def _success_cells(c: dict) -> list[str]:
+    """A configuration's overall success (with its Wilson interval) and its mean ± std over seeds."""
+    std = "" if c["seed_std"] is None else f" ± {_fmt(c['seed_std'])}"
+    return [f"**{_fmt(c['success'])}** ({_fmt(c['ci95'][0])}-{_fmt(c['ci95'][1])})", f"{_fmt(c['seed_mean'])}{std}"]
+
+
+def _validation_cell(c: dict, key: str) -> str:
+    return _mean_std([v[key] for v in c["validation"].values() if key in v])
+
+
 def _axis_table(configs: list[dict], axis: str, tasks: list[str]) -> str:
     others = sorted({k for c in configs for k in c["axes"] if k != axis})
-    val_cols = [(k, h) for k, h in VALIDATION_COLUMNS if any(k in v for c in configs for v in c["validation"].values())]
+    val_cols = _validation_columns(configs)
     head = f"| {axis} | " + "".join(f"{o} | " for o in others) + "".join(f"{short_task(t)} | " for t in tasks) + \
         "overall (95% Wilson) | mean ± std over seeds | " + "".join(f"{h} | " for _, h in val_cols) + \
         "seeds | episodes |"
@@ -178,10 +193,8 @@ def _axis_table(configs: list[dict], axis: str, tasks: list[str]) -> str:
         for t in tasks:
             r = c["tasks"].get(t)
             cells.append("-" if r is None else f"{_fmt(r['success'])} ({_fmt(r['ci95'][0])}-{_fmt(r['ci95'][1])})")
-        cells.append(f"**{_fmt(c['success'])}** ({_fmt(c['ci95'][0])}-{_fmt(c['ci95'][1])})")
-        std = "" if c["seed_std"] is None else f" ± {_fmt(c['seed_std'])}"
-        cells.append(f"{_fmt(c['seed_mean'])}{std}")
-        cells += [_mean_std([v[k] for v in c["validation"].values() if k in v]) for k, _ in val_cols]
+        cells += _success_cells(c)
+        cells += [_validation_cell(c, k) for k, _ in val_cols]
         cells += [_seeds(c), _episodes(c)]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
@@ -325,11 +338,12 @@ def _worst_task(c: dict) -> str:
 
 
 def readme_summary(folder: str | os.PathLike, readme: str | os.PathLike) -> tuple[str, str]:
-    """The sweep's name and a short summary of the sweep in FOLDER for a README: per configuration the overall success
-    (95% Wilson), its mean and std over seeds, the worst task and the validation first-keypose
-    error, then the bootstrap verdict of every other value of each axis against its best value (the
-    same line as in ``table.md``).
-    The full report (``table.md``) is linked relative to ``readme``."""
+    """The name of the sweep in FOLDER and its short summary for a README.
+
+    Per configuration: the overall success (95% Wilson), its mean and std over seeds, the worst
+    task and the validation first-keypose error; then the bootstrap verdict of every other value
+    of each axis against its best value (the same line as in ``table.md``, which is linked
+    relative to ``readme``)."""
     folder = Path(folder)
     name, results, configs, _, _, axes = _sweep(folder)
     fixed, varied = _varied(configs, axes)
@@ -340,22 +354,16 @@ def readme_summary(folder: str | os.PathLike, readme: str | os.PathLike) -> tupl
     lines = [f"**Sweep `{name}`**: {what}; {ev['episodes']} held-out episodes per task and point"
              + ("; fixed: " + ", ".join(f"{a} = {v}" for a, v in fixed.items()) if fixed else "")
              + f". Full table: [{link}]({link}).", ""]
-    first = VALIDATION_COLUMNS[0]
-    has_val = any(first[0] in v for c in configs for v in c["validation"].values())
+    val_cols = _validation_columns(configs)[:1]  # the first keypose only: where a policy finds the object
     for axis in varied or axes[:1]:
         others = [a for a in varied if a != axis]
         lines += [f"| {axis} | " + "".join(f"{o} | " for o in others) + "overall (95% Wilson) | mean ± std over seeds"
-                  " | worst task | " + (f"{first[1]} | " if has_val else "") + "seeds |",
-                  "| --- |" + " --- |" * len(others) + " ---: | ---: | --- |" + " ---: |" * (1 + has_val)]
+                  " | worst task | " + "".join(f"{h} | " for _, h in val_cols) + "seeds |",
+                  "| --- |" + " --- |" * len(others) + " ---: | ---: | --- |" + " ---: |" * (1 + len(val_cols))]
         for _, group in _groups_by_rest(configs, axis):
             for c in group:
-                std = "" if c["seed_std"] is None else f" ± {_fmt(c['seed_std'])}"
-                cells = [str(c["axes"][axis]), *(str(c["axes"].get(o)) for o in others),
-                         f"**{_fmt(c['success'])}** ({_fmt(c['ci95'][0])}-{_fmt(c['ci95'][1])})",
-                         f"{_fmt(c['seed_mean'])}{std}", _worst_task(c)]
-                if has_val:
-                    cells.append(_mean_std([v[first[0]] for v in c["validation"].values() if first[0] in v]))
-                cells.append(_seeds(c))
+                cells = [str(c["axes"][axis]), *(str(c["axes"].get(o)) for o in others), *_success_cells(c),
+                         _worst_task(c), *(_validation_cell(c, k) for k, _ in val_cols), _seeds(c)]
                 lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
         for rest, group in _groups_by_rest(configs, axis):
@@ -373,4 +381,3 @@ def write_readme_summary(folder: str | os.PathLike, readme: str | os.PathLike) -
     name, summary = readme_summary(folder, readme)
     write_text_atomic(readme, splice_readme(readme.read_text(), summary, *readme_markers(name)))
     return summary
-

@@ -295,6 +295,45 @@ def test_checkpoint_for_other_tasks_or_cameras_is_a_clear_error(tmp_path):
         evaluate(tmp_path / "run2", [CHEAP_TASK], episodes=1, seed=0, out_json=tmp_path / "x.json")
 
 
+def test_a_moved_study_folder_still_names_its_checkpoint_resumes_and_merges(tmp_path):
+    """A result names its checkpoint relative to its own folder, so a cloned repository or a copied
+    sweep folder keeps pointing at its weights: resuming there works, another checkpoint is refused,
+    and shards that name the same weights from other folders merge."""
+    import shutil
+
+    from maniskill_dda.evaluation import checkpoint_reference, merge_results, resolve_checkpoint
+    from maniskill_dda.policies.checkpoint import save_checkpoint
+
+    stats = DatasetStats([-1, -1, 0], [1, 1, 1], cameras=["front"], image_size=32, tasks=[CHEAP_TASK])
+    study = tmp_path / "study"
+    save_checkpoint(study / "ckpt" / "best", _ProbePolicy(_ProbeConfig(behaviour="look")), stats)
+    save_checkpoint(study / "other" / "best", _ProbePolicy(_ProbeConfig(behaviour="look")), stats)
+    first = evaluate(study / "ckpt", [CHEAP_TASK], episodes=1, seed=0, out_json=study / "results" / "r.json")
+    assert first["policy"]["checkpoint"] == "../ckpt"
+    assert resolve_checkpoint("../ckpt", study / "results" / "r.json") == (study / "ckpt").resolve()
+
+    moved = tmp_path / "moved"
+    shutil.move(study, moved)
+    out = moved / "results" / "r.json"
+    resumed = evaluate(moved / "ckpt", [CHEAP_TASK], episodes=2, seed=0, out_json=out)
+    assert resumed["episodes"][0] == first["episodes"][0] and len(resumed["episodes"]) == 2
+    assert resolve_checkpoint(resumed["policy"]["checkpoint"], out) == (moved / "ckpt").resolve()
+    with pytest.raises(ValueError, match="different evaluation.*checkpoint"):
+        evaluate(moved / "other", [CHEAP_TASK], episodes=2, seed=0, out_json=out)
+
+    shard = moved / "elsewhere" / "deeper" / "s.json"
+    assert evaluate(moved / "ckpt", [CHEAP_TASK], episodes=1, seed=2, out_json=shard)["policy"]["checkpoint"] \
+        == "../../ckpt"
+    merged = merge_results([out, shard], moved / "merged.json")
+    assert merged["policy"]["checkpoint"] == "ckpt" and merged["settings"]["episodes"] == 3
+    other = evaluate(moved / "other", [CHEAP_TASK], episodes=1, seed=2, out_json=moved / "o.json")
+    assert other["policy"]["checkpoint"] == "other"
+    with pytest.raises(ValueError, match="another policy or checkpoint"):
+        merge_results([out, moved / "o.json"], moved / "x.json")
+    # without a shared parent folder below the root there is no portable relative path
+    assert checkpoint_reference(moved / "ckpt", "/no-such-top-folder/r.json") == (moved / "ckpt").resolve().as_posix()
+
+
 def test_bad_arguments_are_clear_errors(tmp_path):
     out = tmp_path / "x.json"
     with pytest.raises(ValueError, match="unknown task"):

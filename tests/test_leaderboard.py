@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
 
-from maniskill_dda.evaluation import evaluate, make_policy, validate_result
+from maniskill_dda.evaluation import RESULT_KIND, evaluate, make_policy, resolve_checkpoint, validate_result
 from maniskill_dda.report import (
     README_END,
     README_START,
@@ -61,17 +62,32 @@ def test_readme_table_is_generated_from_the_committed_results():
         "README's leaderboard table is stale: run `mdda report --results leaderboard/results --readme README.md`"
 
 
+def _every_committed_result() -> list[Path]:
+    """Every result JSON under leaderboard/: the table's, the ablations' and the sweeps'."""
+    found = []
+    for path in sorted((ROOT / "leaderboard").rglob("*.json")):
+        data = json.loads(path.read_text())
+        if isinstance(data, dict) and data.get("kind") == RESULT_KIND and ".shards" not in path.parts:
+            found.append(path)
+    return found
+
+
 def test_committed_results_point_at_committed_checkpoints():
-    results = _committed()
-    if not results:
+    paths = _every_committed_result()
+    if not paths:
         pytest.skip("no committed results")
-    for res in results:
+    assert {p.parent for p in paths} >= {RESULTS}, "the leaderboard's own results must be among those checked"
+    for path in paths:
+        res = validate_result(path)
         ckpt = res["policy"]["checkpoint"]
         if not ckpt:
             continue  # a weight-free policy such as the oracle
-        folder = ROOT / ckpt
-        assert folder.is_dir(), f"result references {ckpt}, which is not committed"
-        assert any((folder / w / "model.safetensors").is_file() for w in ("best", "last"))
+        # an absolute path would name a folder on the machine that made the result, not in this clone
+        assert not Path(ckpt).is_absolute(), f"{path.name} names its checkpoint by the absolute path {ckpt}"
+        folder = resolve_checkpoint(ckpt, path)
+        assert folder.is_relative_to(ROOT) and folder.is_dir(), \
+            f"{path.name} references {ckpt}, which is not committed"
+        assert any((folder / w / "model.safetensors").is_file() for w in ("best", "last", "."))
         sizes = [p.stat().st_size for p in folder.rglob("*") if p.is_file()]
         assert sum(sizes) <= MAX_CHECKPOINT_BYTES, f"{ckpt} is too large to commit"
         assert res["provenance"]["git_commit"], "a result must record its commit"

@@ -25,9 +25,11 @@ exposes `set_sampler(sampler, steps)` for `--sampler/--sampler-steps`.
 
 The result JSON is rewritten atomically after every episode; a rerun with the same path
 skips the (task, seed) pairs it holds, and refuses to mix settings (policy config,
-checkpoint, seed, depth noise, sampler) with a clear error. `validate_result(path)` checks a
-file against `RESULT_SCHEMA` (a JSON Schema, checked with the `jsonschema` library) and the
-summary against the episodes.
+checkpoint, seed, depth noise, sampler) with a clear error. The checkpoint is recorded relative
+to the result's folder where they share a parent folder (`checkpoint_reference`,
+`resolve_checkpoint`), so a cloned repository or a moved sweep folder keeps naming its
+weights. `validate_result(path)` checks a file against `RESULT_SCHEMA` (a JSON Schema, checked
+with the `jsonschema` library) and the summary against the episodes.
 
 Modules: `runner` (`evaluate()`, resuming), `episode` (the single-instruction episode runner
 and the `EPISODE_RUNNERS` seam that a task's `episode_kind` selects), `chain_episode` (CALVIN's
@@ -39,11 +41,18 @@ and checking the evaluated policy), `schema`, `statistics` (Wilson intervals, su
 from maniskill_dda.evaluation.chain_episode import ChainRunner
 from maniskill_dda.evaluation.episode import EPISODE_RUNNERS, TaskRunner, add_depth_noise
 from maniskill_dda.evaluation.merge import merge_results
-from maniskill_dda.evaluation.policies import check_policy_fits, load_checkpoint_policy, make_policy
+from maniskill_dda.evaluation.policies import (
+    check_policy_fits,
+    checkpoint_reference,
+    load_checkpoint_policy,
+    make_policy,
+    resolve_checkpoint,
+)
 from maniskill_dda.evaluation.runner import evaluate
 from maniskill_dda.evaluation.schema import RESULT_KIND, RESULT_SCHEMA, SAMPLERS, SCHEMA_VERSION, validate_result
 from maniskill_dda.evaluation.statistics import Z95, summarize, wilson_interval
 
 __all__ = ["ChainRunner", "EPISODE_RUNNERS", "TaskRunner", "add_depth_noise", "check_policy_fits",
-           "load_checkpoint_policy", "make_policy", "merge_results", "evaluate", "RESULT_KIND", "RESULT_SCHEMA",
-           "SAMPLERS", "SCHEMA_VERSION", "validate_result", "Z95", "summarize", "wilson_interval"]
+           "checkpoint_reference", "resolve_checkpoint", "load_checkpoint_policy", "make_policy", "merge_results",
+           "evaluate", "RESULT_KIND", "RESULT_SCHEMA", "SAMPLERS", "SCHEMA_VERSION", "validate_result", "Z95",
+           "summarize", "wilson_interval"]

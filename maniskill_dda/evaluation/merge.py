@@ -4,7 +4,8 @@
 An episode's outcome depends only on its seed and the checkpoint (the scene is rebuilt and
 torch is reseeded every episode), so shards can run in parallel processes or on other
 machines. The shards must agree on the policy record, the settings other than tasks and
-seeds, and the git commit; their episodes must not overlap; and every task must end up with
+seeds, and the git commit (a checkpoint is compared as the folder it names, since each shard
+names it relative to its own file); their episodes must not overlap; and every task must end up with
 the same contiguous range of episode seeds.
 """
 
@@ -14,6 +15,7 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
+from maniskill_dda.evaluation.policies import checkpoint_reference, resolve_checkpoint
 from maniskill_dda.evaluation.schema import validate_result
 from maniskill_dda.evaluation.statistics import summarize
 from maniskill_dda.io import write_json_atomic
@@ -36,8 +38,12 @@ def merge_results(paths: Sequence[str | os.PathLike], out: str | os.PathLike,
         raise ValueError("give at least two result files to merge")
     shards = [(Path(p), validate_result(p)) for p in paths]
     (first_path, first), rest = shards[0], shards[1:]
+    def policy_identity(res: dict, path: Path) -> dict:
+        return {**res["policy"], "checkpoint": resolve_checkpoint(res["policy"]["checkpoint"], path)}
+
+    identity = policy_identity(first, first_path)
     for path, res in rest:
-        if res["policy"] != first["policy"]:
+        if policy_identity(res, path) != identity:
             raise ValueError(f"{path} evaluates another policy or checkpoint than {first_path}; only shards of one "
                              "evaluation can be merged")
         for key in _SHARED_SETTINGS:
@@ -69,7 +75,9 @@ def merge_results(paths: Sequence[str | os.PathLike], out: str | os.PathLike,
     episodes = sorted(episodes, key=lambda e: (order[e["task"]], e["seed"]))
     for ep in episodes:
         ep["episode"] = ep["seed"] - start
-    merged = {**first, "settings": {**first["settings"], "tasks": tasks, "episodes": n,
+    checkpoint = identity["checkpoint"]
+    policy = {**first["policy"], "checkpoint": checkpoint_reference(checkpoint, out) if checkpoint else None}
+    merged = {**first, "policy": policy, "settings": {**first["settings"], "tasks": tasks, "episodes": n,
                                     "seed": start - EVAL_SEED_START, "seed_start": start},
               "provenance": {**first["provenance"], "merged_from": [str(p) for p, _ in shards],
                              "merged_commits": [r["provenance"]["git_commit"] for _, r in shards],

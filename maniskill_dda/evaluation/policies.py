@@ -1,5 +1,10 @@
 """Building the evaluated policy: a registered one from its config, or a trained one from a checkpoint,
-and the check that it fits the evaluated tasks."""
+the check that it fits the evaluated tasks, and how a result refers to its checkpoint.
+
+A result records its checkpoint folder relative to the result file's own folder whenever the two
+share a parent folder below the filesystem root (e.g. ``../checkpoints/3dda_cpu_foundation`` for
+``leaderboard/results/x.json``, ``../runs/<point>/best`` inside a sweep folder), so that a
+repository clone or a copied sweep folder still names its weights; otherwise it is absolute."""
 
 from __future__ import annotations
 
@@ -54,6 +59,24 @@ def check_policy_fits(policy: Policy, tasks: Sequence[str], source: str) -> None
         if missing:
             raise ValueError(f"{source} config uses camera(s) {missing} that its training data lacks "
                              f"(the data has {data_cams})")
+
+
+def checkpoint_reference(checkpoint: str | os.PathLike, result_path: str | os.PathLike) -> str:
+    """How the result at ``result_path`` names ``checkpoint``: relative to the result's folder when
+    they share a parent folder below the filesystem root, else the absolute path."""
+    ckpt = Path(checkpoint).expanduser().resolve()
+    folder = Path(result_path).expanduser().resolve().parent
+    if os.path.commonpath([ckpt, folder]) == ckpt.anchor:
+        return ckpt.as_posix()
+    return Path(os.path.relpath(ckpt, folder)).as_posix()
+
+
+def resolve_checkpoint(reference: str | None, result_path: str | os.PathLike) -> Path | None:
+    """The checkpoint folder that a result at ``result_path`` names (`checkpoint_reference`'s inverse);
+    None for a weight-free policy."""
+    if reference is None:
+        return None
+    return (Path(result_path).expanduser().resolve().parent / reference).resolve()
 
 
 def policy_record(policy: Policy, checkpoint: str | None) -> dict:

@@ -11,7 +11,13 @@ from typing import Any
 
 from maniskill_dda.evaluation import chain_episode  # noqa: F401  (adds the chained runner to EPISODE_RUNNERS)
 from maniskill_dda.evaluation.episode import EPISODE_RUNNERS
-from maniskill_dda.evaluation.policies import check_policy_fits, load_checkpoint_policy, policy_record
+from maniskill_dda.evaluation.policies import (
+    check_policy_fits,
+    checkpoint_reference,
+    load_checkpoint_policy,
+    policy_record,
+    resolve_checkpoint,
+)
 from maniskill_dda.evaluation.schema import RESULT_KIND, SAMPLERS, SCHEMA_VERSION, validate_result
 from maniskill_dda.evaluation.statistics import summarize
 from maniskill_dda.io import write_json_atomic
@@ -34,8 +40,10 @@ def _check_resume(existing: dict, policy_rec: dict, settings: dict, path: Path) 
         old, new = existing["policy"]["config"], policy_rec["config"]
         keys = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
         problems.append(f"policy config ({', '.join(f'{k}: {old.get(k)!r} vs {new.get(k)!r}' for k in keys)})")
-    if existing["policy"]["checkpoint"] != policy_rec["checkpoint"]:
-        problems.append(f"checkpoint ({existing['policy']['checkpoint']!r} vs {policy_rec['checkpoint']!r})")
+    old_ckpt, new_ckpt = (resolve_checkpoint(r["checkpoint"], path) for r in (existing["policy"], policy_rec))
+    if old_ckpt != new_ckpt:
+        old_ckpt, new_ckpt = (str(c) if c else None for c in (old_ckpt, new_ckpt))
+        problems.append(f"checkpoint ({old_ckpt!r} vs {new_ckpt!r})")
     for key in MATCHED_SETTINGS:
         if existing["settings"].get(key) != settings[key]:
             problems.append(f"{key} ({existing['settings'].get(key)!r} vs {settings[key]!r})")
@@ -85,7 +93,7 @@ def evaluate(
         source = f"policy '{policy.config.name}'"
     else:
         policy = load_checkpoint_policy(policy_or_checkpoint)
-        checkpoint = str(Path(policy_or_checkpoint).resolve())
+        checkpoint = checkpoint_reference(policy_or_checkpoint, out_json)
         source = f"checkpoint {policy_or_checkpoint}"
     check_policy_fits(policy, tasks, source)
     if sampler is not None or sampler_steps is not None:

@@ -107,7 +107,10 @@ RESULT_SCHEMA: dict[str, Any] = {
         "policy": {"type": "object", "required": ["name", "preset", "config", "checkpoint"],
                    "properties": {"name": {"type": "string"}, "preset": {"type": "string"},
                                   "config": {"type": "object", "required": ["policy", "cameras", "image_size"]},
-                                  "checkpoint": {"type": ["string", "null"]},
+                                  "checkpoint": {"type": ["string", "null"],
+                                                 "description": "the weights folder, relative to this file's "
+                                                                "folder where they share a parent, else absolute; "
+                                                                "null for a weight-free policy"},
                                   "trained_tasks": {"type": ["array", "null"], "items": {"type": "string"}}}},
         "settings": {"type": "object",
                      "required": ["tasks", "episodes", "seed", "seed_start", "depth_noise", "sampler", "steps",

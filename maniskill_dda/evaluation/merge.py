@@ -26,6 +26,11 @@ __all__ = ["merge_results"]
 _SHARED_SETTINGS = ("depth_noise", "sampler", "steps", "reconfigure_each_episode", "env_kwargs")
 
 
+def _policy_identity(result: dict, path: Path) -> dict:
+    """The result's policy record with its checkpoint resolved, since each shard names it relative to its own file."""
+    return {**result["policy"], "checkpoint": resolve_checkpoint(result["policy"]["checkpoint"], path)}
+
+
 def merge_results(paths: Sequence[str | os.PathLike], out: str | os.PathLike,
                   allow_mixed_commits: bool = False) -> dict:
     """Merge the result shards at ``paths`` into ``out`` (written atomically); returns the merged result.
@@ -38,12 +43,9 @@ def merge_results(paths: Sequence[str | os.PathLike], out: str | os.PathLike,
         raise ValueError("give at least two result files to merge")
     shards = [(Path(p), validate_result(p)) for p in paths]
     (first_path, first), rest = shards[0], shards[1:]
-    def policy_identity(res: dict, path: Path) -> dict:
-        return {**res["policy"], "checkpoint": resolve_checkpoint(res["policy"]["checkpoint"], path)}
-
-    identity = policy_identity(first, first_path)
+    identity = _policy_identity(first, first_path)
     for path, res in rest:
-        if policy_identity(res, path) != identity:
+        if _policy_identity(res, path) != identity:
             raise ValueError(f"{path} evaluates another policy or checkpoint than {first_path}; only shards of one "
                              "evaluation can be merged")
         for key in _SHARED_SETTINGS:

@@ -9,6 +9,7 @@ from typing import Annotated, Any, Literal
 
 import tyro
 
+from maniskill_dda.kernels import pin_cpu_kernels
 from maniskill_dda.tasks.rlbench.base import RLBENCH_CAMERAS
 
 
@@ -161,11 +162,38 @@ def demo(episodes: int = 3, checkpoint: Path = DEMO_CHECKPOINT, reference: Path 
         results.append(evaluate(target, tasks, episodes, 0, path, progress=True))
     print(markdown_table(table_rows(results)), end="")
     if Path(reference).is_file():
-        committed = {(e["task"], e["seed"]): e["success"] for e in read_json(reference, "result")["episodes"]}
-        mine = [(e["task"], e["seed"], e["success"]) for e in results[0]["episodes"]]
-        same = [committed.get((t, s)) == ok for t, s, ok in mine if (t, s) in committed]
-        print(f"reproduced {sum(same)}/{len(same)} episode outcomes of the committed result {reference}")
+        print_reproduction(read_json(reference, "result"), results[0], reference)
     print(f"results: {out}")
+
+
+def print_reproduction(committed: dict, mine: dict, reference: Path) -> None:
+    """How many of `mine`'s episode outcomes equal `committed`'s on the same seeds, which differ, and
+    whether the two ran on platforms whose outcomes are expected to be the same."""
+    from maniskill_dda.provenance import describe_platform, platform_differences
+
+    theirs = {(e["task"], e["seed"]): e["success"] for e in committed["episodes"]}
+    shared = [(e["task"], e["seed"], e["success"]) for e in mine["episodes"] if (e["task"], e["seed"]) in theirs]
+    differ = [(t, s, ok) for t, s, ok in shared if theirs[(t, s)] != ok]
+    print(f"reproduced {len(shared) - len(differ)}/{len(shared)} episode outcomes of the committed result {reference}")
+    for t, s, ok in differ:
+        print(f"  differs: {t} seed {s}: committed {'success' if not ok else 'failure'}, "
+              f"now {'success' if ok else 'failure'}")
+    there, here = committed["provenance"].get("platform"), mine["provenance"].get("platform")
+    moved = platform_differences(there, here)
+    if not moved:
+        return
+    print(f"  the committed result comes from another platform: {describe_platform(there)}; this run: "
+          f"{describe_platform(here)}")
+    kernels = (there or {}).get("torch_cpu_capability"), (here or {}).get("torch_cpu_capability")
+    if None in kernels:
+        print("  its torch kernel set is not recorded; outcomes are the same where torch runs the same kernels "
+              "(mdda pins AVX2: see maniskill_dda/kernels.py) and may differ in a few episodes where it does not")
+    elif kernels[0] != kernels[1]:
+        print(f"  torch ran {kernels[0]} kernels there and {kernels[1]} here: a few episodes are expected to differ "
+              "(set ATEN_CPU_CAPABILITY to match, or leave mdda's AVX2 pin in place on both)")
+    else:
+        print(f"  both ran torch's {kernels[0]} kernels: every outcome is expected to match; a difference is a "
+              "change in the code or the data, not the platform")
 
 
 def parse_env_kwargs(items: tuple[str, ...]) -> dict[str, Any]:
@@ -428,6 +456,7 @@ def main(argv: list[str] | None = None) -> None:
                 "train": train, "eval": eval_, "report": report, "merge-results": merge_results, "demo": demo,
                 "sweep": None, "leaderboard": None}
     args = sys.argv[1:] if argv is None else list(argv)
+    pin_cpu_kernels()
     try:
         if args[:1] == ["sweep"]:
             tyro.extras.subcommand_cli_from_dict({"run": sweep_run, "report": sweep_report}, args=args[1:],

@@ -10,6 +10,7 @@ equivalent but not identical set.
 
 from __future__ import annotations
 
+import os
 import subprocess
 from importlib import metadata
 from pathlib import Path
@@ -55,13 +56,52 @@ def provenance() -> dict:
         "sapien": version("sapien"),
         "torch": version("torch"),
         "git_commit": loaded_commit(),
-        "platform": {"cpu": cpu_model(), "renderer": renderer()},
+        "platform": platform(),
     }
+
+
+#: environment variables that choose numerical code paths; a result records the ones that are set
+KERNEL_SETTINGS = ("ATEN_CPU_CAPABILITY", "LP_NATIVE_VECTOR_WIDTH", "MKL_ENABLE_INSTRUCTIONS", "OPENBLAS_CORETYPE")
+
+
+def platform() -> dict:
+    """What outcomes depend on beyond the code: the CPU, torch's CPU kernel set, the renderer, and
+    the kernel-selecting environment variables that are set (`KERNEL_SETTINGS`)."""
+    return {"cpu": cpu_model(), "torch_cpu_capability": torch_cpu_capability(), "renderer": renderer(),
+            "kernel_settings": {k: os.environ[k] for k in KERNEL_SETTINGS if k in os.environ}}
+
+
+def describe_platform(record: dict | None) -> str:
+    """A `platform()` record as one line, e.g. 'AMD EPYC, torch AVX512, llvmpipe (LLVM 15.0.6, 512 bits)';
+    'not recorded' for None. Records made before the kernel set was recorded give 'CPU, renderer'."""
+    if not record:
+        return "not recorded"
+    parts = [record.get("cpu"), f"torch {record['torch_cpu_capability']}" if record.get("torch_cpu_capability")
+             else None, record.get("renderer")]
+    parts += [f"{k}={v}" for k, v in sorted((record.get("kernel_settings") or {}).items())]
+    return ", ".join(str(p) for p in parts if p)
+
+
+def platform_differences(a: dict | None, b: dict | None) -> list[str]:
+    """The fields in which two `platform()` records differ, among those both recorded ('cpu: X vs Y', ...)."""
+    if not a or not b:
+        return []
+    keys = ("cpu", "torch_cpu_capability", "renderer", "kernel_settings")
+    return [f"{k}: {a[k]!r} vs {b[k]!r}" for k in keys if k in a and k in b and a[k] != b[k]]
+
+
+def torch_cpu_capability() -> str | None:
+    """The CPU kernel set torch dispatches to in this process ('AVX2', 'AVX512', ...); None without torch."""
+    try:
+        import torch
+    except ImportError:
+        return None
+    return torch.backends.cpu.get_cpu_capability()
 
 
 def cpu_model() -> str:
     """The CPU's model name (from /proc/cpuinfo on Linux, else ``platform.processor()``)."""
-    import platform
+    import platform as host
 
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -69,7 +109,7 @@ def cpu_model() -> str:
                 return line.split(":", 1)[1].strip()
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    return host.processor() or host.machine()
 
 
 def renderer() -> str | None:

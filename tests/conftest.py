@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import functools
+import os
+import subprocess
+import sys
 from collections import Counter
 
 import gymnasium as gym
@@ -67,3 +71,75 @@ def pytest_collection_modifyitems(config, items):
         group = groups[item.nodeid]
         return (True, -size[group]) if group in fine else (False, 0)
     items.sort(key=order)
+
+
+# ---------------------------------------------------------------- numerically sensitive tests, on both kernel sets
+#
+# torch picks its CPU kernels at start-up (AVX2 or AVX-512 where the CPU has it; ATEN_CPU_CAPABILITY
+# forces a lower set), and a trained value can land on either side of a threshold depending on
+# rounding. A test that takes the `cpu_kernel` fixture runs twice: under the machine's default
+# kernels and under AVX2. The variant whose kernels are not this process's runs in a subprocess
+# with the environment set for it, so `make test` on any machine covers both.
+
+KERNEL_CHILD = "MDDA_KERNEL_CHILD"
+
+
+@functools.cache
+def default_cpu_capability() -> str:
+    """torch's CPU capability on this machine with nothing forced (e.g. 'AVX2', 'AVX512')."""
+    import torch
+
+    if "ATEN_CPU_CAPABILITY" not in os.environ:
+        return torch.backends.cpu.get_cpu_capability()
+    env = {k: v for k, v in os.environ.items() if k != "ATEN_CPU_CAPABILITY"}
+    return subprocess.run([sys.executable, "-c", "import torch; print(torch.backends.cpu.get_cpu_capability())"],
+                          env=env, capture_output=True, text=True, check=True).stdout.strip()
+
+
+def _kernel_env(kernel: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != "ATEN_CPU_CAPABILITY"}
+    if kernel == "avx2":
+        env["ATEN_CPU_CAPABILITY"] = "avx2"
+    return env | {KERNEL_CHILD: "1"}
+
+
+@pytest.fixture(params=["default", "avx2"])
+def cpu_kernel(request) -> str:
+    """The kernel set this test runs under: 'default' (the machine's own) or 'avx2' (forced).
+
+    On a machine whose default already is AVX2 the 'avx2' case is the same run and is skipped.
+    """
+    import torch
+
+    if request.param == "avx2" and default_cpu_capability() == "AVX2":
+        pytest.skip("this CPU's default torch kernels are AVX2: the [default] case ran them")
+    if os.environ.get(KERNEL_CHILD):
+        want = "AVX2" if request.param == "avx2" else default_cpu_capability()
+        if torch.backends.cpu.get_cpu_capability() != want:
+            pytest.skip(f"torch could not be made to run {want} kernels on this CPU")
+    return request.param
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_pyfunc_call(pyfuncitem):
+    """Run a `cpu_kernel` test whose kernel set is not this process's in a subprocess that has it."""
+    kernel = getattr(getattr(pyfuncitem, "callspec", None), "params", {}).get("cpu_kernel")
+    if kernel is None or os.environ.get(KERNEL_CHILD):
+        return None
+    import torch
+
+    want = "AVX2" if kernel == "avx2" else default_cpu_capability()
+    if torch.backends.cpu.get_cpu_capability() == want:
+        return None
+    cmd = [sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider", pyfuncitem.nodeid]
+    proc = subprocess.run(cmd, cwd=pyfuncitem.config.rootpath, env=_kernel_env(kernel), capture_output=True,
+                          text=True)
+    summary = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else ""
+    if proc.returncode == 0 and "1 skipped" in summary:
+        reason = next((x for x in proc.stdout.splitlines() if x.startswith("SKIPPED")), summary)
+        pytest.skip(f"under {want} kernels: {reason}")
+    if proc.returncode != 0 or "1 passed" not in summary:
+        forced = "ATEN_CPU_CAPABILITY=avx2" if kernel == "avx2" else "the machine's default kernels"
+        pytest.fail(f"failed under {forced} ({want}), run in a subprocess:\n{proc.stdout[-6000:]}{proc.stderr[-2000:]}",
+                    pytrace=False)
+    return True

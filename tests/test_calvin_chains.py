@@ -7,6 +7,7 @@ import copy
 
 import numpy as np
 import pytest
+import torch
 from maniskill_dda.tasks.calvin.chains import SymbolicDesk, path_to, sample_chain
 from maniskill_dda.tasks.calvin.constants import BLOCK_NAMES
 from maniskill_dda.tasks.calvin.subtasks import (
@@ -220,6 +221,9 @@ def test_the_oracle_completes_its_chains_and_a_rerun_does_no_work(tmp_path):
         assert all(r["env_steps"] <= c["max_subtask_steps"] for r in c["results"])
     assert result["summary"]["tasks"][TASK]["chain"]["avg_len"] == 5.0
     assert result["settings"]["env_kwargs"] == {"env_variant": "D"}
+    platform = result["provenance"]["platform"]  # the same provenance as the single-instruction runner's
+    assert platform["cpu"] and platform["renderer"]
+    assert platform["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     before = out.read_bytes()
     evaluate(make_policy("oracle"), [TASK], 2, 0, out, env_kwargs={"env_variant": "D"})
     assert out.read_bytes() == before

@@ -158,7 +158,7 @@ def test_loss_finite_and_gradients_reach_every_parameter(options: dict) -> None:
     assert float(model.proprio_queries.grad.abs().sum()) > 0
 
 
-def test_overfit_one_batch() -> None:
+def test_overfit_one_batch(cpu_kernel: str) -> None:
     model = build(mode="trajectory", traj_len=2)
     batch = make_batch(t=2)
     opt = torch.optim.AdamW(model.parameters(), lr=3e-3, weight_decay=0.0)
@@ -397,7 +397,9 @@ def marker_scene(b: int = 8, size: int = 32, seed: int = 3) -> tuple[dict, torch
     The xyz map is a plane spanning the workspace at z = min + 5 cm; in sample i one block
     (a distinct cell of the stride-8 token grid) is painted red and lifted to the target
     position, so the target is a scene token. Targets are distinct and at least 10% of the
-    extent inside the workspace. Returns the batch (keypose mode) and the targets (b, 3).
+    extent inside the workspace. Every sample has the same instruction, so a model that reaches
+    the targets found them in the scene; it cannot have memorised them per instruction. Returns
+    the batch (keypose mode) and the targets (b, 3).
     """
     gen = torch.Generator().manual_seed(seed)
     lo, hi = torch.tensor(STATS.workspace_min), torch.tensor(STATS.workspace_max)
@@ -421,7 +423,7 @@ def marker_scene(b: int = 8, size: int = 32, seed: int = 3) -> tuple[dict, torch
         rgb[i, 0, 0, block[0], block[1]] = 1.0
     rgb = (rgb * 255).round() / 255  # exactly representable as the uint8 images act() receives
     batch = {"rgb": rgb, "xyz": xyz, "proprio": proprio, "action": action,
-             "instruction": [f"reach target {i}" for i in range(b)]}
+             "instruction": ["reach the red block"] * b}  # one instruction: only the scene tells the targets apart
     return batch, target
 
 
@@ -439,18 +441,15 @@ OVERFIT_STEPS, OVERFIT_REPEATS, OVERFIT_LR = 400, 8, 3e-3
 SAME_NOISE_SEED = 1
 
 
-def overfit_eight(steps: int = OVERFIT_STEPS) -> tuple[DiffuserActor, dict, torch.Tensor, list[float]]:
-    """Train a tiny 1-camera keypose model on 8 fixed samples; returns it, the batch, targets and position losses."""
-    cfg = tiny(cameras=("front",), embedding_dim=48, num_heads=2, diffusion_steps=100, sampler="ddim", ddim_steps=10)
-    torch.manual_seed(0)
-    model = DiffuserActor(cfg, STATS, text_encoder=HashText()).train()
-    batch, target = marker_scene()
-    # The 8 samples repeated 8x per step (64 rows): fresh timesteps and noises for each copy.
-    train = {k: v.repeat(OVERFIT_REPEATS, *([1] * (v.dim() - 1))) if torch.is_tensor(v) else list(v) * OVERFIT_REPEATS
-             for k, v in batch.items()}
-    opt = torch.optim.AdamW(model.parameters(), lr=OVERFIT_LR, weight_decay=0.0)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=OVERFIT_LR, total_steps=steps, pct_start=0.1)
-    torch.manual_seed(1)
+#: rounds (and their steps and peak learning rate) of extra training while the overfit does not yet hold
+EXTRA_ROUNDS, EXTRA_STEPS, EXTRA_LR = 2, 200, 1e-3
+
+
+def fit(model: DiffuserActor, train: dict, steps: int, lr: float, warmup: float) -> list[float]:
+    """`steps` AdamW steps on the batch `train` under a one-cycle schedule; returns the position losses."""
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=0.0)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=warmup)
+    model.train()
     losses = []
     for _ in range(steps):
         loss, metrics = model.compute_loss(train)
@@ -459,7 +458,21 @@ def overfit_eight(steps: int = OVERFIT_STEPS) -> tuple[DiffuserActor, dict, torc
         opt.step()
         sched.step()
         losses.append(metrics["loss_position"])
-    return model.eval(), batch, target, losses
+    return losses
+
+
+def overfit_eight(steps: int = OVERFIT_STEPS) -> tuple[DiffuserActor, dict, torch.Tensor, list[float], dict]:
+    """Train a tiny 1-camera keypose model on 8 fixed samples; returns it, the batch, targets, position losses
+    and the training batch (the 8 samples repeated 8x per step, 64 rows: fresh timesteps and noises per copy)."""
+    cfg = tiny(cameras=("front",), embedding_dim=48, num_heads=2, diffusion_steps=100, sampler="ddim", ddim_steps=10)
+    torch.manual_seed(0)
+    model = DiffuserActor(cfg, STATS, text_encoder=HashText()).train()
+    batch, target = marker_scene()
+    train = {k: v.repeat(OVERFIT_REPEATS, *([1] * (v.dim() - 1))) if torch.is_tensor(v) else list(v) * OVERFIT_REPEATS
+             for k, v in batch.items()}
+    torch.manual_seed(1)
+    losses = fit(model, train, steps, OVERFIT_LR, 0.1)
+    return model.eval(), batch, target, losses, train
 
 
 def act_errors(model: DiffuserActor, batch: dict, target: torch.Tensor, seeds: list[int]) -> np.ndarray:
@@ -471,35 +484,59 @@ def act_errors(model: DiffuserActor, batch: dict, target: torch.Tensor, seeds: l
     return np.array(errors)
 
 
-def test_overfit_eight_samples_act_within_1cm() -> None:
-    """Loss decreases, and the model overfits 8 samples: act() (DDIM-10) position error under 1 cm.
+def _act_errors_now(model: DiffuserActor, batch: dict, target: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+    """act() errors with the shared typical noise (8,) and with three seeds per observation (3, 8)."""
+    model.eval()
+    same = act_errors(model, batch, target, [SAME_NOISE_SEED] * 8)
+    per_obs = np.stack([act_errors(model, batch, target, list(range(b, b + 8))) for b in (100, 200, 300)])
+    return same, per_obs
 
-    Asserted: max error < 1 cm over the 8 observations with one shared, typical initial noise;
-    median < 1 cm with a different seed per observation. Not asserted, on purpose: the max
-    over arbitrary seeds. The position schedule (``scaled_linear``, 100 steps) ends at
-    abar_T ~ 0.48, so training never sees x_T ~ N(0, I) (it sees 0.70 x_0 + 0.72 eps); after
-    this short overfit, DDIM (deterministic) from an initial position draw of norm >~ 2.2
-    (~20% of 3D draws) ends 15-40 cm off, while draws of norm < 1 land within ~0.5-0.9 cm.
-    (Measured on the same model: full DDPM-100, whose fresh noise at each step keeps x_t near
-    the training marginals, stayed under 1.1 cm for all 24 (observation, seed) pairs tried.)
+
+def _overfit(same: np.ndarray, per_obs: np.ndarray) -> bool:
+    return bool(same.max() < 0.01 and np.median(per_obs) < 0.0075)
+
+
+def test_overfit_eight_samples_act_within_1cm(cpu_kernel: str) -> None:
+    """Loss decreases, and the model overfits 8 samples that only the scene tells apart: act() (DDIM-10)
+    position error under 1 cm.
+
+    Asserted (`_overfit`): max error < 1 cm over the 8 observations with one shared, typical
+    initial noise; median < 0.75 cm over 24 (observation, seed) pairs, three seeds per
+    observation. Not asserted, on purpose: the max over arbitrary seeds. How far 400 steps get
+    depends on the kernels' rounding (on one kernel set one observation was still 1.9 cm off
+    with the shared noise, on the other all were within 0.5 cm), so training goes on for at
+    most `EXTRA_ROUNDS` rounds while the property does not yet hold; a model that cannot
+    find the marked block in the scene fails after them.
+
+    The position schedule (``scaled_linear``, 100 steps) ends at abar_T ~ 0.48, so training
+    never sees x_T ~ N(0, I) (it sees 0.70 x_0 + 0.72 eps); after this short overfit, DDIM
+    (deterministic) from an initial position draw of norm >~ 2.2 (~20% of 3D draws) ends
+    15-40 cm off, while draws of norm < 1 land within ~0.5-0.9 cm. (Measured on the same
+    model: full DDPM-100, whose fresh noise at each step keeps x_t near the training marginals,
+    stayed under 1.1 cm for all 24 (observation, seed) pairs tried.)
     """
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # deterministic, and far faster than 2 contended threads on a busy CPU
     try:
-        model, batch, target, losses = overfit_eight()
+        model, batch, target, losses, train = overfit_eight()
         gaps = torch.cdist(target, target) + torch.eye(8)
         assert float(gaps.min()) > 0.05  # 8 distinct targets (>= 9 cm apart), none near the gripper:
         assert float((batch["proprio"][:, -1, :3] - target).norm(dim=-1).min()) > 0.1
+        assert len(set(batch["instruction"])) == 1  # nothing but the scene tells the targets apart
         first, last = float(np.mean(losses[:20])), float(np.mean(losses[-50:]))
         assert last < 0.2 * first, (first, last)
         assert model.config.sampler == "ddim" and model.config.ddim_steps == 10
         torch.manual_seed(SAME_NOISE_SEED)
         assert float(torch.randn(1, 1, 3).norm()) < 1.0  # the shared start (act's first draw) is a typical one
-        same = act_errors(model, batch, target, [SAME_NOISE_SEED] * 8)
+        same, per_obs = _act_errors_now(model, batch, target)
         assert model.last_num_denoiser_calls == 10
+        for _ in range(EXTRA_ROUNDS):
+            if _overfit(same, per_obs):
+                break
+            fit(model, train, EXTRA_STEPS, EXTRA_LR, 0.05)
+            same, per_obs = _act_errors_now(model, batch, target)
         assert same.max() < 0.01, np.round(100 * same, 2)
-        per_obs = act_errors(model, batch, target, list(range(100, 108)))
-        assert np.median(per_obs) < 0.01, np.round(100 * per_obs, 2)
+        assert np.median(per_obs) < 0.0075, np.round(100 * per_obs, 2)
     finally:
         torch.set_num_threads(threads)
 

@@ -65,7 +65,7 @@ def test_unet_keeps_the_horizon_and_uses_its_conditioning(horizon: int) -> None:
     assert float((net(x, torch.tensor([2, 8]), cond) - y).abs().max()) > 1e-6
 
 
-def test_overfit_two_keyposes_and_follow_the_instruction() -> None:
+def test_overfit_two_keyposes_and_follow_the_instruction(cpu_kernel: str) -> None:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:

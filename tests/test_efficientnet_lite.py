@@ -134,7 +134,7 @@ def _red_square_response(model: EfficientNetLite0, img: torch.Tensor, y: int, x:
     return float(near.flatten(1).norm(dim=0).max() / spread)
 
 
-def test_pretrained_features_carry_content(pretrained: EfficientNetLite0) -> None:
+def test_pretrained_features_carry_content(pretrained: EfficientNetLite0, cpu_kernel: str) -> None:
     # Measured on this image: pretrained 2.13 / 2.13 / 2.28 at the three positions (mean 2.18); randomly
     # initialised trunks with EfficientNet's init average 1.05 over 17 seeds but vary from 0.38 to 1.67 per seed,
     # so the baseline is the mean of three seeds (here 1.09: ratio 2.0). PyTorch's default conv init is no
@@ -153,7 +153,7 @@ def test_pretrained_features_carry_content(pretrained: EfficientNetLite0) -> Non
     assert pre / np.mean(rnd) > 1.5, (pre, np.mean(rnd))
 
 
-def test_classifies_a_photograph(pretrained: EfficientNetLite0) -> None:
+def test_classifies_a_photograph(pretrained: EfficientNetLite0, cpu_kernel: str) -> None:
     """End to end: matplotlib's Grace Hopper photograph is a 'military uniform' (ImageNet class 652)."""
     cbook = pytest.importorskip("matplotlib.cbook")
     mimage = pytest.importorskip("matplotlib.image")

@@ -56,6 +56,7 @@ def test_oracle_eval_writes_a_valid_result_and_succeeds(oracle_result):
     assert data["provenance"]["maniskill_dda"] and "git_commit" in data["provenance"]
     # outcomes depend on the renderer's CPU code path, so the platform is recorded with them
     assert data["provenance"]["platform"]["cpu"] and data["provenance"]["platform"]["renderer"]
+    assert data["provenance"]["platform"]["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     assert set(data["summary"]["tasks"]) == set(TASK_IDS)
     for task in TASK_IDS:
         s = data["summary"]["tasks"][task]
@@ -177,6 +178,22 @@ def test_resume_skips_finished_episodes(tmp_path):
         evaluate(make_policy("oracle"), [CHEAP_TASK], episodes=3, seed=5, out_json=out, depth_noise=0.01)
     with pytest.raises(ValueError, match="different evaluation.*policy config.*action_mode"):
         evaluate(make_policy("oracle", "trajectory"), [CHEAP_TASK], episodes=3, seed=5, out_json=out)
+
+
+def test_resume_on_another_platform_is_refused_and_names_both(tmp_path):
+    """Outcomes are reproducible per platform: episodes from two kernel sets never share one result unmarked."""
+    out = tmp_path / "r.json"
+    evaluate(_CountingOracle(), [CHEAP_TASK], episodes=1, seed=5, out_json=out)
+    data = json.loads(out.read_text())
+    mine = data["provenance"]["platform"]["torch_cpu_capability"]
+    data["provenance"]["platform"]["torch_cpu_capability"] = "AVX2" if mine != "AVX2" else "AVX512"
+    out.write_text(json.dumps(data))
+    moved = rf"platform \(torch_cpu_capability: '(AVX2|AVX512)' vs '{mine}'\).*mdda merge"
+    with pytest.raises(ValueError, match=moved):
+        evaluate(_CountingOracle(), [CHEAP_TASK], episodes=2, seed=5, out_json=out)
+    del data["provenance"]["platform"]["torch_cpu_capability"]  # a result from before the kernels were recorded
+    out.write_text(json.dumps(data))
+    assert len(evaluate(_CountingOracle(), [CHEAP_TASK], episodes=2, seed=5, out_json=out)["episodes"]) == 2
 
 
 # ---------------------------------------------------------------- crashes inside episodes
@@ -420,8 +437,13 @@ def test_merged_shards_equal_the_single_run(oracle_result, tmp_path):
     paths[1].write_text(json.dumps(other))
     with pytest.raises(ValueError, match="rerun one of them at the same commit"):
         merge_results(paths, tmp_path / "x.json")
+    other["provenance"]["platform"] = {**full["provenance"]["platform"], "torch_cpu_capability": "AVX2-elsewhere"}
+    paths[1].write_text(json.dumps(other))
     mixed = merge_results(paths, tmp_path / "mixed.json", allow_mixed_commits=True)
     assert mixed["episodes"] == full["episodes"] and "0" * 40 in mixed["provenance"]["merged_commits"]
+    assert [p["torch_cpu_capability"] for p in mixed["provenance"]["merged_platforms"]] == [
+        full["provenance"]["platform"]["torch_cpu_capability"], "AVX2-elsewhere",
+        full["provenance"]["platform"]["torch_cpu_capability"]]  # each shard's kernels, in shard order
     other["policy"]["checkpoint"] = "/elsewhere"
     paths[1].write_text(json.dumps(other))
     with pytest.raises(ValueError, match="another policy or checkpoint"):

@@ -46,3 +46,32 @@ def test_a_process_names_the_commit_it_loaded_even_after_the_checkout_moves(tmp_
         assert prov.provenance()["git_commit"] == loaded
     finally:
         prov.git_commit = original
+
+
+def test_the_platform_names_the_kernels_torch_runs(monkeypatch):
+    import torch
+
+    from maniskill_dda.provenance import describe_platform, platform
+
+    monkeypatch.setenv("LP_NATIVE_VECTOR_WIDTH", "256")
+    record = platform()
+    assert record["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert record["kernel_settings"]["LP_NATIVE_VECTOR_WIDTH"] == "256"
+    assert f"torch {record['torch_cpu_capability']}" in describe_platform(record)
+    assert describe_platform({"cpu": "AMD EPYC", "renderer": "llvmpipe (LLVM 15.0.6, 256 bits)"}) == \
+        "AMD EPYC, llvmpipe (LLVM 15.0.6, 256 bits)"  # a record from before the kernels were recorded
+    assert describe_platform(None) == "not recorded"
+
+
+def test_a_forced_kernel_set_is_what_the_record_says():
+    """ATEN_CPU_CAPABILITY=avx2 in a fresh process: the record says AVX2 and names the setting."""
+    import json
+    import os
+    import sys
+
+    code = "import json; from maniskill_dda.provenance import platform; print(json.dumps(platform()))"
+    env = {**os.environ, "ATEN_CPU_CAPABILITY": "avx2"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    record = json.loads(out.strip().splitlines()[-1])
+    assert record["torch_cpu_capability"] == "AVX2"
+    assert record["kernel_settings"]["ATEN_CPU_CAPABILITY"] == "avx2"

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import textwrap
 from pathlib import Path
 
@@ -105,6 +107,12 @@ def local_sweep(tmp_path_factory):
     return spec, tmp / "out", status
 
 
+def _fresh_process_capability() -> str:
+    """The torch kernel set a new process with this environment runs, as the sweep's workers are."""
+    code = "import torch; print(torch.backends.cpu.get_cpu_capability())"
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+
+
 def test_local_sweep_runs_every_point_then_does_no_work(local_sweep):
     spec, out, status = local_sweep
     assert status["jobs_run"] == 2 and not status["failed"]
@@ -114,6 +122,7 @@ def test_local_sweep_runs_every_point_then_does_no_work(local_sweep):
         data = json.loads(path.read_text())
         assert data["sweep"]["sweep"] == "oracle-noise" and data["settings"]["depth_noise"] in (0.0, 0.01)
         assert data["summary"]["mean_success"] == 1.0
+        assert data["provenance"]["platform"]["torch_cpu_capability"] == _fresh_process_capability()
     again = run_sweep(spec, out, jobs=2)
     assert again["jobs_run"] == 0
     assert [i["jobs_run"] for i in json.loads((out / "status.json").read_text())["invocations"]] == [2, 0]
@@ -127,8 +136,6 @@ def test_a_changed_sweep_file_is_refused_in_the_same_folder(local_sweep, tmp_pat
 
 
 def test_a_sweep_folder_in_use_by_another_run_is_refused_and_free_once_that_run_dies(tmp_path):
-    import subprocess
-    import sys
 
     spec, out = _oracle_sweep(tmp_path), tmp_path / "out"
     holder = subprocess.Popen([sys.executable, "-c", (

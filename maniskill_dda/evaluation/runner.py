@@ -22,7 +22,7 @@ from maniskill_dda.evaluation.schema import RESULT_KIND, SAMPLERS, SCHEMA_VERSIO
 from maniskill_dda.evaluation.statistics import summarize
 from maniskill_dda.io import write_json_atomic
 from maniskill_dda.policies.base import Policy
-from maniskill_dda.provenance import provenance
+from maniskill_dda.provenance import platform, platform_differences, provenance
 from maniskill_dda.seeds import EVAL_SEED_START
 from maniskill_dda.tasks import get_task
 
@@ -47,6 +47,11 @@ def _check_resume(existing: dict, policy_rec: dict, settings: dict, path: Path) 
     for key in MATCHED_SETTINGS:
         if existing["settings"].get(key) != settings[key]:
             problems.append(f"{key} ({existing['settings'].get(key)!r} vs {settings[key]!r})")
+    moved = platform_differences(existing["provenance"].get("platform"), platform())
+    if moved:
+        problems.append("platform (" + "; ".join(moved) + "): outcomes differ across platforms, so evaluate the "
+                        "remaining episodes into another --out with a --seed past the episodes already done and "
+                        "`mdda merge` the two (the merged result lists each shard's platform)")
     if problems:
         raise ValueError(f"{path} holds results of a different evaluation: " + "; ".join(problems)
                          + ". Use another --out, or delete the file to start over.")

@@ -33,6 +33,7 @@ import numpy as np
 
 from maniskill_dda.evaluation import validate_result, wilson_interval
 from maniskill_dda.io import atomic_output, write_text_atomic
+from maniskill_dda.provenance import describe_platform
 from maniskill_dda.report import find_results, short_task, splice_readme
 from maniskill_dda.sweeps.spec import EvalPoint, load_sweep
 
@@ -303,9 +304,10 @@ def sweep_report(folder: str | os.PathLike, out: str | os.PathLike | None = None
               f"{ev['seed']}.", ""]
     platforms = sorted({json.dumps(r["provenance"].get("platform"), sort_keys=True) for r in results})
     if platforms != ["null"]:
-        lines += ["Platform (CPU, renderer): " + "; ".join(
-            ", ".join(str(v) for v in json.loads(p).values()) if p != "null" else "not recorded" for p in platforms)
-            + ".", ""]
+        records = [json.loads(p) for p in platforms]
+        fields = "CPU, torch kernels, renderer" if any((r or {}).get("torch_cpu_capability") for r in records) \
+            else "CPU, renderer"
+        lines += [f"Platform ({fields}): " + "; ".join(describe_platform(r) for r in records) + ".", ""]
     fixed, varied = _varied(configs, axes)
     if fixed:
         lines += ["Fixed across the sweep: " + ", ".join(f"{a} = {v}" for a, v in fixed.items()) + ".", ""]

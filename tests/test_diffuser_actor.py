@@ -397,16 +397,17 @@ def marker_scene(b: int = 8, size: int = 32, seed: int = 3) -> tuple[dict, torch
     The xyz map is a plane spanning the workspace at z = min + 5 cm; in sample i one block
     (a distinct cell of the stride-8 token grid) is painted red and lifted to the target
     position, so the target is a scene token. Targets are distinct and at least 10% of the
-    extent inside the workspace. Every sample has the same instruction, so a model that reaches
-    the targets found them in the scene; it cannot have memorised them per instruction. Returns
+    extent inside the workspace. Every sample has the same instruction and the same gripper
+    history, so a model that reaches the targets found them in the scene; it cannot have
+    memorised them per instruction or per gripper pose. Returns
     the batch (keypose mode) and the targets (b, 3).
     """
     gen = torch.Generator().manual_seed(seed)
     lo, hi = torch.tensor(STATS.workspace_min), torch.tensor(STATS.workspace_max)
     margin = 0.1 * (hi - lo)
     target = lo + margin + torch.rand(b, 3, generator=gen) * (hi - lo - 2 * margin)
-    proprio = torch.cat([lo + torch.rand(b, 2, 3, generator=gen) * (hi - lo), random_quats(gen, b, 2),
-                         torch.ones(b, 2, 1)], -1)
+    proprio = torch.cat([lo + torch.rand(1, 2, 3, generator=gen) * (hi - lo), random_quats(gen, 1, 2),
+                         torch.ones(1, 2, 1)], -1).expand(b, 2, 8).clone()
     action = torch.cat([target[:, None], random_quats(gen, b, 1), (torch.arange(b) % 2).float().view(b, 1, 1)], -1)
     u = (torch.arange(size) + 0.5) / size
     plane = torch.stack([lo[0] + u[None, :].expand(size, size) * (hi - lo)[0],
@@ -523,6 +524,7 @@ def test_overfit_eight_samples_act_within_1cm(cpu_kernel: str) -> None:
         assert float(gaps.min()) > 0.05  # 8 distinct targets (>= 9 cm apart), none near the gripper:
         assert float((batch["proprio"][:, -1, :3] - target).norm(dim=-1).min()) > 0.1
         assert len(set(batch["instruction"])) == 1  # nothing but the scene tells the targets apart
+        assert bool((batch["proprio"] == batch["proprio"][:1]).all())
         first, last = float(np.mean(losses[:20])), float(np.mean(losses[-50:]))
         assert last < 0.2 * first, (first, last)
         assert model.config.sampler == "ddim" and model.config.ddim_steps == 10

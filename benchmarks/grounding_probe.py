@@ -1,0 +1,96 @@
+"""Can a policy learn to follow a colour word? Referent accuracy on the grounding probe per configuration.
+
+Trains a policy from scratch on fresh two-block probe scenes
+(:mod:`maniskill_dda.evaluation.grounding_probe`) and prints, per variant, the referent accuracy
+on held-out layouts (chance 0.5), the median distance to the named block, and seconds of
+training. The variants change one thing at a time from a small 3DDA: the text encoder
+(a per-string random stand-in, or the real MiniLM), the image trunk (from scratch, or the
+frozen EfficientNet-Lite0), and the grounding options of the config.
+
+    python benchmarks/grounding_probe.py --steps 600
+    python benchmarks/grounding_probe.py --variant minilm-lite0 --variant minilm-lite0-colour --steps 1500
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import time
+
+import numpy as np
+import torch
+
+from maniskill_dda.data.stats import DatasetStats
+from maniskill_dda.evaluation.grounding_probe import make_scenes, referent_accuracy, train_on_scenes
+from maniskill_dda.nn.text import TextTokens
+from maniskill_dda.policies.base import make_config
+from maniskill_dda.policies.diffuser_actor import DiffuserActor
+
+STATS = DatasetStats(workspace_min=[-0.4, -0.5, 0.0], workspace_max=[0.4, 0.3, 0.6], cameras=["front"],
+                     image_size=32)
+
+
+class HashText:
+    """A stand-in text encoder: each distinct string gets its own fixed random token features."""
+
+    feature_dim = 16
+
+    def encode_batch(self, texts: list[str]) -> TextTokens:
+        feats, mask = torch.zeros(len(texts), 6, 16), torch.zeros(len(texts), 6, dtype=torch.bool)
+        for i, t in enumerate(texts):
+            seed = int(hashlib.sha256(t.encode()).hexdigest()[:8], 16)
+            feats[i] = torch.randn(6, 16, generator=torch.Generator().manual_seed(seed))
+            mask[i] = True
+        return TextTokens(feats, mask)
+
+
+SMALL = dict(cameras=("front",), image_size=32, nhist=2, embedding_dim=48, num_heads=2, num_lang_layers=1,
+             num_proprio_layers=1, num_cross_layers=1, num_self_layers=1, num_branch_layers=1, fps_ratio=0.25,
+             diffusion_steps=100, sampler="ddim", ddim_steps=10, text_max_length=16, target_loss_weight=0.0)
+
+#: variant -> (text encoder: "hash" or "minilm", config overrides on SMALL)
+VARIANTS: dict[str, tuple[str, dict]] = {
+    "hash-scratch": ("hash", dict(backbone="resnet", backbone_width=8)),
+    "minilm-scratch": ("minilm", dict(backbone="resnet", backbone_width=8)),
+    "minilm-lite0": ("minilm", dict(backbone="efficientnet_lite0")),
+    "minilm-lite0-colour": ("minilm", dict(backbone="efficientnet_lite0", token_colour=True)),
+    "minilm-lite0-target": ("minilm", dict(backbone="efficientnet_lite0", target_loss_weight=1.0)),
+    "minilm-lite0-grounded": ("minilm", dict(backbone="efficientnet_lite0", target_loss_weight=1.0,
+                                             target_head="grounded")),
+}
+
+
+def run(variant: str, steps: int, batch_size: int, lr: float, held_out: int, seed: int) -> dict:
+    """Train one variant and measure it; returns its row."""
+    text, overrides = VARIANTS[variant]
+    config = make_config("3dda", None, **{**SMALL, **overrides})
+    torch.manual_seed(seed)
+    policy = DiffuserActor(config, STATS, text_encoder=HashText() if text == "hash" else None)
+    start = time.perf_counter()
+    losses = train_on_scenes(policy, steps, batch_size, lr, torch.Generator().manual_seed(seed))
+    seconds = time.perf_counter() - start
+    scenes = make_scenes(held_out, STATS.workspace_min, STATS.workspace_max, torch.Generator().manual_seed(10_000 + seed))
+    accuracy, to_target = referent_accuracy(policy, scenes)
+    return {"variant": variant, "accuracy": accuracy, "median_cm": 100 * float(np.median(to_target)),
+            "loss_first": float(np.mean(losses[:20])), "loss_last": float(np.mean(losses[-20:])), "seconds": seconds}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--variant", action="append", choices=sorted(VARIANTS), help="default: all")
+    parser.add_argument("--steps", type=int, default=600)
+    parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--held-out", type=int, default=64, help="held-out scenes measured")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    print(f"{'variant':<24} {'referent acc.':>13} {'median cm':>9} {'loss first/last':>16} {'train s':>8}")
+    for variant in args.variant or list(VARIANTS):
+        r = run(variant, args.steps, args.batch_size, args.lr, args.held_out, args.seed)
+        print(f"{r['variant']:<24} {r['accuracy']:>13.2f} {r['median_cm']:>9.1f} "
+              f"{r['loss_first']:>7.3f}/{r['loss_last']:<8.3f} {r['seconds']:>8.0f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

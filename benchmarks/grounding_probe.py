@@ -69,7 +69,8 @@ def run(variant: str, steps: int, batch_size: int, lr: float, held_out: int, see
     start = time.perf_counter()
     losses = train_on_scenes(policy, steps, batch_size, lr, torch.Generator().manual_seed(seed))
     seconds = time.perf_counter() - start
-    scenes = make_scenes(held_out, STATS.workspace_min, STATS.workspace_max, torch.Generator().manual_seed(10_000 + seed))
+    held = torch.Generator().manual_seed(10_000 + seed)
+    scenes = make_scenes(held_out, STATS.workspace_min, STATS.workspace_max, held)
     accuracy, to_target = referent_accuracy(policy, scenes)
     return {"variant": variant, "accuracy": accuracy, "median_cm": 100 * float(np.median(to_target)),
             "loss_first": float(np.mean(losses[:20])), "loss_last": float(np.mean(losses[-20:])), "seconds": seconds}

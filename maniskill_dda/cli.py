@@ -135,6 +135,8 @@ def print_summary(summaries: list[dict]) -> None:
 
 DEMO_CHECKPOINT = Path("leaderboard/checkpoints/3dda_cpu_foundation")
 DEMO_RESULT = Path("leaderboard/results/3dda_cpu_foundation.json")
+#: re-evaluations of committed results on other platforms, `<result stem>.<cpu isa>-<torch kernels>.json`
+PLATFORM_RESULTS = Path("leaderboard/platforms")
 
 
 def demo(episodes: int = 3, checkpoint: Path = DEMO_CHECKPOINT, reference: Path = DEMO_RESULT,
@@ -143,7 +145,9 @@ def demo(episodes: int = 3, checkpoint: Path = DEMO_CHECKPOINT, reference: Path 
     was trained on, --episodes held-out episodes each, and print the success table.
 
     The episodes are the first ones of the committed leaderboard run (same seeds), so the
-    demo also reports whether it reproduced that run's outcome on each of them.
+    demo also reports whether it reproduced that run's outcome on each of them: against the
+    committed record made on this platform where there is one (`PLATFORM_RESULTS`), else
+    against the committed result, saying how far outcomes differ across platforms.
     """
     from maniskill_dda.evaluation import evaluate, load_checkpoint_policy, make_policy
     from maniskill_dda.io import read_json
@@ -161,39 +165,52 @@ def demo(episodes: int = 3, checkpoint: Path = DEMO_CHECKPOINT, reference: Path 
         path.unlink(missing_ok=True)  # a demo re-evaluates rather than resuming an older run
         results.append(evaluate(target, tasks, episodes, 0, path, progress=True))
     print(markdown_table(table_rows(results)), end="")
-    if Path(reference).is_file():
-        print_reproduction(read_json(reference, "result"), results[0], reference)
+    reference = Path(reference)
+    if reference.is_file():
+        paths = [reference, *sorted(PLATFORM_RESULTS.glob(f"{reference.stem}.*.json"))]
+        print_reproduction(results[0], [(p, read_json(p, "result")) for p in paths])
     print(f"results: {out}")
 
 
-def print_reproduction(committed: dict, mine: dict, reference: Path) -> None:
-    """How many of `mine`'s episode outcomes equal `committed`'s on the same seeds, which differ, and
-    whether the two ran on platforms whose outcomes are expected to be the same."""
+def outcomes(result: dict) -> dict[tuple[str, int], bool]:
+    """Episode outcomes of a result by (task, seed)."""
+    return {(e["task"], e["seed"]): e["success"] for e in result["episodes"]}
+
+
+def print_reproduction(mine: dict, references: list[tuple[Path, dict]]) -> None:
+    """How many of `mine`'s episode outcomes equal a committed record's on the same seeds, and which differ.
+
+    The record made on this platform is the reference where one exists: there every outcome is
+    expected to match. Otherwise the first record is, and the message says that it comes from
+    another platform and how many outcomes the committed records of two platforms share.
+    """
     from maniskill_dda.provenance import describe_platform, platform_differences
 
-    theirs = {(e["task"], e["seed"]): e["success"] for e in committed["episodes"]}
-    shared = [(e["task"], e["seed"], e["success"]) for e in mine["episodes"] if (e["task"], e["seed"]) in theirs]
-    differ = [(t, s, ok) for t, s, ok in shared if theirs[(t, s)] != ok]
-    print(f"reproduced {len(shared) - len(differ)}/{len(shared)} episode outcomes of the committed result {reference}")
-    for t, s, ok in differ:
-        print(f"  differs: {t} seed {s}: committed {'success' if not ok else 'failure'}, "
-              f"now {'success' if ok else 'failure'}")
-    there, here = committed["provenance"].get("platform"), mine["provenance"].get("platform")
-    moved = platform_differences(there, here)
-    if not moved:
+    here = mine["provenance"].get("platform")
+    same = [(p, r) for p, r in references if not platform_differences(r["provenance"].get("platform"), here, True)]
+    path, ref = same[0] if same else references[0]
+    theirs, ours = outcomes(ref), outcomes(mine)
+    shared = [k for k in ours if k in theirs]
+    differ = [k for k in shared if theirs[k] != ours[k]]
+    print(f"reproduced {len(shared) - len(differ)}/{len(shared)} episode outcomes of the committed result {path}")
+    for task, seed in differ:
+        print(f"  differs: {task} seed {seed}: committed {'success' if theirs[(task, seed)] else 'failure'}, "
+              f"now {'success' if ours[(task, seed)] else 'failure'}")
+    if same:
+        print(f"  it was made on this platform ({describe_platform(here)}): every outcome is expected to match, so a "
+              "difference comes from the code or the data")
         return
-    print(f"  the committed result comes from another platform: {describe_platform(there)}; this run: "
-          f"{describe_platform(here)}")
-    kernels = (there or {}).get("torch_cpu_capability"), (here or {}).get("torch_cpu_capability")
-    if None in kernels:
-        print("  its torch kernel set is not recorded; outcomes are the same where torch runs the same kernels "
-              "(mdda pins AVX2: see maniskill_dda/kernels.py) and may differ in a few episodes where it does not")
-    elif kernels[0] != kernels[1]:
-        print(f"  torch ran {kernels[0]} kernels there and {kernels[1]} here: a few episodes are expected to differ "
-              "(set ATEN_CPU_CAPABILITY to match, or leave mdda's AVX2 pin in place on both)")
-    else:
-        print(f"  both ran torch's {kernels[0]} kernels: every outcome is expected to match; a difference is a "
-              "change in the code or the data, not the platform")
+    print(f"  it was made on another platform ({describe_platform(ref['provenance'].get('platform'))}; this run: "
+          f"{describe_platform(here)}); outcomes are reproducible per platform, not across platforms")
+    for other_path, other in references[1:]:
+        a, b = outcomes(ref), outcomes(other)
+        both = [k for k in a if k in b]
+        agree = sum(a[k] == b[k] for k in both)
+        print(f"  expected difference: the committed records of {path.name} and {other_path.name} "
+              f"({describe_platform(other['provenance'].get('platform'))}) agree on {agree}/{len(both)} outcomes")
+    if len(references) == 1:
+        print("  how far outcomes differ across platforms has not been measured for this result: a record made "
+              f"on another platform goes in {PLATFORM_RESULTS}/ (see leaderboard/PROTOCOL.md)")
 
 
 def parse_env_kwargs(items: tuple[str, ...]) -> dict[str, Any]:

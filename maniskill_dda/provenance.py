@@ -17,7 +17,8 @@ from pathlib import Path
 
 #: files that runs write into the source tree (results, generated tables and plots): changing them
 #: does not change what runs, so they do not make a commit '+dirty'
-GENERATED_PATHS = ("leaderboard/results", "leaderboard/table.md", "leaderboard/plots", "README.md")
+GENERATED_PATHS = ("leaderboard/results", "leaderboard/platforms", "leaderboard/table.md", "leaderboard/plots",
+                   "README.md")
 
 
 def git_commit(root: Path | None = None) -> str | None:
@@ -67,8 +68,24 @@ KERNEL_SETTINGS = ("ATEN_CPU_CAPABILITY", "LP_NATIVE_VECTOR_WIDTH", "MKL_ENABLE_
 def platform() -> dict:
     """What outcomes depend on beyond the code: the CPU, torch's CPU kernel set, the renderer, and
     the kernel-selecting environment variables that are set (`KERNEL_SETTINGS`)."""
-    return {"cpu": cpu_model(), "torch_cpu_capability": torch_cpu_capability(), "renderer": renderer(),
-            "kernel_settings": {k: os.environ[k] for k in KERNEL_SETTINGS if k in os.environ}}
+    return {"cpu": cpu_model(), "cpu_isa": cpu_isa(), "torch_cpu_capability": torch_cpu_capability(),
+            "renderer": renderer(), "kernel_settings": {k: os.environ[k] for k in KERNEL_SETTINGS if k in os.environ}}
+
+
+def cpu_isa() -> str | None:
+    """The widest x86 vector extension the CPU has: 'avx512' (AVX-512 F, BW, VL, DQ), 'avx2', else 'other';
+    None where /proc/cpuinfo is not readable. MKL and oneDNN pick their kernels by it, whatever torch's own
+    kernel set is, and the same model name ('AMD EPYC') covers CPUs with and without AVX-512."""
+    try:
+        flags = next((line.split(":", 1)[1].split() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                      if line.startswith("flags")), None)
+    except OSError:
+        return None
+    if flags is None:
+        return None
+    if {"avx512f", "avx512bw", "avx512vl", "avx512dq"} <= set(flags):
+        return "avx512"
+    return "avx2" if "avx2" in flags else "other"
 
 
 def describe_platform(record: dict | None) -> str:
@@ -76,18 +93,33 @@ def describe_platform(record: dict | None) -> str:
     'not recorded' for None. Records made before the kernel set was recorded give 'CPU, renderer'."""
     if not record:
         return "not recorded"
-    parts = [record.get("cpu"), f"torch {record['torch_cpu_capability']}" if record.get("torch_cpu_capability")
-             else None, record.get("renderer")]
+    parts = [record.get("cpu"), f"{record['cpu_isa']} CPU" if record.get("cpu_isa") else None,
+             f"torch {record['torch_cpu_capability']}" if record.get("torch_cpu_capability") else None,
+             record.get("renderer")]
     parts += [f"{k}={v}" for k, v in sorted((record.get("kernel_settings") or {}).items())]
     return ", ".join(str(p) for p in parts if p)
 
 
-def platform_differences(a: dict | None, b: dict | None) -> list[str]:
-    """The fields in which two `platform()` records differ, among those both recorded ('cpu: X vs Y', ...)."""
+#: the fields of a `platform()` record that outcomes depend on
+PLATFORM_FIELDS = ("cpu", "cpu_isa", "torch_cpu_capability", "renderer", "kernel_settings")
+
+
+def platform_differences(a: dict | None, b: dict | None, unrecorded_differs: bool = False) -> list[str]:
+    """The fields in which two `platform()` records differ ('cpu_isa: 'avx2' vs 'avx512'', ...).
+
+    A field that only one record has (an older record lacks the kernel fields) counts as a
+    difference when `unrecorded_differs`, and is left out otherwise; so is everything when a
+    record is missing."""
     if not a or not b:
-        return []
-    keys = ("cpu", "torch_cpu_capability", "renderer", "kernel_settings")
-    return [f"{k}: {a[k]!r} vs {b[k]!r}" for k in keys if k in a and k in b and a[k] != b[k]]
+        return ["platform: not recorded"] if unrecorded_differs else []
+    out = []
+    for k in PLATFORM_FIELDS:
+        if k in a and k in b:
+            if a[k] != b[k]:
+                out.append(f"{k}: {a[k]!r} vs {b[k]!r}")
+        elif unrecorded_differs and (k in a or k in b):
+            out.append(f"{k}: {a.get(k, 'not recorded')!r} vs {b.get(k, 'not recorded')!r}")
+    return out
 
 
 def torch_cpu_capability() -> str | None:

@@ -86,7 +86,8 @@ def make_scenes(n: int, workspace_min, workspace_max, gen: torch.Generator, size
     return GroundingScenes(batch, positions[:, 0].clone(), positions[:, 1].clone(), pairs)
 
 
-def train_on_scenes(policy, steps: int, batch_size: int, lr: float, gen: torch.Generator, **scene_kwargs) -> list[float]:
+def train_on_scenes(policy, steps: int, batch_size: int, lr: float, gen: torch.Generator,
+                    **scene_kwargs) -> list[float]:
     """Train `policy` for `steps` AdamW steps (one-cycle schedule) on fresh probe scenes; returns the losses."""
     opt = torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=lr, weight_decay=0.0)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.1)

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from maniskill_dda.data.stats import DatasetStats
-from maniskill_dda.evaluation.grounding_probe import make_scenes, referent_accuracy, train_on_scenes
+from maniskill_dda.evaluation.grounding_probe import PALETTE, make_scenes, referent_accuracy, train_on_scenes
 from maniskill_dda.nn.text import TextTokens
 from maniskill_dda.policies.base import make_config
 from maniskill_dda.policies.diffuser_actor import DiffuserActor
@@ -60,18 +60,21 @@ VARIANTS: dict[str, tuple[str, dict]] = {
 }
 
 
-def run(variant: str, steps: int, batch_size: int, lr: float, held_out: int, seed: int) -> dict:
+def run(variant: str, steps: int, batch_size: int, lr: float, held_out: int, seed: int, image_size: int,
+        colours: tuple[str, ...], layout: str) -> dict:
     """Train one variant and measure it; returns its row."""
     text, overrides = VARIANTS[variant]
-    config = make_config("3dda", None, **{**SMALL, **overrides})
+    config = make_config("3dda", None, **{**SMALL, "image_size": image_size, **overrides})
     torch.manual_seed(seed)
     policy = DiffuserActor(config, STATS, text_encoder=HashText() if text == "hash" else None)
     start = time.perf_counter()
-    losses = train_on_scenes(policy, steps, batch_size, lr, torch.Generator().manual_seed(seed))
+    losses = train_on_scenes(policy, steps, batch_size, lr, torch.Generator().manual_seed(seed), colours=colours,
+                             layout=layout)
     seconds = time.perf_counter() - start
     held = torch.Generator().manual_seed(10_000 + seed)
-    scenes = make_scenes(held_out, STATS.workspace_min, STATS.workspace_max, held)
-    accuracy, to_target = referent_accuracy(policy, scenes)
+    scenes = make_scenes(held_out, STATS.workspace_min, STATS.workspace_max, held, size=image_size, colours=colours,
+                         layout=layout)
+    accuracy, to_target = referent_accuracy(policy, scenes, layout=layout)
     return {"variant": variant, "accuracy": accuracy, "median_cm": 100 * float(np.median(to_target)),
             "loss_first": float(np.mean(losses[:20])), "loss_last": float(np.mean(losses[-20:])), "seconds": seconds}
 
@@ -84,11 +87,19 @@ def main() -> None:
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--held-out", type=int, default=64, help="held-out scenes measured")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--image-size", type=int, default=32, help="pixels; blocks are one 8 px token cell")
+    parser.add_argument("--colours", nargs="+", default=["red", "blue"], choices=sorted(PALETTE),
+                        help="the colours blocks take (two per scene)")
+    parser.add_argument("--layout", default="reach", choices=("reach", "push"),
+                        help="reach the named block, or push a grey block towards it (SlideBlock)")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    print(f"layout {args.layout}, colours {args.colours}, {args.image_size} px, {args.steps} steps of "
+          f"{args.batch_size}, chance 0.50")
     print(f"{'variant':<24} {'referent acc.':>13} {'median cm':>9} {'loss first/last':>16} {'train s':>8}")
     for variant in args.variant or list(VARIANTS):
-        r = run(variant, args.steps, args.batch_size, args.lr, args.held_out, args.seed)
+        r = run(variant, args.steps, args.batch_size, args.lr, args.held_out, args.seed, args.image_size,
+                tuple(args.colours), args.layout)
         print(f"{r['variant']:<24} {r['accuracy']:>13.2f} {r['median_cm']:>9.1f} "
               f"{r['loss_first']:>7.3f}/{r['loss_last']:<8.3f} {r['seconds']:>8.0f}", flush=True)
 

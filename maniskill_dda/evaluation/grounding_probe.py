@@ -81,7 +81,7 @@ def make_scenes(n: int, workspace_min, workspace_max, gen: torch.Generator, size
     rgb = 0.3 * torch.rand(n, 1, 3, size, size, generator=gen)
     grid = size // stride
     blocks = 3 if layout == "push" else 2
-    target, distractor = torch.zeros(n, 3), torch.zeros(n, 3)
+    target, distractor, named = torch.zeros(n, 3), torch.zeros(n, 3), torch.zeros(n, 3)
     pairs = []
     for i in range(n):
         while True:
@@ -97,7 +97,7 @@ def make_scenes(n: int, workspace_min, workspace_max, gen: torch.Generator, size
                     and float((goal - other).norm()) >= 0.06 and bool((goal >= lo).all() and (goal <= hi).all())
                     and bool((other >= lo).all() and (other <= hi).all())):
                 break
-        target[i], distractor[i] = goal, other
+        target[i], distractor[i], named[i] = goal, other, p[0]
         pick = torch.randperm(len(colours), generator=gen)[:2].tolist()
         pair = (colours[pick[0]], colours[pick[1]])
         pairs.append(pair)
@@ -113,7 +113,7 @@ def make_scenes(n: int, workspace_min, workspace_max, gen: torch.Generator, size
     proprio = torch.cat([start.expand(2, 3), torch.tensor([[1.0, 0, 0, 0]] * 2), torch.ones(2, 1)], -1)
     action = torch.cat([target, torch.tensor([[0.0, 1.0, 0.0, 0.0]]).expand(n, 4), torch.ones(n, 1)], -1)
     batch = {"rgb": rgb, "xyz": xyz, "proprio": proprio.expand(n, 2, 8).clone(), "action": action[:, None],
-             "instruction": [TEMPLATES[layout].format(a) for a, _ in pairs]}
+             "instruction": [TEMPLATES[layout].format(a) for a, _ in pairs], "referent_position": named}
     return GroundingScenes(batch, target, distractor, pairs)
 
 
@@ -144,6 +144,7 @@ def swapped(scenes: GroundingScenes, layout: str = "reach") -> GroundingScenes:
     pairs = [(b, a) for a, b in scenes.colours]
     batch = {**scenes.batch, "instruction": [TEMPLATES[layout].format(a) for a, _ in pairs],
              "action": torch.cat([scenes.distractor[:, None], scenes.batch["action"][:, :, 3:]], -1)}
+    batch.pop("referent_position")  # the other block's position is not kept; predictions do not read it
     return GroundingScenes(batch, scenes.distractor.clone(), scenes.target.clone(), pairs)
 
 

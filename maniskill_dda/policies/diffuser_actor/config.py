@@ -39,6 +39,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "action_space": ("absolute", "relative"),
     "sampler": ("ddpm", "ddim"),
     "target_head": ("linear", "grounded"),
+    "target_point": ("keypose", "referent"),
 }
 
 
@@ -118,6 +119,12 @@ class DiffuserActorConfig(PolicyConfig):
             plus ``max_w <A f_k, B l_w> / sqrt(C)`` between the token's visual feature ``f_k``
             (before the language fusion) and each instruction token ``l_w``, an explicit
             word-to-appearance match for instructions that name a colour (not in the paper).
+        target_point: where the auxiliary scores are trained to peak: ``"keypose"`` (the next
+            keypose's position) or ``"referent"`` (the position of the object the instruction
+            names, ``batch["referent_position"]``: privileged simulator state recorded with the
+            demos, used in training only). A keypose defined relative to the named object (push
+            the block towards the red target: start behind the block) has no named-object token
+            near it, so ``"keypose"`` does not mark the referent there. Not in the paper.
         target_attention_bias: add the auxiliary per-token target scores to the logits of the
             trajectory -> scene cross-attention (every head), so the denoiser looks first where the
             scene tokens say the target is (needs ``target_loss_weight > 0``; translation
@@ -172,6 +179,7 @@ class DiffuserActorConfig(PolicyConfig):
     target_loss_weight: float = 1.0
     target_loss_temperature: float = 0.02
     target_head: str = "linear"
+    target_point: str = "keypose"
     target_attention_bias: bool = False
     noise_samples: int = 1
     train_defaults: ClassVar[dict[str, Any]] = {"train_steps": 100_000, "val_every": 1000}
@@ -230,6 +238,8 @@ class DiffuserActorConfig(PolicyConfig):
         if self.target_loss_temperature <= 0:
             raise ValueError(f"config.target_loss_temperature must be > 0 (metres), got "
                              f"{self.target_loss_temperature}")
+        if self.target_point == "referent" and self.target_loss_weight <= 0:
+            raise ValueError("config.target_point='referent' trains the auxiliary scores: set target_loss_weight > 0")
         if self.target_attention_bias and self.target_loss_weight <= 0:
             raise ValueError("config.target_attention_bias needs the target scores: set target_loss_weight > 0")
         if self.noise_samples < 1:

@@ -420,12 +420,22 @@ class DiffuserActor(Policy):
         metrics = {"loss_position": float(l_pos.detach()), "loss_rotation": float(l_rot.detach()),
                    "loss_gripper": float(l_open.detach())}
         if context.target_logits is not None:
-            l_target = self.target_loss(context, action[:, -1, :3])
+            l_target = self.target_loss(context, self._target_point(batch, action))
             loss = loss + cfg.target_loss_weight * l_target
             metrics["loss_target"] = float(l_target.detach())
         acc = ((open_logit > 0).to(pos0.dtype) == open_target).float().mean()
         metrics.update(loss=float(loss.detach()), gripper_accuracy=float(acc))
         return loss, metrics
+
+    def _target_point(self, batch: dict[str, Any], action: torch.Tensor) -> torch.Tensor:
+        """Where the auxiliary scores should peak (B, 3), world frame (``config.target_point``)."""
+        if self.config.target_point == "keypose":
+            return action[:, -1, :3]
+        if "referent_position" not in batch:
+            raise ValueError("config.target_point='referent' needs batch['referent_position'] (B, 3), the world "
+                             "position of the object each instruction names: train on data that records it, or "
+                             "set target_point='keypose'")
+        return torch.as_tensor(batch["referent_position"]).to(action.device, action.dtype)
 
     def target_loss(self, context: SceneContext, target: torch.Tensor) -> torch.Tensor:
         """Soft cross-entropy of the per-token target scores against ``softmax(-d / temperature)``.

@@ -1,9 +1,14 @@
-"""`mdda`: the command-line interface (tyro subcommands)."""
+"""`mdda`: the command-line interface (tyro subcommands).
+
+Every parameter's help comes from its function's "Args:" section. `--import MODULE` is global:
+`main` takes it out of the command line and imports MODULE first (`maniskill_dda.plugins`).
+"""
 
 from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -15,9 +20,13 @@ from maniskill_dda.tasks.rlbench.base import RLBENCH_CAMERAS
 
 def tasks(
     suite: str | None = None,
-    json_output: Annotated[bool, tyro.conf.arg(name="json")] = False,
+    json_output: Annotated[bool, tyro.conf.arg(name="json", help="print the rows as JSON instead of a table")] = False,
 ) -> None:
-    """List the registered tasks (or one suite's): variations, keyposes, cameras, an example instruction."""
+    """List the registered tasks (or one suite's): variations, keyposes, cameras, an example instruction.
+
+    Args:
+        suite: list only this suite's tasks, with its cameras (see tasks/suites.py).
+    """
     from maniskill_dda.tasks import TASKS, get_suite, get_task
 
     if suite is not None:
@@ -74,10 +83,20 @@ def collect(
     """Collect scripted-expert demos of --task (or of every task of --suite, resumably) into OUT/TASK.
 
     Demos are in ManiSkill's trajectory format, with keypose annotations, posed RGB-D
-    observations at each keypose and a summary. A suite uses its own cameras and demo count
-    (override the count with --episodes); rerunning it skips tasks already complete, and
-    --jobs N collects N of its tasks at once (one process each). --image-size: 128 px, or the
-    suite's own (a CALVIN play suite collects play sequences per environment at 84 px).
+    observations at each keypose and a summary. A suite uses its own cameras and demo count;
+    rerunning it skips tasks already complete (a CALVIN play suite collects play sequences per
+    environment at 84 px).
+
+    Args:
+        out: folder to write the task folders into.
+        task: the task to collect (see `mdda tasks`); give it or --suite.
+        suite: collect every task of this suite, resumably; give it or --task.
+        episodes: successful demos per task (default 10, or the suite's own count).
+        seed: first episode seed; each attempt takes the next one.
+        cameras: cameras to record (a suite uses its own).
+        image_size: square image side in pixels (default 128, or the suite's own).
+        overwrite: replace an existing OUT/TASK folder.
+        jobs: collect this many tasks of --suite at once, one process each.
     """
     from maniskill_dda.data.collect import CollectRequest, collect_suite, collect_task
 
@@ -113,6 +132,14 @@ def collect_play(
     """Collect play-like demos of the CALVIN desk (environment --env-variant A-D) into
     OUT/CALVIN-PlayTable-v1-VARIANT: --sequences chains of --length subtasks, each done by its
     scripted expert in a random style, in ManiSkill's trajectory format with per-segment language.
+
+    Args:
+        out: folder to write OUT/CALVIN-PlayTable-v1-VARIANT into.
+        env_variant: the CALVIN environment, A, B, C or D.
+        sequences: successful play sequences to collect.
+        seed: first sequence seed; each attempt takes the next one.
+        length: subtasks per sequence.
+        image_size: square image side in pixels.
     """
     from maniskill_dda.data.collect_play import collect_play as collect
 
@@ -146,8 +173,14 @@ def demo(episodes: int = 3, checkpoint: Path = DEMO_CHECKPOINT, reference: Path 
 
     The episodes are the first ones of the committed leaderboard run (same seeds), so the
     demo also reports whether it reproduced that run's outcome on each of them: against the
-    committed record made on this platform where there is one (`PLATFORM_RESULTS`), else
+    committed record made on this platform where there is one (leaderboard/platforms/), else
     against the committed result, saying how far outcomes differ across platforms.
+
+    Args:
+        episodes: held-out episodes per task.
+        checkpoint: the run folder of the checkpoint to evaluate.
+        reference: the committed result whose outcomes the run should reproduce.
+        out: folder for the two result JSONs (rewritten, not resumed).
     """
     from maniskill_dda.evaluation import evaluate, load_checkpoint_policy, make_policy
     from maniskill_dda.io import read_json
@@ -240,18 +273,29 @@ def eval_(
     sampler: Literal["ddpm", "ddim"] | None = None,
     sampler_steps: int | None = None,
     env_kwargs: tuple[str, ...] = (),
+    add_tasks: bool = False,
 ) -> None:
     """Closed-loop evaluation of --checkpoint RUN (or a registered --policy such as `oracle`) on --task T...
 
-    A --policy given with --checkpoint must be the checkpoint's own (a check, not a choice).
-
     Episode seeds are held out from every demo (1 000 000 + SEED + i). The result JSON at
     --out is rewritten after every episode; rerunning with the same --out resumes, skipping
-    finished episodes. --video DIR writes an mp4 per episode; --depth-noise SIGMA adds
-    Gaussian noise (metres) to every observed xyz point; --sampler/--sampler-steps pick a diffusion
-    policy's sampler and its number of denoising steps; --env-kwargs KEY=VALUE... go to the task's
-    constructor (e.g. `env_variant=D`, the CALVIN play table's held-out environment). A CALVIN task's
-    episodes are chains of 5 instructions.
+    finished episodes (with more --episodes it adds episodes). A CALVIN task's episodes are
+    chains of 5 instructions.
+
+    Args:
+        task: the tasks to evaluate on (see `mdda tasks`).
+        out: the result .json file; an existing one is resumed.
+        checkpoint: a run folder written by `mdda train` (give it or --policy).
+        policy: a registered policy to evaluate, e.g. oracle; next to --checkpoint it must be the checkpoint's own.
+        preset: the --policy's preset (not with --checkpoint, which carries its own config).
+        episodes: held-out episodes per task.
+        seed: evaluation seed; episode i of a task has seed 1 000 000 + SEED + i.
+        video: folder to write an mp4 per episode into.
+        depth_noise: sigma in metres of Gaussian noise added to every observed xyz point.
+        sampler: a diffusion policy's sampler.
+        sampler_steps: a diffusion policy's number of denoising steps.
+        env_kwargs: KEY=VALUE items for every task's constructor (values parsed as JSON), e.g. env_variant=D.
+        add_tasks: resume an --out that holds other tasks, adding these tasks to it.
     """
     from maniskill_dda.evaluation import evaluate, make_policy
     from maniskill_dda.report import chain_table, markdown_table, table_rows
@@ -266,7 +310,7 @@ def eval_(
     target = checkpoint if checkpoint is not None else make_policy(policy, preset)
     result = evaluate(target, list(task), episodes, seed, out, video_dir=video, depth_noise=depth_noise,
                       sampler=sampler, sampler_steps=sampler_steps, progress=True,
-                      env_kwargs=parse_env_kwargs(env_kwargs))
+                      env_kwargs=parse_env_kwargs(env_kwargs), add_tasks=add_tasks)
     rows = table_rows([result])
     print((markdown_table(rows) if rows else "") + chain_table([result]), end="")
     print(f"results: {out}")
@@ -289,8 +333,11 @@ def merge_results(shards: tyro.conf.Positional[tuple[Path, ...]], out: Path,
     """Merge result shards of one evaluation (same checkpoint and settings; other tasks or episode
     seeds, e.g. run by parallel `mdda eval --seed S --episodes N` processes) into --out.
 
-    Shards from different git commits are refused unless --allow-mixed-commits (the merged
-    provenance lists every shard's commit)."""
+    Args:
+        shards: the result JSONs to merge.
+        out: the merged result .json file.
+        allow_mixed_commits: merge shards from different git commits (the merged provenance lists each).
+    """
     from maniskill_dda.evaluation import merge_results as merge
 
     merged = merge(shards, out, allow_mixed_commits=allow_mixed_commits)
@@ -302,10 +349,13 @@ def report(results: tuple[Path, ...], out: Path | None = None, readme: Path | No
            plot: Path | None = None, paper: Path | None = None) -> None:
     """Markdown table (success %, 95% interval, episodes per task and policy) from result JSONs or folders of them.
 
-    --out FILE writes the table; --readme README.md replaces the README's leaderboard block;
-    --plot FILE.png (or .svg, .pdf) draws success per task with the intervals; --paper
-    leaderboard/paper_figures.toml adds our per-task success next to the published figures
-    (and fills the README's paper block).
+    Args:
+        results: result JSONs, or folders of them.
+        out: write the table to this file.
+        readme: replace this README's leaderboard block with the table.
+        plot: draw success per task with the intervals into this .png, .svg or .pdf.
+        paper: paper figures file (leaderboard/paper_figures.toml): adds our per-task success next to the
+            published figures and fills the README's paper block.
     """
     from maniskill_dda.report import report as make_report
 
@@ -344,28 +394,31 @@ def train(
     """Train --policy on --data (training sets from `mdda build-dataset`, or demo folders) into --out RUN.
 
     Demo folders are turned into RUN/dataset.h5 first (reused on --resume). Checkpoints go
-    to RUN/last and RUN/best, TensorBoard scalars to RUN/tb. --set KEY=VALUE overrides any
-    field of the policy's config or of the training config (batch_size, val_every, augment,
-    first_keypose_weight, ...; values parsed as JSON; an unknown key is an error that lists
-    the known ones); --steps, --seed and --device set those training keys (seed 0 and the cpu
-    unless given; a resumed run keeps its own). --attention X is shorthand for --set
-    attention=X (the "w/o relative attention" ablation) and works for every policy whose
-    config has that key. --resume continues RUN exactly where it stopped. --device cuda trains
-    on the GPU; started by
+    to RUN/last and RUN/best, TensorBoard scalars to RUN/tb. Started by
     `torchrun --nproc_per_node N "$(which mdda)" train ...`, N processes train data-parallel
     (the batch is split over them, gradients averaged; rank 0 writes RUN).
+
+    Args:
+        policy: the registered policy to train, e.g. 3dda.
+        data: training sets from `mdda build-dataset`, or demo folders from `mdda collect`.
+        out: the run folder.
+        preset: the policy's preset.
+        steps: optimiser steps of the run (sets the training key train_steps).
+        attention: shorthand for --set attention=X (the "w/o relative attention" ablation).
+        resume: continue RUN exactly where it stopped (it keeps its own settings unless overridden).
+        seed: seed of the batch draws, noise and initial weights (default 0).
+        set: KEY=VALUE overrides of any policy or training config field (batch_size, val_every, augment, ...;
+            values parsed as JSON; an unknown key is an error that lists the known ones).
+        device: where to train; auto takes cuda when available (default cpu).
     """
-    from maniskill_dda.policies.base import make_configs
-    from maniskill_dda.train import check_trainable, resolve_training_data
+    from maniskill_dda.train import resolve_configs, resolve_training_data
     from maniskill_dda.train import train as run_training
 
     overrides = _parse_overrides(set)
     if attention is not None:
         overrides["attention"] = attention
-    check_trainable(policy)
-    if not resume:
-        # An unknown policy, preset or key fails here, before demo folders are built into a dataset.
-        make_configs(policy, preset, **overrides)
+    # A bad policy, preset, key or value (--steps -1) fails here, before demo folders are built into a dataset.
+    resolve_configs(policy, out, preset, steps=steps, resume=resume, seed=seed, overrides=overrides, device=device)
     paths = resolve_training_data(list(data), out)
     result = run_training(policy, paths, out, preset=preset, steps=steps, resume=resume, seed=seed,
                           overrides=overrides, device=device)
@@ -388,13 +441,18 @@ def sweep_run(
 ) -> None:
     """Train and evaluate every point of the sweep file SWEEP that OUT does not hold yet.
 
-    --jobs N runs N points at once, each in its own process with one torch thread;
-    --backend ray runs them as Ray tasks (--address of a running cluster, else a local Ray),
-    with --gpus-per-job GPUs each. Rerunning skips finished points and resumes interrupted
-    ones; --dry-run lists what would run; --data replaces the file's training data (training
-    sets or demo folders, e.g. one already built for its suite); --evaluate-only evaluates the
-    points whose training has finished and trains nothing (early results from a long sweep).
-    Then `mdda sweep report OUT`.
+    Rerunning skips finished points and resumes interrupted ones. Then `mdda sweep report OUT`.
+
+    Args:
+        sweep: the sweep file (.toml).
+        out: the sweep folder (results, runs, status).
+        jobs: points run at once, each in its own process with one torch thread.
+        backend: local processes, or Ray tasks.
+        address: the address of a running Ray cluster (default: start a local Ray).
+        gpus_per_job: GPUs per Ray task.
+        dry_run: list what would run and run nothing.
+        data: training data instead of the file's (training sets or demo folders, e.g. one already built).
+        evaluate_only: evaluate the points whose training has finished and train nothing.
     """
     from maniskill_dda.sweeps.runner import run_sweep
 
@@ -418,9 +476,11 @@ def sweep_report(folder: tyro.conf.Positional[Path], out: Path | None = None, pl
     """Tables per axis (pooled Wilson intervals per task and overall, mean and std over seeds),
     a bootstrap verdict per compared pair, and a plot, from the result JSONs under FOLDER.
 
-    Written to FOLDER/table.md and FOLDER/plot.png unless --out / --plot say otherwise. With
-    --readme README.md, a short summary (overall success, worst task, verdicts against the best
-    value) also replaces the sweep's block in that README, between its sweep:NAME markers.
+    Args:
+        folder: the sweep folder (the OUT of `mdda sweep run`).
+        out: the table file (default FOLDER/table.md).
+        plot: the plot file (default FOLDER/plot.png).
+        readme: also replace the sweep's block in this README (between its sweep:NAME markers) with a summary.
     """
     from maniskill_dda.sweeps.aggregate import sweep_report as make
     from maniskill_dda.sweeps.aggregate import write_readme_summary
@@ -448,10 +508,19 @@ def leaderboard_run(
     """Train and evaluate the leaderboard entries (of --policy P only, of --entry E ... only) that
     lack a complete result, then regenerate leaderboard/table.md, plots/success.png and the README block.
 
-    Entries and protocol are in --file (see leaderboard/PROTOCOL.md); training runs go to the
-    protocol's `runs` folder and resume there; --dry-run lists what would run. --reevaluate
-    evaluates the selected entries again with today's code, from their committed checkpoints
-    (the previous result comes back if the new evaluation fails).
+    Training runs go to the protocol's `runs` folder and resume there (see leaderboard/PROTOCOL.md).
+
+    Args:
+        policy: only the entries of this policy.
+        file: the leaderboard file: protocol and entries.
+        jobs: jobs run at once, each in its own process.
+        backend: local processes, or Ray tasks.
+        address: the address of a running Ray cluster (default: start a local Ray).
+        readme: the README whose leaderboard block is regenerated.
+        dry_run: list what would run and run nothing.
+        entry: only these entries.
+        reevaluate: evaluate the selected entries again with today's code, from their committed checkpoints
+            (the previous result comes back if the new evaluation fails).
     """
     from maniskill_dda.sweeps.leaderboard import run_leaderboard
 
@@ -465,27 +534,111 @@ def leaderboard_run(
             sys.exit(1)
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Entry point of the `mdda` console script."""
+# The two groups' entries in `mdda --help` (their docstrings are what it shows): `main` hands
+# `mdda sweep ...` and `mdda leaderboard ...` to `GROUPS` before the top-level parser sees them.
+def sweep_group() -> None:
+    """Parameter sweeps: `mdda sweep run SWEEP --out OUT` trains and evaluates a sweep file's points,
+    `mdda sweep report OUT` tabulates them with a verdict per pair (see `mdda sweep --help`)."""
+
+
+def leaderboard_group() -> None:
+    """The leaderboard: `mdda leaderboard run` trains and evaluates the entries of
+    leaderboard/leaderboard.toml that lack a result and regenerates the tables (see `mdda leaderboard --help`)."""
+
+
+#: the subcommands of `mdda sweep` and `mdda leaderboard`, with the description of each group's --help
+GROUPS: dict[str, tuple[dict[str, Callable[..., Any]], str]] = {
+    "sweep": ({"run": sweep_run, "report": sweep_report},
+              "Parameter sweeps: `run` trains and evaluates the points of a sweep file, `report` tabulates their "
+              "results with a verdict per compared pair."),
+    "leaderboard": ({"run": leaderboard_run},
+                    "The leaderboard: `run` trains and evaluates the entries that lack a result and regenerates "
+                    "its tables, plot and README block."),
+}
+
+DESCRIPTION = ("3D Diffuser Actor and baselines on RLBench/CALVIN-mirror ManiSkill tasks. "
+               "Global option, anywhere on the line and repeatable: --import MODULE imports MODULE before the "
+               "command runs (e.g. a task or policy module on PYTHONPATH that registers itself).")
+
+
+def split_imports(args: list[str]) -> tuple[list[str], list[str]]:
+    """(modules, the other arguments) of a command line: every `--import MODULE` / `--import=MODULE` before
+    a `--` is taken out. A `--import` without a module is a ValueError."""
+    modules, rest, i = [], [], 0
+    while i < len(args):
+        a = args[i]
+        if a == "--":
+            rest += args[i:]
+            break
+        if a == "--import":
+            if i + 1 >= len(args) or args[i + 1].startswith("-"):
+                raise ValueError("--import needs a MODULE, e.g. --import my_tasks (a module on PYTHONPATH)")
+            modules.append(args[i + 1])
+            i += 2
+            continue
+        if a.startswith("--import="):
+            modules.append(a.removeprefix("--import="))
+        else:
+            rest.append(a)
+        i += 1
+    return modules, rest
+
+
+def import_modules(modules: list[str]) -> None:
+    """Import the `--import` modules: one that does not exist is a ValueError, one that fails to import is
+    reported in one line (`maniskill_dda.plugins.import_reporting`) and the command goes on."""
+    import importlib.util
+
+    from maniskill_dda.plugins import import_reporting
+
+    for name in modules:
+        try:
+            found = importlib.util.find_spec(name) is not None
+        except (ImportError, ValueError):
+            found = False
+        if not found:
+            raise ValueError(f"--import {name}: no module '{name}' on the Python path; put the folder that holds "
+                             f"it on PYTHONPATH (PYTHONPATH=DIR mdda --import {name} ...) or install its package")
+        import_reporting(name, "module", "--import")
+
+
+def subcommands() -> dict[str, Callable[..., Any]]:
+    """The `mdda` subcommands by name; `sweep` and `leaderboard` stand for their groups (`GROUPS`)."""
     from maniskill_dda.data.training_set import build_dataset_cli
 
-    commands = {"tasks": tasks, "collect": collect, "collect-play": collect_play, "build-dataset": build_dataset_cli,
-                "train": train, "eval": eval_, "report": report, "merge-results": merge_results, "demo": demo,
-                "sweep": None, "leaderboard": None}
+    return {"tasks": tasks, "collect": collect, "collect-play": collect_play, "build-dataset": build_dataset_cli,
+            "train": train, "eval": eval_, "report": report, "merge-results": merge_results, "demo": demo,
+            "sweep": sweep_group, "leaderboard": leaderboard_group}
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the `mdda` console script."""
+    import os
+
+    from maniskill_dda.plugins import IMPORT_ENV
+
     args = sys.argv[1:] if argv is None else list(argv)
     pin_cpu_kernels()
+    before = os.environ.get(IMPORT_ENV)
     try:
-        if args[:1] == ["sweep"]:
-            tyro.extras.subcommand_cli_from_dict({"run": sweep_run, "report": sweep_report}, args=args[1:],
-                                                 prog="mdda sweep")
-        elif args[:1] == ["leaderboard"]:
-            tyro.extras.subcommand_cli_from_dict({"run": leaderboard_run}, args=args[1:], prog="mdda leaderboard")
+        modules, args = split_imports(args)
+        import_modules(modules)
+        if modules:  # worker processes (--jobs N) import them too
+            os.environ[IMPORT_ENV] = ",".join([*filter(None, (before or "").split(",")), *modules])
+        if args[:1] and args[0] in GROUPS:
+            group, description = GROUPS[args[0]]
+            tyro.extras.subcommand_cli_from_dict(group, args=args[1:], prog=f"mdda {args[0]}",
+                                                 description=description)
         else:
-            tyro.extras.subcommand_cli_from_dict({k: v for k, v in commands.items() if v is not None}, args=args,
-                                                 description="subcommands: " + ", ".join(commands))
+            tyro.extras.subcommand_cli_from_dict(subcommands(), args=args, description=DESCRIPTION)
     except (ValueError, KeyError, OSError, RuntimeError) as e:
         print(f"mdda: error: {e}", file=sys.stderr)
         sys.exit(2)
+    finally:
+        if before is None:
+            os.environ.pop(IMPORT_ENV, None)
+        else:
+            os.environ[IMPORT_ENV] = before
 
 
 if __name__ == "__main__":

@@ -21,9 +21,15 @@ GENERATED_PATHS = ("leaderboard/results", "leaderboard/platforms", "leaderboard/
                    "README.md")
 
 
+#: the source folders, relative to the checkout, whose untracked (and not ignored) *.py files run too:
+#: a new task or policy module is imported by the discovery loops without being committed
+SOURCE_DIRS = ("maniskill_dda", "tasks", "baselines")
+
+
 def git_commit(root: Path | None = None) -> str | None:
     """The commit of the source tree this package runs from (or of `root`), with '+dirty' if a tracked
-    file other than the `GENERATED_PATHS` is modified; None outside a git checkout."""
+    file other than the `GENERATED_PATHS` is modified or an untracked, not ignored *.py file lies in
+    one of the `SOURCE_DIRS`; None outside a git checkout."""
     root = root or Path(__file__).resolve().parent.parent
     try:
         sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
@@ -31,6 +37,11 @@ def git_commit(root: Path | None = None) -> str | None:
         excluded = [f":(exclude){p}" for p in GENERATED_PATHS]
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", *excluded],
                                cwd=root, capture_output=True, text=True, timeout=5).stdout.strip()
+        if not dirty:
+            # In a pathspec `*` also matches '/', so `tasks/*.py` covers every subfolder.
+            sources = [f"{d}/*.py" for d in SOURCE_DIRS]
+            dirty = subprocess.run(["git", "ls-files", "--others", "--exclude-standard", "--", *sources, *excluded],
+                                   cwd=root, capture_output=True, text=True, timeout=5).stdout.strip()
         return sha + ("+dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return None

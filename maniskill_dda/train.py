@@ -9,6 +9,7 @@ uninterrupted run. The model, the optimiser and the step are restored from `RUN/
 from __future__ import annotations
 
 import math
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -23,7 +24,7 @@ from maniskill_dda.actions import Keypose, Trajectory
 from maniskill_dda.data.stats import DatasetStats
 from maniskill_dda.geometry import quat_angle
 from maniskill_dda.io import write_json_atomic
-from maniskill_dda.policies.base import POLICIES, Policy, PolicyEntry, get_policy_entry, make_configs
+from maniskill_dda.policies.base import POLICIES, Policy, PolicyConfig, PolicyEntry, get_policy_entry, make_configs
 from maniskill_dda.policies.checkpoint import (
     CONFIG_FILE,
     load_train_state,
@@ -215,9 +216,55 @@ def resolve_training_data(paths: list[Path], run_dir: Path) -> list[Path]:
 
         built = Path(run_dir) / "dataset.h5"
         if not built.is_file():
-            build_training_set(folders, built, progress=True)
+            created = not Path(run_dir).exists()
+            try:
+                build_training_set(folders, built, progress=True)
+            except BaseException:
+                if created:  # a failed build leaves no empty run folder behind
+                    shutil.rmtree(run_dir, ignore_errors=True)
+                raise
         files.append(built)
     return files
+
+
+def resolve_configs(
+    policy: str,
+    out: Path,
+    preset: str | None = "cpu",
+    steps: int | None = None,
+    resume: bool = False,
+    seed: int | None = None,
+    overrides: dict[str, Any] | None = None,
+    device: str | None = None,
+) -> tuple[PolicyEntry, PolicyConfig, TrainConfig]:
+    """The registry entry, policy config and train config a :func:`train` call with these arguments runs.
+
+    Cheap (it reads at most `out/last`'s configs) and writes nothing, so a command checks its
+    arguments with it before building a dataset: an unknown policy, preset or key, a bad value
+    (``--steps -1``), nothing to resume or a run already in `out` is a ValueError naming it.
+    """
+    out = Path(out)
+    entry = check_trainable(policy)
+    overrides = dict(overrides or {})
+    # The step count is part of the train config, so a resume (and a cosine LR horizon) needs no flag.
+    for key, value in (("train_steps", steps), ("seed", seed), ("device", device)):
+        if value is not None:
+            overrides[key] = value
+    if resume:
+        if not (out / "last" / CONFIG_FILE).is_file():
+            raise ValueError(f"nothing to resume in {out} (no last/ checkpoint); drop --resume to start")
+        saved_config, saved_train = read_configs(out / "last")
+        if saved_config.name != policy:
+            raise ValueError(f"{out} holds a '{saved_config.name}' run, not '{policy}'")
+        policy_over, train_over = split_values(overrides)
+        config = entry.config_cls.from_dict({**saved_config.to_dict(), **policy_over})
+        base_train = saved_train.to_dict() if saved_train is not None else dict(entry.config_cls.train_defaults)
+        tcfg = TrainConfig.from_dict({**base_train, **train_over})
+    else:
+        if (out / "last").exists():
+            raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+        config, tcfg = make_configs(policy, preset, **overrides)
+    return entry, config, tcfg
 
 
 def train(
@@ -244,26 +291,7 @@ def train(
     from maniskill_dda.distributed import average_gradients, broadcast_parameters, init_distributed, shard_indices
 
     out = Path(out)
-    entry = check_trainable(policy)
-    overrides = dict(overrides or {})
-    # The step count is part of the train config, so a resume (and a cosine LR horizon) needs no flag.
-    for key, value in (("train_steps", steps), ("seed", seed), ("device", device)):
-        if value is not None:
-            overrides[key] = value
-    if resume:
-        if not (out / "last" / CONFIG_FILE).is_file():
-            raise ValueError(f"nothing to resume in {out} (no last/ checkpoint); drop --resume to start")
-        saved_config, saved_train = read_configs(out / "last")
-        if saved_config.name != policy:
-            raise ValueError(f"{out} holds a '{saved_config.name}' run, not '{policy}'")
-        policy_over, train_over = split_values(overrides)
-        config = entry.config_cls.from_dict({**saved_config.to_dict(), **policy_over})
-        base_train = saved_train.to_dict() if saved_train is not None else dict(entry.config_cls.train_defaults)
-        tcfg = TrainConfig.from_dict({**base_train, **train_over})
-    else:
-        if (out / "last").exists():
-            raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
-        config, tcfg = make_configs(policy, preset, **overrides)
+    entry, config, tcfg = resolve_configs(policy, out, preset, steps, resume, seed, overrides, device)
     ctx = init_distributed(tcfg.device)
     if tcfg.processes not in (1, ctx.world_size):
         raise ValueError(f"train config asks for processes={tcfg.processes} but {ctx.world_size} process(es) run; "

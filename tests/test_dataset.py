@@ -358,3 +358,27 @@ def test_samples_carry_their_keypose_index(built):
         stored = f["samples/keypose_index"][:][f["splits/train"][:]]
     assert [ds[i]["keypose_index"] for i in range(len(ds))] == stored.tolist()
     assert 0 in stored and stored.max() > 0
+
+
+def test_each_sample_knows_where_the_named_object_is(built, demos):
+    """Collection records the referent at every observation frame; the training set keeps, per sample, its
+    point nearest the target keypose, and the expert's keyposes go to it (privileged, for training only)."""
+    path, _ = built
+    anns = _annotations(demos)
+    for ann in anns.values():
+        for ep in ann["episodes"]:
+            assert len(ep["referents"]) == len(ep["observation_frames"])
+            assert all(r and r["name"] and np.isfinite(r["points"]).all() for r in ep["referents"])
+    ds = KeyposeDataset(path, "train")
+    with h5py.File(path, "r") as f:
+        referent = f["samples/referent_position"][:]
+        keypose = f["samples/keypose"][:, :3]
+        episode = f["samples/episode"][:]
+        task_of = f["episodes/task"].asstr()[:]
+    assert np.isfinite(referent).all()
+    for e in np.unique(episode):
+        rows = episode == e
+        # the expert reaches the named jar (to put the lid on it) or the named drawer's handle
+        assert np.linalg.norm(keypose[rows] - referent[rows], axis=1).min() < 0.05, task_of[e]
+    item = ds[0]
+    torch.testing.assert_close(item["referent_position"], torch.from_numpy(referent[int(ds.indices[0])]))

@@ -17,8 +17,9 @@ SMALL = dict(cameras=("front",), image_size=32, nhist=2, backbone="resnet", back
              num_branch_layers=1, fps_ratio=0.25, diffusion_steps=100, sampler="ddim", ddim_steps=10,
              text_max_length=16, target_loss_weight=0.0)
 #: training rounds (one-cycle schedules of STEPS steps of BATCH scenes) while the rule is not yet learnt.
-#: Measured on both kernel sets: referent accuracy is 0.50 after one 600-step cycle and 1.00 after one of 1500.
-STEPS, BATCH, ROUNDS = 500, 32, 4
+#: Measured on both kernel sets: 0.50 after one 600-step cycle, 1.00 after one of 1500; in cycles of 500, two
+#: initialisations reached 1.00 after 2-3 cycles on AVX2 and 3 to more than 3 on AVX-512.
+STEPS, BATCH, ROUNDS = 500, 32, 6
 
 
 class SameText(HashText):
@@ -74,3 +75,22 @@ def test_minilm_and_a_trained_trunk_learn_to_follow_the_colour_word(cpu_kernel: 
 def test_bad_probe_arguments_are_clear_errors(bad):
     with pytest.raises(ValueError, match="must be"):
         make_scenes(2, STATS.workspace_min, STATS.workspace_max, torch.Generator(), **bad)
+
+
+def test_referent_target_point_reads_the_named_objects_position_and_says_when_it_is_missing():
+    with pytest.raises(ValueError, match="target_point='referent' trains the auxiliary scores"):
+        make_config("3dda", None, **{**SMALL, "target_point": "referent"})
+    config = make_config("3dda", None, **{**SMALL, "target_loss_weight": 1.0, "target_point": "referent"})
+    torch.manual_seed(0)
+    policy = DiffuserActor(config, STATS, text_encoder=HashText())
+    scenes = make_scenes(4, STATS.workspace_min, STATS.workspace_max, torch.Generator().manual_seed(1),
+                         layout="push")
+    torch.manual_seed(2)
+    at_referent = policy.compute_loss(scenes.batch)[1]["loss_target"]
+    torch.manual_seed(2)
+    elsewhere = policy.compute_loss({**scenes.batch, "referent_position": scenes.target})[1]["loss_target"]
+    assert at_referent != elsewhere  # the scores are trained towards the referent, not the keypose
+    batch = dict(scenes.batch)
+    del batch["referent_position"]
+    with pytest.raises(ValueError, match=r"needs batch\['referent_position'\]"):
+        policy.compute_loss(batch)

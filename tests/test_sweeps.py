@@ -158,7 +158,8 @@ def test_sweep_report_tables_and_verdicts(local_sweep):
     text = sweep_report(out)
     assert (out / "table.md").read_text() == text and (out / "plot.png").stat().st_size > 0
     assert "## depth_noise" in text and "| 0.0 |" in text and "| 0.01 |" in text
-    assert "depth_noise: 0.0 - 0.01: +0.0 points" in text and "no clear difference" in text
+    assert "depth_noise: 0.0 - 0.01: +0.0 points" in text
+    assert "too small to decide (0.0 has 1 episode, 0.01 has 1 episode;" in text  # 1 episode per arm
 
 
 def test_a_running_sweep_reports_what_is_missing_and_what_is_provisional(local_sweep, tmp_path):

@@ -4,7 +4,8 @@ For a task T the output folder `OUT/T/` holds:
 - `trajectory.h5` + `trajectory.json`: ManiSkill's format (env_info, per-episode seed and
   reset kwargs, `pd_joint_pos` actions, env states), replayable with
   `python -m mani_skill.trajectory.replay_trajectory`;
-- `annotations.json`: per episode the keypose step indices, keyposes, instruction, variation;
+- `annotations.json`: per episode the keypose step indices, keyposes, instruction, variation,
+  and per observation frame the named referent's world points (`referent_record`);
 - `observations.h5`: posed RGB-D at the first frame and at every keypose;
 - `summary.json`: attempted, succeeded, seconds per demo, seeds, failures.
 The demos are collected in parts of `PART_SIZE` under `OUT/.T.parts/`, each renamed into
@@ -80,6 +81,16 @@ class CollectRequest:
     def attempt_limit(self) -> int:
         """The most episodes tried for `episodes` successes: `max_attempts`, else 2 x episodes + 10."""
         return self.max_attempts if self.max_attempts is not None else 2 * self.episodes + 10
+
+
+def referent_record(env) -> dict | None:
+    """What an annotation keeps of the object the instruction names at one observation frame: its name and
+    world points (privileged state for training-time supervision, e.g. 3DDA's ``target_point='referent'``);
+    None where the task declares no referent."""
+    name = env.referent()
+    if name is None:
+        return None
+    return {"name": name, "points": np.asarray(env.named_objects()[name], dtype=float).round(6).tolist()}
 
 
 def make_env(task: str, cameras: tuple[str, ...], image_size: int, **env_kwargs) -> gym.Env:
@@ -176,7 +187,7 @@ def _resumable_parts(parts_dir: Path, req: CollectRequest, part_size: int) -> li
     if parts_dir.is_dir():
         try:
             same = json.loads(plan_file.read_text()) == plan
-        except (OSError, json.JSONDecodeError):
+        except (OSError, ValueError):
             same = False
         parts = finished_parts(parts_dir) if same else []
         keep = {f.name for f, _ in parts} | ({plan_file.name} if same else set())
@@ -240,6 +251,7 @@ def _collect_into(req: CollectRequest, folder: Path, bar: tqdm, log_every: int =
             t0 = time.perf_counter()
             attempted += 1
             observations: list = []
+            referents: list = []
             reset_done = False
             # One attempt's crash (in the reset, the first render or the expert) is recorded as that seed's
             # failure, and the collection goes on with the next seed.
@@ -247,9 +259,14 @@ def _collect_into(req: CollectRequest, folder: Path, bar: tqdm, log_every: int =
                 rec.reset(seed=seed)
                 reset_done = True
                 observations.append(base.posed_observation())
+                referents.append(referent_record(base))
                 # Only the current proprio is stored per frame; histories are rebuilt from the frame sequence.
-                run = run_expert(rec, executor, on_keypose=lambda _k, frames=observations: frames.append(
-                    base.posed_observation()))
+
+                def on_keypose(_k, frames=observations, named=referents):
+                    frames.append(base.posed_observation())
+                    named.append(referent_record(base))
+
+                run = run_expert(rec, executor, on_keypose=on_keypose)
             except Exception as e:
                 run = ExpertRun(success=False, failure=f"exception: {type(e).__name__}: {e}")
             if run.success:
@@ -267,6 +284,7 @@ def _collect_into(req: CollectRequest, folder: Path, bar: tqdm, log_every: int =
                     "keypose_steps": run.keypose_steps,
                     "keyposes": [k.to_array().tolist() for k in run.keyposes],
                     "observation_frames": frames,
+                    "referents": referents,
                     "num_steps": int(run.keypose_steps[-1]),
                 })
                 demo_seconds.append(time.perf_counter() - t0)
@@ -315,7 +333,7 @@ def completed_summary(folder: Path, req: CollectRequest) -> dict | None:
         return None
     try:
         summary = json.loads(path.read_text())
-    except (json.JSONDecodeError, OSError):
+    except (ValueError, OSError):
         return None  # unreadable: collect again
     matches = (
         summary.get("complete")

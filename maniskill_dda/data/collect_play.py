@@ -168,7 +168,7 @@ def _chunk_done(folder: Path, variant: str, sequences: int, seed: int, image_siz
     path = folder / f"{PLAY_TASK}-{variant}" / "summary.json"
     try:
         summary = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
+    except (OSError, ValueError):
         return None
     ok = (summary.get("complete") and summary.get("succeeded", 0) >= sequences
           and summary.get("seed_first") == seed and summary.get("image_size") == image_size)

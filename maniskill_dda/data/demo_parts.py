@@ -39,7 +39,7 @@ def finished_parts(parts: Path) -> list[tuple[Path, dict]]:
     while (folder := part_folder(parts, len(found))).is_dir():
         try:
             found.append((folder, json.loads((folder / PART_SUMMARY).read_text())))
-        except (OSError, json.JSONDecodeError):
+        except (OSError, ValueError):
             break  # a part without a readable summary is not finished: it and what follows are redone
     return found
 

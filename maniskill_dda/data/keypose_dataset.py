@@ -117,6 +117,10 @@ class KeyposeDataset(Dataset):
             if traj_mode and traj_len is not None and traj_len != action.shape[1]:
                 action = resample_trajectories(action, traj_len)
             self._action = torch.from_numpy(action if traj_mode else action[:, None])
+            # sets built before referents were recorded read as NaN: no referent known
+            referent = s["referent_position"][:][self.indices] if "referent_position" in s else \
+                np.full((len(self.indices), 3), np.nan, dtype=np.float32)
+            self._referent = torch.from_numpy(np.ascontiguousarray(referent))
             self._task_id = torch.from_numpy(s["task_id"][:][self.indices])
             self._variation = torch.from_numpy(s["variation"][:][self.indices])
             self.keypose_index = s["keypose_index"][:][self.indices]
@@ -176,6 +180,7 @@ class KeyposeDataset(Dataset):
             "xyz": xyz.contiguous(),
             "proprio": self._proprio[i],
             "action": self._action[i],
+            "referent_position": self._referent[i],
             "instruction": self._instruction[i],
             "task_id": self._task_id[i],
             "variation": self._variation[i],

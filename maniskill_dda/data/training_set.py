@@ -18,6 +18,9 @@ File layout (all datasets chunked per sample, images gzip-compressed; S samples,
 - `samples/proprio` (S, nhist, 8): the proprio of the stored frames k - nhist + 1 .. k, oldest
   first, padded by repeating frame 0's (what `ProprioHistory` gives at evaluation time).
 - `samples/keypose` (S, 8): the target [x, y, z, qw, qx, qy, qz, open] (open is 0 or 1).
+- `samples/referent_position` (S, 3): the world point of the object the instruction names, at the
+  sample's frame, nearest its target keypose (`referent_positions`); NaN where none was recorded.
+  Privileged state, for training-time supervision only.
 - `samples/trajectory` (S, T, 8): the TCP path from the current pose to the target, see
   `resample_path`; point 0 is the current TCP pose, point T - 1 is exactly the target.
 - `samples/{episode, keypose_index, frame, task_id, variation}` (S,) int64, `samples/instruction` (S,) str.
@@ -111,13 +114,29 @@ def find_demo_folders(demo_dirs: Sequence[str | os.PathLike]) -> list[Path]:
     return found
 
 
+def _unreadable(path: Path, what: str, error: BaseException) -> ValueError:
+    """The error for a demo file that cannot be read: it names the file and what to do."""
+    detail = " ".join(str(error).split()) or type(error).__name__
+    return ValueError(f"demo file {path} is not a valid {what} ({detail}): remove it, or re-collect "
+                      f"{path.parent} with `mdda collect` (or leave that folder out of the demos)")
+
+
 def _load_demo(folder: Path) -> _Demo:
+    path = folder / "annotations.json"
     try:
-        ann = json.loads((folder / "annotations.json").read_text())
+        ann = json.loads(path.read_bytes().decode("utf-8"))
         task, cameras, size, episodes = ann["task"], list(ann["cameras"]), int(ann["image_size"]), ann["episodes"]
-    except (json.JSONDecodeError, KeyError, TypeError) as e:
-        raise ValueError(f"{folder / 'annotations.json'} is not a valid annotations file ({e})") from e
+    except (ValueError, KeyError, TypeError) as e:  # ValueError: not UTF-8 or not JSON
+        raise _unreadable(path, "annotations file", e) from e
     return _Demo(folder, task, cameras, size, episodes)
+
+
+def _open_h5(path: Path) -> h5py.File:
+    """A demo's HDF5 file opened for reading, or a ValueError naming it when it is not one."""
+    try:
+        return h5py.File(path, "r")
+    except OSError as e:
+        raise _unreadable(path, "HDF5 file", e) from e
 
 
 def _check_demos(demos: list[_Demo], cameras: Sequence[str] | None,
@@ -148,7 +167,7 @@ def _check_demos(demos: list[_Demo], cameras: Sequence[str] | None,
     for d in demos:
         if not d.episodes:
             continue
-        with h5py.File(d.folder / "observations.h5", "r") as f:
+        with _open_h5(d.folder / "observations.h5") as f:
             name = f"traj_{d.episodes[0]['episode_id']}"
             if name not in f:
                 raise ValueError(f"{d.folder}/observations.h5 lacks {name}, which its annotations list")
@@ -253,6 +272,20 @@ class _EpisodeData:
     proprio: np.ndarray  # (K, nhist, 8)
     keypose: np.ndarray  # (K, 8)
     trajectory: np.ndarray  # (K, T, 8)
+    referent: np.ndarray  # (K, 3), NaN where no referent was recorded
+
+
+def referent_positions(ep: dict, keyposes: np.ndarray) -> np.ndarray:
+    """Per keypose k (K, 3): the point of the referent recorded at observation frame k that is nearest keypose
+    k's position (a group, such as the blocks of one colour, has a point per member); NaN rows where the task
+    declares no referent or the demos predate the record."""
+    out = np.full((len(keyposes), 3), np.nan)
+    records = ep.get("referents") or []
+    for k in range(min(len(records), len(keyposes))):
+        if records[k]:
+            points = np.asarray(records[k]["points"], dtype=np.float64).reshape(-1, 3)
+            out[k] = points[np.argmin(np.linalg.norm(points - keyposes[k, :3], axis=1))]
+    return out
 
 
 def _episode_targets(demo: _Demo, ep: dict, obs: h5py.Group, traj: h5py.Group, nhist: int,
@@ -296,7 +329,7 @@ def _episode_targets(demo: _Demo, ep: dict, obs: h5py.Group, traj: h5py.Group, n
     target[:, 3:7] = quat_normalize(target[:, 3:7])
     target[:, 7] = (target[:, 7] > 0.5).astype(np.float64)
     return _EpisodeData((str(demo.folder), int(ep["episode_id"])), demo.task, ep, hist, target.astype(np.float32),
-                        trajs.astype(np.float32))
+                        trajs.astype(np.float32), referent_positions(ep, keyposes).astype(np.float32))
 
 
 def _sample_language(ann: dict, frames: Sequence[int]) -> tuple[list[int], list[str]]:
@@ -379,7 +412,7 @@ def build_training_set(
     # Pass 1 (no images): targets, proprio histories, trajectories.
     episodes: list[_EpisodeData] = []
     for d in demos:
-        with h5py.File(d.folder / "observations.h5", "r") as obs, h5py.File(d.folder / "trajectory.h5", "r") as tr:
+        with _open_h5(d.folder / "observations.h5") as obs, _open_h5(d.folder / "trajectory.h5") as tr:
             for ep in d.episodes:
                 name = f"traj_{ep['episode_id']}"
                 if name not in obs or name not in tr:
@@ -411,8 +444,9 @@ def build_training_set(
                     g.create_dataset("intrinsic", (num_samples, 3, 3), np.float32),
                     g.create_dataset("cam2world", (num_samples, 4, 4), np.float32),
                 )
-            cols: dict[str, list] = {k: [] for k in ("proprio", "keypose", "trajectory", "episode", "keypose_index",
-                                                     "frame", "task_id", "variation", "instruction")}
+            cols: dict[str, list] = {k: [] for k in ("proprio", "keypose", "trajectory", "referent_position",
+                                                     "episode", "keypose_index", "frame", "task_id", "variation",
+                                                     "instruction")}
             ep_rows: dict[str, list] = {k: [] for k in ("task", "folder", "episode_id", "episode_seed", "variation",
                                                         "instruction", "split", "first_sample", "num_samples")}
             start = 0
@@ -439,6 +473,7 @@ def build_training_set(
                 cols["proprio"].append(e.proprio)
                 cols["keypose"].append(e.keypose)
                 cols["trajectory"].append(e.trajectory)
+                cols["referent_position"].append(e.referent)
                 cols["episode"].append(np.full(k_count, ei))
                 cols["keypose_index"].append(np.arange(k_count))
                 cols["frame"].append(np.asarray(frames[:k_count]))
@@ -457,7 +492,7 @@ def build_training_set(
                     print(f"\r{ei + 1}/{len(episodes)} episodes, {start}/{num_samples} samples", end="", flush=True)
             if progress:
                 print()
-            for k in ("proprio", "keypose", "trajectory"):
+            for k in ("proprio", "keypose", "trajectory", "referent_position"):
                 s.create_dataset(k, data=np.concatenate(cols[k]).astype(np.float32))
             for k in ("episode", "keypose_index", "frame", "task_id", "variation"):
                 s.create_dataset(k, data=np.concatenate(cols[k]).astype(np.int64))
@@ -515,7 +550,17 @@ def build_dataset_cli(
 
     One sample per expert keypose (observation at the keypose's start, target = the keypose);
     splits by episode, seeded by --seed; workspace bounds and the task and instruction lists
-    are stored in the file. Cameras and image size default to the demos' own.
+    are stored in the file.
+
+    Args:
+        demos: demo folders: task folders, or the OUT folders of `mdda collect`.
+        out: the training set file (.h5).
+        cameras: cameras to keep (default: those every demo has).
+        image_size: the image size the demos must have (default: theirs; images are never resized).
+        nhist: proprioception history length per sample.
+        traj_len: poses per target trajectory (trajectory-mode policies).
+        val_fraction: fraction of each task's episodes kept for validation.
+        seed: seed of the train/validation split.
     """
     summary = build_training_set(demos, out, cameras=cameras, image_size=image_size, nhist=nhist,
                                  traj_len=traj_len, val_fraction=val_fraction, seed=seed, progress=True)

@@ -3,6 +3,12 @@
 This is the runner of the RLBench-mirror tasks (an episode is one instruction, up to the
 task's ``max_keyposes`` predictions); :mod:`maniskill_dda.evaluation.runner` asks
 :data:`EPISODE_RUNNERS` for the runner of a task's ``episode_kind``.
+
+For a task that declares named objects (``declare_objects()``), every step also records what
+its prediction went to: the nearest named object, the referent, the grasp (the fields of
+:mod:`maniskill_dda.evaluation.taxonomy`), from privileged state that the policy never sees; and
+every episode this runner plays records its ``failure_class`` (``taxonomy.classify``; None on a
+success). The chained runner records neither class nor, for tasks that declare nothing, fields.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from maniskill_dda.actions import Keypose, Trajectory
 from maniskill_dda.control.keypose_executor import ExecutionOutcome, KeyposeExecutor
 from maniskill_dda.control.trajectory_executor import TrajectoryExecutor
 from maniskill_dda.evaluation.statistics import zero_timings
+from maniskill_dda.evaluation.taxonomy import action_target, classify, measure_action, measure_prediction
 from maniskill_dda.evaluation.video import VideoRecorder
 from maniskill_dda.observation import CameraView, PosedObservation, ProprioHistory
 from maniskill_dda.policies.base import Policy
@@ -131,6 +138,13 @@ class TaskRunner:
         timings["inference_s"] += time.perf_counter() - t0
         if action is None:
             return None
+        scene, objects, was_open = None, None, self.keypose_executor.gripper_command > 0
+        if isinstance(action, (Keypose, Trajectory)):
+            objects = base.declare_objects()
+        if objects is not None:  # privileged state, for the record only
+            held = None if was_open else base.grasped(objects)
+            tcp = np.concatenate(base.pose_of(base.agent.tcp))
+            scene = measure_prediction(objects, action_target(action), tcp, held)
         phys0, video0 = env.physics_s, recorder.seconds if recorder else 0.0
         t0 = time.perf_counter()
         if recorder is not None:
@@ -146,6 +160,10 @@ class TaskRunner:
                              "failure": outcome.failure, "detail": outcome.detail,
                              "planner": outcome.planner, "position_error": round(outcome.position_error, 5),
                              "rotation_error": round(outcome.rotation_error, 5), "steps": outcome.steps})
+        if scene is not None:
+            now_open = self.keypose_executor.gripper_command > 0
+            rec["steps"][-1].update(scene, **measure_action(was_open, now_open,
+                                                            None if now_open else base.grasped(objects)))
         if outcome.failure is not None:
             rec["failures"].append({"prediction": k, "reason": outcome.failure, "detail": outcome.detail})
         history.push(base.proprio_state())
@@ -192,6 +210,7 @@ class TaskRunner:
             rec["failures"].append({"prediction": k, "reason": "exception", "detail": rec["error"]})
         finally:
             self.env.recorder = None
+        rec["failure_class"] = None if rec["success"] else classify(rec)
         return self.finish_episode(rec, recorder, timings, t_start)
 
 

@@ -57,6 +57,16 @@ def _check_resume(existing: dict, policy_rec: dict, settings: dict, path: Path) 
                          + ". Use another --out, or delete the file to start over.")
 
 
+def _check_resumed_tasks(held: list[str], asked: list[str], path: Path, add_tasks: bool) -> None:
+    """A resumed result keeps its task list: other tasks are refused unless `add_tasks`."""
+    if add_tasks or set(held) == set(asked):
+        return
+    new = [t for t in asked if t not in held]
+    fix = f"add {new} to it" if new else f"evaluate only {asked} of it"
+    raise ValueError(f"{path} holds an evaluation of tasks {held}, this run asks for {asked}: pass --add-tasks "
+                     f"to {fix} (the tasks it holds stay), or choose another --out")
+
+
 def evaluate(
     policy_or_checkpoint: Policy | str | os.PathLike,
     tasks: Sequence[str],
@@ -70,16 +80,22 @@ def evaluate(
     reconfigure_each_episode: bool = True,
     progress: bool = False,
     env_kwargs: dict[str, Any] | None = None,
+    add_tasks: bool = False,
 ) -> dict:
     """Evaluate a policy instance, or the checkpoint in a run folder, on `tasks` for `episodes`
     held-out episodes each; returns the result (also in `out_json`, rewritten after every episode).
 
-    `env_kwargs` go to every task's constructor and are recorded (e.g. ``{"env_variant": "D"}``,
-    the held-out CALVIN environment); an episode is a chain of instructions for a task whose
-    ``episode_kind`` says so (`chain_episode.py`)."""
+    An existing `out_json` is resumed: its finished episodes are skipped, and `episodes` may grow.
+    Its task list must be `tasks` unless `add_tasks` (then the file's tasks and `tasks` are
+    merged). `env_kwargs` go to every task's constructor and are recorded (e.g.
+    ``{"env_variant": "D"}``, the held-out CALVIN environment); an episode is a chain of
+    instructions for a task whose ``episode_kind`` says so (`chain_episode.py`)."""
     tasks = list(dict.fromkeys(tasks))
     if not tasks:
         raise ValueError("give at least one task (see `mdda tasks`)")
+    if Path(out_json).is_dir():
+        raise ValueError(f"--out {out_json} is a folder: --out must be a .json file path, e.g. "
+                         f"{Path(out_json) / 'result.json'}")
     for t in tasks:
         get_task(t)
     if episodes < 1:
@@ -120,6 +136,7 @@ def evaluate(
     if out_json.exists():
         result = validate_result(out_json)
         _check_resume(result, policy_rec, settings, out_json)
+        _check_resumed_tasks(result["settings"]["tasks"], tasks, out_json, add_tasks)
         result["settings"].update(
             tasks=list(dict.fromkeys([*result["settings"]["tasks"], *tasks])),
             episodes=max(result["settings"]["episodes"], episodes), video_dir=settings["video_dir"])

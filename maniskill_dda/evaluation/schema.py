@@ -9,6 +9,7 @@ from typing import Any
 import jsonschema
 
 from maniskill_dda.evaluation.statistics import summarize
+from maniskill_dda.evaluation.taxonomy import FAILURE_CLASSES
 from maniskill_dda.io import read_json
 from maniskill_dda.seeds import EVAL_SEED_START
 
@@ -29,7 +30,18 @@ _STEP = {"type": "object", "required": ["prediction", "action", "reached", "fail
                         "planner": {"type": ["string", "null"]},
                         "position_error": {"type": "number"},
                         "rotation_error": {"type": "number"},
-                        "steps": {"type": "integer", "minimum": 0}}}
+                        "steps": {"type": "integer", "minimum": 0},
+                        # named-object fields (taxonomy.py), on the steps of tasks that declare named objects
+                        "target": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
+                        "nearest_object": {"type": ["string", "null"]},
+                        "nearest_distance": {"type": ["number", "null"], "minimum": 0},
+                        "nearest_role": {"enum": ["referent", "distractor", "other", None]},
+                        "referent": {"type": ["string", "null"]},
+                        "referent_distance": {"type": ["number", "null"], "minimum": 0},
+                        "distractor_distance": {"type": ["number", "null"], "minimum": 0},
+                        "grasp_distance": {"type": ["number", "null"], "minimum": 0},
+                        "gripper_closed": {"type": "boolean"},
+                        "holding": {"type": ["string", "null"]}}}
 _ENDED_BY = ["success", "max_keyposes", "policy_done", "exception", "step_budget"]
 _CHAIN = {
     "type": "object",
@@ -69,6 +81,9 @@ _EPISODE = {
         "timings": _TIMINGS,
         "video": {"type": ["string", "null"]},
         "chain": _CHAIN,
+        "failure_class": {"enum": [*FAILURE_CLASSES, None],
+                          "description": "taxonomy.classify of a failed single-instruction episode; null on a "
+                                         "success; absent from results recorded before the taxonomy"},
     },
 }
 _TASK_SUMMARY = {
@@ -93,6 +108,11 @@ _TASK_SUMMARY = {
                                  "success_at": {"type": "array", "items": {"type": "number", "minimum": 0,
                                                                            "maximum": 1}},
                                  "avg_len": {"type": "number", "minimum": 0}}},
+        "failure_classes": {"type": "object", "propertyNames": {"enum": list(FAILURE_CLASSES)},
+                            "additionalProperties": {"type": "integer", "minimum": 1}},
+        "main_failure": {"enum": [*FAILURE_CLASSES, None]},
+        "referent_accuracy": {"type": ["number", "null"], "minimum": 0, "maximum": 1},
+        "referent_predictions": {"type": "integer", "minimum": 0},
     },
 }
 RESULT_SCHEMA: dict[str, Any] = {
@@ -158,7 +178,8 @@ def validate_result(path_or_data: str | os.PathLike | dict) -> dict:
         expected = summarize(data["episodes"])
         for task, s in data["summary"]["tasks"].items():
             e = expected["tasks"].get(task)
-            if e is None or e["episodes"] != s["episodes"] or e["successes"] != s["successes"]:
+            if (e is None or e["episodes"] != s["episodes"] or e["successes"] != s["successes"]
+                    or e.get("failure_classes") != s.get("failure_classes")):
                 errors.append(f"$.summary.tasks.{task}: does not match the episodes")
         missing = sorted(set(expected["tasks"]) - set(data["summary"]["tasks"]))
         if missing:

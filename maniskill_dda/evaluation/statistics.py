@@ -1,4 +1,5 @@
-"""Success statistics of evaluation episodes: Wilson intervals and the per-task summary of a result."""
+"""Success statistics of evaluation episodes: Wilson intervals and the per-task summary of a result
+(with the failure classes and referent accuracy of the episodes that carry them, :mod:`.taxonomy`)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+
+from maniskill_dda.evaluation.taxonomy import carries_taxonomy, failure_counts, main_failure, referent_counts
 
 Z95 = 1.959963984540054  # the standard normal's 97.5% quantile
 
@@ -67,9 +70,20 @@ def worst_subtask(counts: dict[str, dict[str, int]]) -> str | None:
     return min(counts, key=lambda s: (counts[s]["successes"] / counts[s]["attempts"], -counts[s]["attempts"], s))
 
 
+def taxonomy_summary(episodes: Sequence[dict]) -> dict:
+    """The failure classes of a task's failed episodes (`failure_classes`: {class: count}; `main_failure`:
+    the most frequent, None without failures) and its referent accuracy (`referent_accuracy`, None
+    without predictions at which the referent matters, over `referent_predictions` of them)."""
+    counts = failure_counts(episodes)
+    hits, n = referent_counts(episodes)
+    return {"failure_classes": counts, "main_failure": main_failure(counts),
+            "referent_accuracy": hits / n if n else None, "referent_predictions": n}
+
+
 def summarize(episodes: Sequence[dict]) -> dict:
     """Per-task success, 95% Wilson interval, std, seeds and mean timings (and the chain metrics of
-    chained tasks); the mean over tasks."""
+    chained tasks, the failure classes and referent accuracy of tasks whose episodes carry them);
+    the mean over tasks."""
     by_task: dict[str, list[dict]] = {}
     for ep in episodes:
         by_task.setdefault(ep["task"], []).append(ep)
@@ -89,6 +103,8 @@ def summarize(episodes: Sequence[dict]) -> dict:
         }
         if any("chain" in e for e in eps):
             tasks[task]["chain"] = chain_metrics(eps)
+        if any(carries_taxonomy(e) for e in eps):
+            tasks[task].update(taxonomy_summary(eps))
     total = zero_timings()
     for ep in episodes:
         for key in _TIMING_KEYS:

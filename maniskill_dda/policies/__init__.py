@@ -5,6 +5,7 @@ Each policy lives in a module or subpackage that registers itself with
 (``3dda``) and ``oracle``, and every subpackage of :mod:`maniskill_dda.baselines`. Both are
 discovered with the same loop (public names only; a leading ``_`` marks work in progress),
 so adding a policy is adding its folder: no list to edit, no per-policy branch anywhere.
+Policies of other packages come in through entry points or ``mdda --import`` (:mod:`maniskill_dda.plugins`).
 """
 
 import importlib
@@ -15,12 +16,18 @@ _INFRASTRUCTURE = {"base", "checkpoint"}
 
 
 def discover(package: ModuleType, skip: frozenset[str] = frozenset()) -> list[str]:
-    """Import every public module or subpackage of ``package`` (except ``skip``); their names."""
+    """Import every public module or subpackage of ``package`` (except ``skip``); the names of those imported.
+
+    One that fails to import is reported in one line naming its file and the error
+    (:func:`maniskill_dda.plugins.import_reporting`); the other policies stay available.
+    """
+    from maniskill_dda.plugins import import_reporting
+
     names = []
     for module in pkgutil.iter_modules(package.__path__):
         if not module.name.startswith("_") and module.name not in skip:
-            importlib.import_module(f"{package.__name__}.{module.name}")
-            names.append(module.name)
+            if import_reporting(f"{package.__name__}.{module.name}", "policy module") is not None:
+                names.append(module.name)
     return names
 
 

@@ -201,15 +201,29 @@ class PolicyEntry:
 POLICIES: dict[str, PolicyEntry] = {}
 
 
+def _qualified(cls: type) -> str:
+    return f"{cls.__module__}.{cls.__qualname__}"
+
+
 def register_policy(config_cls: type[PolicyConfig], presets: dict[str, dict[str, Any]] | None = None
                     ) -> Callable[[type[Policy]], type[Policy]]:
-    """Class decorator for a Policy subclass: registers it under `config_cls.name`."""
+    """Class decorator for a Policy subclass: registers it under `config_cls.name`.
+
+    A name that another policy class already holds is a ValueError naming both classes; the
+    same class registered again (its module imported anew) replaces its old entry.
+    """
 
     def wrap(policy_cls: type[Policy]) -> type[Policy]:
         if not config_cls.name:
             raise ValueError(f"{config_cls.__name__}.name must be set")
         if not issubclass(policy_cls, Policy):
             raise TypeError(f"{policy_cls.__name__} must subclass Policy")
+        old = POLICIES.get(config_cls.name)
+        if old is not None and _qualified(old.policy_cls) != _qualified(policy_cls):
+            raise ValueError(
+                f"policy name '{config_cls.name}' is registered twice: by {_qualified(old.policy_cls)} (config "
+                f"{_qualified(old.config_cls)}) and by {_qualified(policy_cls)} (config {_qualified(config_cls)}); "
+                "give one of the configs another `name`")
         policy_cls.config_cls = config_cls
         POLICIES[config_cls.name] = PolicyEntry(config_cls, policy_cls, dict(presets or {}))
         for preset in presets or {}:  # a bad preset fails at import, not at first use

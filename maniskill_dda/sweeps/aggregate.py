@@ -8,6 +8,7 @@ the validation first- and later-keypose position errors of the weights evaluated
 std over seeds. Each axis gets a table (its values, the other axes shown beside)
 and a verdict per pair of its values whose other axes are equal: the difference in overall
 success with a 95% bootstrap interval that resamples seeds, then episodes within each seed.
+An arm of fewer than ``MIN_VERDICT_EPISODES`` episodes makes its verdicts "too small to decide".
 
 A sweep still running is reported as it stands, and says so: a configuration whose results
 hold fewer episodes than their settings ask for shows "N of M" episodes and its verdicts are
@@ -41,6 +42,8 @@ __all__ = ["load_sweep_results", "configurations", "bootstrap_difference", "plan
            "readme_markers", "readme_summary", "write_readme_summary"]
 
 BOOTSTRAP_SAMPLES = 2000
+#: the fewest episodes an arm (a configuration, every task and seed pooled) needs for its verdicts to decide
+MIN_VERDICT_EPISODES = 20
 
 
 def load_sweep_results(folder: str | os.PathLike, points: Sequence[EvalPoint] = (),
@@ -212,9 +215,17 @@ def _groups_by_rest(configs: list[dict], axis: str) -> list[tuple[str, list[dict
 
 
 def _verdict(a: dict, b: dict, axis: str, rest: str) -> str:
-    """One verdict line: overall success of ``a`` minus ``b`` with its bootstrap interval and any caveat."""
+    """One verdict line: overall success of ``a`` minus ``b`` with its bootstrap interval and any caveat.
+
+    An arm with fewer than `MIN_VERDICT_EPISODES` episodes decides nothing: the line gives the
+    interval but says that the comparison is too small to decide."""
     d, lo, hi = bootstrap_difference(a, b)
-    if lo > 0:
+    small = [c for c in (a, b) if c["episodes"] < MIN_VERDICT_EPISODES]
+    if small:
+        counts = [f"{c['axes'][axis]} has {c['episodes']} episode{'s' * (c['episodes'] != 1)}" for c in small]
+        word = (f"too small to decide ({', '.join(counts)}; a verdict needs at least {MIN_VERDICT_EPISODES} "
+                "per arm: evaluate more episodes)")
+    elif lo > 0:
         word = f"**{a['axes'][axis]}** is better"
     elif hi < 0:
         word = f"**{b['axes'][axis]}** is better"

@@ -75,7 +75,8 @@ def _evaluate(job: dict[str, Any]) -> None:
     target = job["checkpoint"] if job["checkpoint"] else make_policy(job["policy"], job["preset"])
     out = Path(job["out"])
     evaluate(target, job["tasks"], job["episodes"], job["seed"], out, depth_noise=job["depth_noise"],
-             sampler=job["sampler"], sampler_steps=job["sampler_steps"], env_kwargs=job.get("env_kwargs"))
+             sampler=job["sampler"], sampler_steps=job["sampler_steps"], env_kwargs=job.get("env_kwargs"),
+             add_tasks=bool(job.get("add_tasks", False)))
     result = read_json(out, "evaluation result")
     result[job.get("record_key", "sweep")] = {**job["record"], **_training_record(job)}
     write_json_atomic(out, result)

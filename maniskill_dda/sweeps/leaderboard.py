@@ -152,7 +152,9 @@ def leaderboard_jobs(board: dict[str, Any], root: Path, only: str | None = None,
                           "seed": protocol["seed"], "sampler": sampler, "sampler_steps": steps,
                           "depth_noise": float(e.get("depth_noise", 0.0)), "point": {"entry": name},
                           "env_kwargs": dict(eval_suite.env_kwargs) or None,
-                          "record_key": "leaderboard", "record": {"entry": name, **e}})
+                          "record_key": "leaderboard", "record": {"entry": name, **e},
+                          # the protocol owns the result's task list: a task added to the suite is evaluated into it
+                          "add_tasks": True})
     return train_jobs, eval_jobs
 
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import sapien
 from maniskill_dda.tasks.common.builders import add_box, material, yaw_quat
+from maniskill_dda.tasks.common.named_objects import NamedObject, choices
 
 from maniskill_dda.geometry import grasp_quat, quat_to_matrix
 
@@ -208,3 +209,14 @@ def choose_handle_pitch(handle: np.ndarray, inward: np.ndarray, standoff: float,
         if cur is not None:
             return pitch
     return default
+
+
+def drawer_objects(cabinet, drawer: int, g: CabinetGeometry = GEOM) -> dict[str, NamedObject]:
+    """The three drawers as named objects ("top drawer", ...), the named `drawer` the referent: each has two
+    points, the centre of its handle bar (where a hand grasps it) and of its tray (where an item goes), and a
+    grasp of its handle holds the drawer's link."""
+    low, high = tray_interior(g)
+    names = [f"{name} drawer" for name in DRAWER_NAMES]
+    points = {name: np.stack([handle_grasp_frame(cabinet, i, g)[0], drawer_to_world(cabinet, i, (low + high) / 2)])
+              for i, name in enumerate(names)}
+    return choices(points, names[drawer], grasp={name: drawer_link(cabinet, i) for i, name in enumerate(names)})

@@ -17,6 +17,7 @@ import sapien
 import torch
 from mani_skill.agents.robots import Panda
 from mani_skill.envs.sapien_env import BaseEnv
+from maniskill_dda.tasks.common.named_objects import NamedObject, referent_of
 
 from maniskill_dda.actions import Keypose
 from maniskill_dda.geometry import grasp_quat
@@ -193,6 +194,33 @@ class PandaTableEnv(BaseEnv):
     def expert_keyposes(self) -> Iterator[Keypose]:
         """The scripted expert: yields keyposes one by one, each computed from the current state."""
         raise NotImplementedError
+
+    # ------------------------------------------------------------- named objects (privileged, for the record)
+    def declare_objects(self) -> dict[str, NamedObject] | None:
+        """The task's named objects now, by name (see :mod:`maniskill_dda.tasks.common.named_objects`):
+        privileged simulator state that the evaluator records at every prediction and never gives a
+        policy. None: the task declares none (the evaluator then records no named-object fields)."""
+        return None
+
+    def named_objects(self) -> dict[str, np.ndarray]:
+        """Each named object's current world points (k, 3; one point for most objects) by name; empty
+        when the task declares none."""
+        return {name: obj.points for name, obj in (self.declare_objects() or {}).items()}
+
+    def referent(self) -> str | None:
+        """The name of the named object that the current instruction's instance word picks, or None
+        where the instruction names no particular object."""
+        return referent_of(self.declare_objects() or {})
+
+    def grasped(self, objects: dict[str, NamedObject] | None = None) -> tuple[str, object] | None:
+        """(name, entity) of the named object the gripper holds now (``agent.is_grasping`` on each
+        declared grasp entity, from `objects` or a fresh declaration), or None."""
+        objects = self.declare_objects() if objects is None else objects
+        for name, obj in (objects or {}).items():
+            for entity in obj.grasp_entities:
+                if bool(self.agent.is_grasping(entity)[0]):
+                    return name, entity
+        return None
 
     # ------------------------------------------------------------- helpers
     def tcp_position(self) -> np.ndarray:

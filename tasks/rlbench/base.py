@@ -2,8 +2,12 @@
 
 A task subclass provides the scene (`_load_objects`), the per-episode randomisation
 (`_initialize_task`), the success test (`_success`), its variations (`num_variations`,
-`instructions`) and a scripted expert (`expert_keyposes`). The robot, rendering on demand and
-the observation contract are the shared :class:`~maniskill_dda.tasks.common.panda_env.PandaTableEnv`;
+`instructions`), a scripted expert (`expert_keyposes`) and its named objects
+(`declare_objects`: each object an instruction can name, its world points and its role, the
+referent being the one the variation's instance word picks; privileged state that the
+evaluator records and never gives a policy, see `tasks/common/named_objects.py`). The robot,
+rendering on demand and the observation contract are the shared
+:class:`~maniskill_dda.tasks.common.panda_env.PandaTableEnv`;
 what is RLBench's lives here: the four cameras, the table, and an episode that is one
 variation with one instruction paraphrase.
 """

@@ -14,6 +14,7 @@ from maniskill_dda.tasks.common.builders import (
     yaw_quat,
 )
 from maniskill_dda.tasks.common.motion import straight_hops
+from maniskill_dda.tasks.common.named_objects import NamedObject, choices, world_points
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
 from maniskill_dda.tasks.common.panda_env import REST_DOWN
 from maniskill_dda.tasks.common.poses import MAX_REACH
@@ -165,6 +166,17 @@ class CloseJarEnv(RLBenchMirrorEnv):
 
     def _success(self) -> bool:
         return self._lid_on(self.target_jar) and not bool(self.agent.is_grasping(self.lid)[0])
+
+    def declare_objects(self) -> dict[str, NamedObject]:
+        """The two jars by colour (their top centres), the named one the referent; the lid (its knob), which is
+        grasped and carried to it."""
+        colors = {self.target_index: self.variation, 1 - self.target_index: self.distractor_color}
+        jars = {f"{COLOR_NAMES[colors[i]]} jar": world_points(jar, [(0, 0, JAR_HEIGHT)])
+                for i, jar in enumerate(self.jars)}
+        objects = choices(jars, f"{COLOR_NAMES[self.variation]} jar")
+        knob = world_points(self.lid, [(0, 0, LID_HALF_THICKNESS + KNOB_HALF_HEIGHT)])
+        objects["lid"] = NamedObject(knob, grasp=self.lid)
+        return objects
 
     def expert_keyposes(self) -> Iterator[Keypose]:
         lid_pos, _ = self.pose_of(self.lid)

@@ -9,6 +9,7 @@ import sapien
 import torch
 from maniskill_dda.tasks.common.builders import add_box, build_box_actor, build_zone, set_color, yaw_quat
 from maniskill_dda.tasks.common.motion import MAX_HOP
+from maniskill_dda.tasks.common.named_objects import OTHER, REFERENT, NamedObject, along, world_points
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
 from maniskill_dda.tasks.common.panda_env import REST_DOWN, ROBOT_BASE
 from maniskill_dda.tasks.common.registry import register_task
@@ -221,6 +222,22 @@ class DragStickEnv(RLBenchMirrorEnv):
         pos, _ = self.pose_of(self.block)
         on_table = abs(pos[2] - BLOCK_HALF) < 0.01
         return on_table and self._in_zone(self.target_zone)
+
+    def declare_objects(self) -> dict[str, NamedObject]:
+        """The four squares by colour (their centres), the named one the referent; the block, which the stick
+        drags; the stick, which is grasped by its handle: its points are the grasp point and the stretch that
+        meets the block (the contact arms the expert chooses from).
+
+        The other squares are declared as other objects, not distractors: they fan out around the block, so
+        a stick dragging the block onto the named square lies across its neighbours, and where the hand and
+        the stick end cannot tell which square a drag aimed at (the task has no referent accuracy)."""
+        objects = {f"{COLOR_NAMES[c]} target": NamedObject([x, y, 0.002], REFERENT if k == self.target_zone else OTHER)
+                   for k, (c, (x, y)) in enumerate(zip(self.zone_colors, self.zone_centres, strict=True))}
+        objects["block"] = NamedObject(self.pose_of(self.block)[0])
+        grip = HANDLE_INSET - STICK_LENGTH / 2  # stick local x of the grasp point
+        local = [(grip, 0, 0), *along((grip + CONTACT_ARMS[0], 0, 0), (grip + CONTACT_ARMS[-1], 0, 0), 5)]
+        objects["stick"] = NamedObject(world_points(self.stick, local), grasp=self.stick)
+        return objects
 
     # ------------------------------------------------------------- expert
     def _stick_frame(self) -> tuple[np.ndarray, np.ndarray]:

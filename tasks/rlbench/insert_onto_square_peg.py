@@ -9,6 +9,7 @@ import numpy as np
 import sapien
 from maniskill_dda.tasks.common.builders import add_box, build_box_actor, set_color, yaw_quat
 from maniskill_dda.tasks.common.motion import straight_hops
+from maniskill_dda.tasks.common.named_objects import NamedObject, choices, world_points
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
 from maniskill_dda.tasks.common.panda_env import ROBOT_BASE
 from maniskill_dda.tasks.common.poses import down_quat, place_block, wrap_angle, yaw_of
@@ -194,6 +195,16 @@ class InsertOntoSquarePegEnv(RLBenchMirrorEnv):
 
     def _success(self) -> bool:
         return self.ring_on(self.target_peg)
+
+    def declare_objects(self) -> dict[str, NamedObject]:
+        """The three pegs by colour (their tops), the named one the referent; the ring (the middles of its four
+        bars), which is grasped by a bar and lowered over it."""
+        pegs = {f"{COLOR_NAMES[c]} peg": world_points(peg, [(0, 0, PEG_HEIGHT / 2)])
+                for peg, c in zip(self.pegs, self.peg_colors, strict=True)}
+        objects = choices(pegs, f"{COLOR_NAMES[self.variation]} peg")
+        bars = [(s * BAR_CENTRE, 0, 0) for s in (-1, 1)] + [(0, s * BAR_CENTRE, 0) for s in (-1, 1)]
+        objects["ring"] = NamedObject(world_points(self.ring, bars), grasp=self.ring)
+        return objects
 
     # ------------------------------------------------------------- expert
     def _ring_goal_tcp(self, quat: np.ndarray, ring_bottom: float) -> tuple[np.ndarray, np.ndarray]:

@@ -9,6 +9,7 @@ import sapien
 import torch
 from maniskill_dda.tasks.common.builders import add_box, material, yaw_quat
 from maniskill_dda.tasks.common.motion import straight_hops
+from maniskill_dda.tasks.common.named_objects import NamedObject, choices
 from maniskill_dda.tasks.common.panda_env import REST_DOWN, ROBOT_BASE
 from maniskill_dda.tasks.common.registry import register_task
 from maniskill_dda.tasks.rlbench.base import RLBenchMirrorEnv
@@ -218,6 +219,14 @@ class MeatOffGrillEnv(RLBenchMirrorEnv):
 
     def _success(self) -> bool:
         return self._off_grill(self.variation) and not bool(self.agent.is_grasping(self.target_meat)[0])
+
+    def declare_objects(self) -> dict[str, NamedObject]:
+        """The chicken and the steak (their centres), the named one the referent, each grasped; the grill (the
+        centre of its grate), which the meat is taken off."""
+        meats = {name: self.pose_of(meat)[0] for name, meat in zip(MEAT_NAMES, self.meats, strict=True)}
+        objects = choices(meats, MEAT_NAMES[self.variation], grasp=dict(zip(MEAT_NAMES, self.meats, strict=True)))
+        objects["grill"] = NamedObject([*self.grill_pos[:2], BAR_TOP])
+        return objects
 
     def drop_point(self, k: int) -> np.ndarray:
         """A reachable table position (xy) beside a long side of the grill for meat k, nearest to where it lies."""

@@ -9,11 +9,13 @@ from maniskill_dda.tasks.common.cabinet import (
     DRAWER_NAMES,
     build_cabinet,
     choose_handle_pitch,
+    drawer_objects,
     drawer_qpos,
     handle_grasp_frame,
     handle_grasp_quat,
     place_cabinet,
 )
+from maniskill_dda.tasks.common.named_objects import NamedObject
 from maniskill_dda.tasks.common.registry import register_task
 from maniskill_dda.tasks.rlbench.base import RLBenchMirrorEnv
 
@@ -66,6 +68,10 @@ class OpenDrawerEnv(RLBenchMirrorEnv):
 
     def _success(self) -> bool:
         return drawer_qpos(self.cabinet, self.variation) >= OPEN_THRESHOLD
+
+    def declare_objects(self) -> dict[str, NamedObject]:
+        """The three drawers (each its handle and its tray), the named one the referent (`drawer_objects`)."""
+        return drawer_objects(self.cabinet, self.variation)
 
     def expert_keyposes(self) -> Iterator[Keypose]:
         handle, inward = handle_grasp_frame(self.cabinet, self.variation)

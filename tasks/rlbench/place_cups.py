@@ -15,6 +15,7 @@ from maniskill_dda.tasks.common.cups import (
     pick_cup,
 )
 from maniskill_dda.tasks.common.motion import straight_hops
+from maniskill_dda.tasks.common.named_objects import NamedObject, along, world_points
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, rgba
 from maniskill_dda.tasks.common.panda_env import ROBOT_BASE
 from maniskill_dda.tasks.common.poses import down_quat, nearest_symmetric_yaw, place_actor, wrap_angle, yaw_of
@@ -214,6 +215,16 @@ class PlaceCupsEnv(RLBenchMirrorEnv):
 
     def _success(self) -> bool:
         return self.hanging_count() >= self.cups_to_hang
+
+    def declare_objects(self) -> dict[str, NamedObject]:
+        """No referent: the instruction names a number of cups, not one. The three mugs by colour (their axes,
+        bottom to rim), each grasped by its rim; the cup holder (points along its spokes), which they hang on."""
+        axis = along((0, 0, 0), (0, 0, MUG.height), 3)
+        objects = {f"{c} mug": NamedObject(world_points(mug, axis), grasp=mug)
+                   for c, mug in zip(MUG_COLORS, self.mugs, strict=True)}
+        spokes = np.concatenate([along(a, b, 3) for a, b in self.spoke_segments()])
+        objects["cup holder"] = NamedObject(spokes)
+        return objects
 
     # ------------------------------------------------------------- expert
     def expert_keyposes(self) -> Iterator[Keypose]:

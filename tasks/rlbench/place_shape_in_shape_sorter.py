@@ -19,6 +19,7 @@ from maniskill_dda.tasks.common.builders import (
 )
 from maniskill_dda.tasks.common.held_object import hold_still, pose_in_tcp, tcp_for_object
 from maniskill_dda.tasks.common.motion import straight_hops
+from maniskill_dda.tasks.common.named_objects import NamedObject, choices, world_points
 from maniskill_dda.tasks.common.panda_env import ROBOT_BASE
 from maniskill_dda.tasks.common.poses import down_quat, nearest_symmetric_yaw, place_actor, wrap_angle, yaw_of
 from maniskill_dda.tasks.common.registry import register_task
@@ -371,6 +372,15 @@ class PlaceShapeInShapeSorterEnv(RLBenchMirrorEnv):
         shape = self.target
         return (self.in_sorter(shape) and not bool(self.agent.is_grasping(shape)[0])
                 and float(torch.linalg.norm(shape.linear_velocity[0])) <= MAX_RESTING_SPEED)
+
+    def declare_objects(self) -> dict[str, NamedObject]:
+        """The five shapes by name (their centres), the named one the referent, each grasped; the shape sorter
+        (its holes), which the shape goes through."""
+        shapes = {s.name: self.pose_of(actor)[0] for s, actor in zip(SHAPES, self.shapes, strict=True)}
+        grasp = {s.name: actor for s, actor in zip(SHAPES, self.shapes, strict=True)}
+        objects = choices(shapes, SHAPES[self.variation].name, grasp=grasp)
+        objects["shape sorter"] = NamedObject(world_points(self.sorter, [hole_centre(i) for i in range(len(SHAPES))]))
+        return objects
 
     # ------------------------------------------------------------- expert
     def expert_keyposes(self) -> Iterator[Keypose]:

@@ -8,6 +8,7 @@ import numpy as np
 import sapien
 from maniskill_dda.tasks.common.builders import X_TO_Z, add_box, add_vertical_cylinder, material, yaw_quat
 from maniskill_dda.tasks.common.motion import straight_hops
+from maniskill_dda.tasks.common.named_objects import NamedObject, along, choices, world_points
 from maniskill_dda.tasks.common.panda_env import ROBOT_BASE
 from maniskill_dda.tasks.common.poses import pitched_down_quat, place_actor, to_local
 from maniskill_dda.tasks.common.registry import register_task
@@ -183,6 +184,16 @@ class PlaceWineEnv(RLBenchMirrorEnv):
 
     def _success(self) -> bool:
         return self._bottle_in(self.variation) and not bool(self.agent.is_grasping(self.bottle)[0])
+
+    def declare_objects(self) -> dict[str, NamedObject]:
+        """The rack's three slots by position (where a bottle lies in each), the named one the referent; the
+        bottle (points along its axis), which is grasped and laid in it."""
+        slots = {f"{name} slot": world_points(self.rack, [(0.0, y, REST_Z)])
+                 for name, y in zip(SLOT_NAMES, SLOT_Y, strict=True)}
+        objects = choices(slots, f"{SLOT_NAMES[self.variation]} slot")
+        axis = along((0, 0, -BODY_HALF), (0, 0, BODY_HALF + 2 * SHOULDER_HALF + 2 * NECK_HALF), 5)
+        objects["bottle"] = NamedObject(world_points(self.bottle, axis), grasp=self.bottle)
+        return objects
 
     # ------------------------------------------------------------- expert
     def _held(self) -> tuple[np.ndarray, np.ndarray]:

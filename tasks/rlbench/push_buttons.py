@@ -1,4 +1,15 @@
-"""RLB-PushButtons-v1: push coloured buttons in the named order."""
+"""RLB-PushButtons-v1: push coloured buttons in the named order.
+
+The success condition follows RLBench's own task (stepjam/RLBench, `rlbench/tasks/push_buttons.py`
+with `rlbench/backend/conditions.py`): a button counts as pressed when its prismatic joint is more
+than 0.003 m from where it started (`JointCondition(target_button_joint<i>, 0.003)`, an absolute
+3 mm, whatever the travel), and the sequence is one `ConditionSet(..., order_matters=True,
+simultaneously_met=False)`: the next button of the sequence is counted as soon as it is down past
+3 mm, the ones after it are looked at only once it has been counted, and presses of buttons that
+are not next (a distractor, a later one pressed early) are ignored rather than failing the
+episode. RLBench asks for the success at every simulation step along a planned path
+(`EndEffectorPoseViaPlanning.action`); `_track_state` runs at every control step here.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +18,7 @@ from collections.abc import Iterator
 import numpy as np
 import sapien
 from maniskill_dda.tasks.common.builders import build_push_button, sample_separated_xy, set_color
+from maniskill_dda.tasks.common.named_objects import NamedObject, choices
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
 from maniskill_dda.tasks.common.panda_env import REST_DOWN
 from maniskill_dda.tasks.common.registry import register_task
@@ -25,7 +37,8 @@ CAP_HALF_LENGTH = 0.012
 # The cap's centre at rest: it sinks 4 mm into the housing so it never looks detached.
 CAP_REST_Z = 2 * HOUSING_HALF[2] + CAP_HALF_LENGTH - 0.004
 TRAVEL = 0.015
-PRESS_THRESHOLD = 0.7 * TRAVEL
+# RLBench's JointCondition threshold: 3 mm of joint travel from the start, in metres (20% of our travel).
+PRESS_THRESHOLD = 0.003
 PRESS_DEPTH = 0.015  # cap depth the expert aims for: the stop, since the arm lags 1-3 mm under the spring
 FINGERTIP_BELOW_TCP = 0.0085  # the closed Panda fingertips reach this far below the TCP
 SPRING_STIFFNESS = 500.0
@@ -91,8 +104,10 @@ class PushButtonsEnv(RLBenchMirrorEnv):
     - the button positions, x in [-0.12, 0.12] m and y in [-0.25, 0.25] m, at least 0.12 m apart
 
     **Success Conditions:**
-    - the order in which buttons were first pressed (cap pushed down past 70% of its 1.5 cm travel)
-      equals the colour sequence exactly: every sequence button pressed, in order, and no other button
+    - every button of the colour sequence was pressed (cap pushed down more than 3 mm of its 1.5 cm
+      travel, RLBench's JointCondition threshold), each one after the one before it in the sequence
+      had been counted (RLBench's ordered ConditionSet); presses of other buttons, or of a sequence
+      button before its turn, are ignored (they neither count nor fail the episode)
     """
 
     num_variations = sum(_count(k) for k in range(1, MAX_SEQUENCE + 1))
@@ -117,6 +132,7 @@ class PushButtonsEnv(RLBenchMirrorEnv):
         self.caps = [b.links_map[f"button{i}_cap"] for i, b in enumerate(self.buttons)]
         self.press_history: list[int] = []
         self.target_buttons: list[int] = []
+        self.pressed_in_order = 0
 
     def _initialize_task(self, rng: np.random.RandomState, options: dict) -> None:
         xy = sample_separated_xy(rng, NUM_BUTTONS, [-0.12, -0.25], [0.12, 0.25], 0.12)
@@ -129,6 +145,7 @@ class PushButtonsEnv(RLBenchMirrorEnv):
             self.button_colors[int(b)] = colors[k]
         self.target_buttons = [int(order[k]) for k in range(len(seq))]
         self.press_history = []
+        self.pressed_in_order = 0
         for i, button in enumerate(self.buttons):
             button.set_pose(sapien.Pose(p=[xy[i, 0], xy[i, 1], 0.0]))
             button.set_qpos(np.zeros(1, dtype=np.float32)[None])
@@ -143,18 +160,35 @@ class PushButtonsEnv(RLBenchMirrorEnv):
         return -float(self.buttons[i].get_qpos()[0, 0].item())
 
     def _track_state(self) -> None:
-        # The press order is kept at every step: a button pushed and let go within one move counts.
+        # Kept at every step: a button pushed and let go within one move counts.
+        # `press_history` records the order of first presses of any button (for inspection);
+        # `pressed_in_order` is RLBench's ordered ConditionSet index, which the success test reads.
         for i in range(NUM_BUTTONS):
             if i not in self.press_history and self.button_depth(i) > PRESS_THRESHOLD:
                 self.press_history.append(i)
+        while (self.pressed_in_order < len(self.target_buttons)
+               and self.button_depth(self.target_buttons[self.pressed_in_order]) > PRESS_THRESHOLD):
+            self.pressed_in_order += 1
 
     def _success(self) -> bool:
-        return self.press_history == self.target_buttons
+        return self.pressed_in_order == len(self.target_buttons)
 
     def cap_top(self, i: int) -> np.ndarray:
         """World position of the centre of the top face of button `i`'s cap."""
         pos, _ = self.pose_of(self.caps[i])
         return pos + np.array([0.0, 0.0, CAP_HALF_LENGTH])
+
+    def declare_objects(self) -> dict[str, NamedObject]:
+        """The three buttons by colour (their cap tops). The referent is the next button of the sequence, the
+        first one not yet counted (`pressed_in_order`; None once all are); the buttons counted before it are
+        done with (going back to one is no mistake), the others are distractors."""
+        names = [f"{COLOR_NAMES[c]} button" for c in self.button_colors]
+        done = self.pressed_in_order
+        referent = names[self.target_buttons[done]] if done < len(self.target_buttons) else None
+        objects = choices({name: self.cap_top(i) for i, name in enumerate(names)}, referent)
+        for i in self.target_buttons[:done]:
+            objects[names[i]] = NamedObject(objects[names[i]].points)
+        return objects
 
     def expert_keyposes(self) -> Iterator[Keypose]:
         for b in self.target_buttons:

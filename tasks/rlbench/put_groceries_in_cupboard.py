@@ -11,6 +11,7 @@ import torch
 from maniskill_dda.tasks.common.builders import add_box, add_vertical_cylinder, yaw_quat
 from maniskill_dda.tasks.common.held_object import hold_still, pose_in_tcp
 from maniskill_dda.tasks.common.motion import straight_hops
+from maniskill_dda.tasks.common.named_objects import NamedObject, choices, world_points
 from maniskill_dda.tasks.common.panda_env import ROBOT_BASE
 from maniskill_dda.tasks.common.poses import pitched_down_quat, place_actor
 from maniskill_dda.tasks.common.registry import register_task
@@ -274,6 +275,18 @@ class PutGroceriesInCupboardEnv(RLBenchMirrorEnv):
         item = self.target
         return (self.in_cupboard(item) and not bool(self.agent.is_grasping(item)[0])
                 and float(torch.linalg.norm(item.linear_velocity[0])) <= MAX_RESTING_SPEED)
+
+    def declare_objects(self) -> dict[str, NamedObject]:
+        """The groceries on the table by name (their centres and tops), the named one the referent, each
+        grasped; the cupboard (the middle of its floor), which it goes in. The items waiting under the table
+        are out of the scene and not declared."""
+        items = {GROCERIES[i].name: world_points(self.items[i], [(0, 0, 0), (0, 0, GROCERIES[i].half_height)])
+                 for i in self.on_table}
+        objects = choices(items, GROCERIES[self.variation].name,
+                          grasp={GROCERIES[i].name: self.items[i] for i in self.on_table})
+        floor = (INTERIOR_LOW + INTERIOR_HIGH) / 2
+        objects["cupboard"] = NamedObject(world_points(self.cupboard, [(floor[0], floor[1], CUP_FLOOR_TOP)]))
+        return objects
 
     # ------------------------------------------------------------- expert
     def _choose_hand(self, forward: np.ndarray, inward: np.ndarray, grasp: np.ndarray, hover_z: float,

@@ -8,6 +8,7 @@ import numpy as np
 import sapien
 from maniskill_dda.tasks.common.builders import add_box, build_box_actor, material, yaw_quat
 from maniskill_dda.tasks.common.motion import straight_hops
+from maniskill_dda.tasks.common.named_objects import NamedObject, along, choices, world_points
 from maniskill_dda.tasks.common.panda_env import ROBOT_BASE
 from maniskill_dda.tasks.common.poses import in_local_box, pitched_down_quat, place_actor, yaw_of
 from maniskill_dda.tasks.common.registry import register_task
@@ -167,6 +168,18 @@ class PutInSafeEnv(RLBenchMirrorEnv):
 
     def _success(self) -> bool:
         return self._money_in(self.variation) and not bool(self.agent.is_grasping(self.money)[0])
+
+    def declare_objects(self) -> dict[str, NamedObject]:
+        """The safe's three shelves by position (the middle of each compartment's floor), the named one the
+        referent; the money (points along its length), which is grasped by an end and slid in."""
+        shelves = {f"{name} shelf": world_points(self.safe, [((low + high) / 2)[:2].tolist() + [low[2]]])
+                   for name, (low, high) in zip(SHELF_NAMES, map(shelf_interior, range(len(SHELF_NAMES))),
+                                                strict=True)}
+        objects = choices(shelves, f"{SHELF_NAMES[self.variation]} shelf")
+        reach = MONEY_HALF[0] - GRASP_INSET
+        objects["money"] = NamedObject(world_points(self.money, along((-reach, 0, 0), (reach, 0, 0), 3)),
+                                       grasp=self.money)
+        return objects
 
     # ------------------------------------------------------------- expert
     def _safe_frame(self) -> tuple[np.ndarray, np.ndarray]:

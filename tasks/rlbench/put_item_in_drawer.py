@@ -14,6 +14,7 @@ from maniskill_dda.tasks.common.cabinet import (
     build_cabinet,
     choose_handle_pitch,
     drawer_link,
+    drawer_objects,
     drawer_qpos,
     drawer_to_world,
     handle_grasp_frame,
@@ -24,6 +25,7 @@ from maniskill_dda.tasks.common.cabinet import (
     world_to_drawer,
 )
 from maniskill_dda.tasks.common.motion import straight_hops
+from maniskill_dda.tasks.common.named_objects import NamedObject
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, rgba
 from maniskill_dda.tasks.common.panda_env import ROBOT_BASE
 from maniskill_dda.tasks.common.poses import pitched_down_quat
@@ -271,6 +273,13 @@ class PutItemInDrawerEnv(RLBenchMirrorEnv):
 
     def _success(self) -> bool:
         return self._block_in(self.variation)
+
+    def declare_objects(self) -> dict[str, NamedObject]:
+        """The three drawers (each its handle and its tray), the named one the referent (`drawer_objects`); the
+        block, which is grasped and put in the named drawer's tray."""
+        objects = drawer_objects(self.cabinet, self.variation)
+        objects["block"] = NamedObject(self.pose_of(self.block)[0], grasp=self.block)
+        return objects
 
     # ------------------------------------------------------------- expert
     def _pick_candidates(self, block_pos: np.ndarray, block_quat: np.ndarray) -> list[np.ndarray]:

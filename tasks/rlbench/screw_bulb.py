@@ -9,6 +9,7 @@ import numpy as np
 import sapien
 from maniskill_dda.tasks.common.builders import X_TO_Z, add_box, add_vertical_cylinder, material, set_color, yaw_quat
 from maniskill_dda.tasks.common.motion import straight_hops
+from maniskill_dda.tasks.common.named_objects import NamedObject, choices, world_points
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
 from maniskill_dda.tasks.common.panda_env import ROBOT_BASE
 from maniskill_dda.tasks.common.poses import down_quat, place_block, sample_reachable_xy
@@ -195,6 +196,16 @@ class ScrewBulbEnv(RLBenchMirrorEnv):
 
     def _success(self) -> bool:
         return self.bulb_in_lamp(self.target_bulb) and not bool(self.agent.is_grasping(self.target_bulb)[0])
+
+    def declare_objects(self) -> dict[str, NamedObject]:
+        """The two bulbs by the colour of the holder each stands in (their globes), the named holder's bulb the
+        referent, each grasped by its globe; the lamp (its socket floor), which the bulb is screwed into."""
+        colors = {self.target_index: self.variation, 1 - self.target_index: self.distractor_color}
+        names = {i: f"bulb in the {COLOR_NAMES[colors[i]]} holder" for i in colors}
+        bulbs = {names[i]: world_points(bulb, [(0, 0, GLOBE_Z)]) for i, bulb in enumerate(self.bulbs)}
+        objects = choices(bulbs, names[self.target_index], grasp={names[i]: b for i, b in enumerate(self.bulbs)})
+        objects["lamp"] = NamedObject(world_points(self.lamp, [(0, 0, LAMP_FLOOR)]))
+        return objects
 
     # ------------------------------------------------------------- expert
     def _grasp_yaw(self, lamp_xy: np.ndarray) -> float:

@@ -8,6 +8,7 @@ import numpy as np
 import sapien
 import torch
 from maniskill_dda.tasks.common.builders import build_box_actor, build_zone, yaw_quat
+from maniskill_dda.tasks.common.named_objects import NamedObject, choices
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, rgba
 from maniskill_dda.tasks.common.panda_env import TOP_DOWN
 from maniskill_dda.tasks.common.registry import register_task
@@ -115,6 +116,14 @@ class SlideBlockEnv(RLBenchMirrorEnv):
         pos, _ = self.pose_of(self.block)
         on_table = abs(pos[2] - BLOCK_HALF) < 0.01
         return on_table and self._in_zone(self.variation)
+
+    def declare_objects(self) -> dict[str, NamedObject]:
+        """The four zones by the instructions' colour words (their centres), the named one the referent; the
+        block, which is pushed, not grasped."""
+        zones = {f"{label} target": [x, y, 0.002] for label, (x, y) in zip(ZONE_LABELS, self.zone_centres, strict=True)}
+        objects = choices(zones, f"{ZONE_LABELS[self.variation]} target")
+        objects["block"] = NamedObject(self.pose_of(self.block)[0])
+        return objects
 
     def expert_keyposes(self) -> Iterator[Keypose]:
         block, _ = self.pose_of(self.block)

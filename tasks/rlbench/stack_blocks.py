@@ -9,6 +9,7 @@ import sapien
 import torch
 from maniskill_dda.tasks.common.builders import build_box_actor, set_color
 from maniskill_dda.tasks.common.motion import straight_hops
+from maniskill_dda.tasks.common.named_objects import NamedObject, choices
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
 from maniskill_dda.tasks.common.panda_env import ROBOT_BASE
 from maniskill_dda.tasks.common.poses import down_quat, nearest_symmetric_yaw, place_block, yaw_of
@@ -200,6 +201,19 @@ class StackBlocksEnv(RLBenchMirrorEnv):
 
     def _success(self) -> bool:
         return self.stacked_on_platform(self.target_blocks) >= self.stack_size
+
+    def declare_objects(self) -> dict[str, NamedObject]:
+        """The blocks of the named colour as one group (the referent: any of them will do) and those of the
+        other colour as another (the distractor), one point per block (its centre) and each block grasped;
+        the platform (its top centre), which the stack stands on."""
+        def group(blocks: list) -> tuple[np.ndarray, tuple]:
+            return np.stack([self.pose_of(b)[0] for b in blocks]), tuple(blocks)
+
+        named, other = f"{COLOR_NAMES[self.target_color]} blocks", f"{COLOR_NAMES[self.distractor_color]} blocks"
+        points = {named: group(self.target_blocks), other: group(self.distractor_blocks)}
+        objects = choices({k: v[0] for k, v in points.items()}, named, grasp={k: v[1] for k, v in points.items()})
+        objects["platform"] = NamedObject([*self.platform_xy, PLATFORM_TOP])
+        return objects
 
     # ------------------------------------------------------------- expert
     def expert_keyposes(self) -> Iterator[Keypose]:

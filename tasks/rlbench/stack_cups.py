@@ -14,6 +14,7 @@ from maniskill_dda.tasks.common.cups import (
     pick_cup,
 )
 from maniskill_dda.tasks.common.motion import straight_hops
+from maniskill_dda.tasks.common.named_objects import DISTRACTOR, OTHER, REFERENT, NamedObject, along, world_points
 from maniskill_dda.tasks.common.palette import COLOR_NAMES, PALETTE, rgba
 from maniskill_dda.tasks.common.panda_env import ROBOT_BASE
 from maniskill_dda.tasks.common.poses import nearest_symmetric_yaw, place_actor, tilt_of, yaw_of
@@ -135,6 +136,19 @@ class StackCupsEnv(RLBenchMirrorEnv):
 
     def _success(self) -> bool:
         return self.stacked_on(self.target_cup, self.other_cups)
+
+    def declare_objects(self) -> dict[str, NamedObject]:
+        """The three cups by colour (their axes, bottom to rim), each grasped by its rim; the named cup, the base
+        of the stack, is the referent. The other two are to be picked up, so going to one is no mistake; only
+        while a cup is held is an other cup not yet stacked on the named one a distractor (the wrong base)."""
+        axis = along((0, 0, 0), (0, 0, CUP.height), 3)
+        holding = any(bool(self.agent.is_grasping(cup)[0]) for cup in self.cups)
+        objects = {f"{COLOR_NAMES[self.variation]} cup": NamedObject(world_points(self.target_cup, axis), REFERENT,
+                                                                      self.target_cup)}
+        for cup, color in zip(self.other_cups, self.other_colors, strict=True):
+            role = DISTRACTOR if holding and not self.stacked_on(self.target_cup, [cup]) else OTHER
+            objects[f"{COLOR_NAMES[color]} cup"] = NamedObject(world_points(cup, axis), role, cup)
+        return objects
 
     # ------------------------------------------------------------- expert
     def expert_keyposes(self) -> Iterator[Keypose]:

@@ -10,6 +10,7 @@ import sapien
 import torch
 from maniskill_dda.tasks.common.builders import add_box, material, sample_separated_xy, yaw_quat
 from maniskill_dda.tasks.common.motion import straight_hops
+from maniskill_dda.tasks.common.named_objects import NamedObject, choices, world_points
 from maniskill_dda.tasks.common.panda_env import REST_DOWN
 from maniskill_dda.tasks.common.registry import register_task
 from maniskill_dda.tasks.rlbench.base import RLBenchMirrorEnv
@@ -199,6 +200,17 @@ class SweepToDustpanEnv(RLBenchMirrorEnv):
 
     def _success(self) -> bool:
         return bool(np.all(self._dirt_in(self.variation)))
+
+    def declare_objects(self) -> dict[str, NamedObject]:
+        """The two dustpans by size (the middle of each one's floor), the named one the referent; the broom (its
+        head and the top of its handle), which is grasped by the handle; the dirt (each piece)."""
+        pans = {f"{name} dustpan": world_points(pan, [(g.depth / 2, 0, 0)])
+                for name, pan, g in zip(DUSTPAN_NAMES, self.dustpans, self.dustpan_geometry, strict=True)}
+        objects = choices(pans, f"{DUSTPAN_NAMES[self.variation]} dustpan")
+        objects["broom"] = NamedObject(world_points(self.broom, [(0, 0, BROOM.head_half[2]), (0, 0, BROOM.handle_top)]),
+                                       grasp=self.broom)
+        objects["dirt"] = NamedObject(self.dirt_positions())
+        return objects
 
     # ------------------------------------------------------------- expert
     def expert_keyposes(self) -> Iterator[Keypose]:

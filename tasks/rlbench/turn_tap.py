@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import sapien
 from maniskill_dda.tasks.common.builders import X_TO_Z, add_box, add_vertical_cylinder, material, yaw_quat
+from maniskill_dda.tasks.common.named_objects import NamedObject, choices, world_points
 from maniskill_dda.tasks.common.panda_env import ROBOT_BASE, TOP_DOWN
 from maniskill_dda.tasks.common.registry import register_task
 from maniskill_dda.tasks.rlbench.base import RLBenchMirrorEnv
@@ -167,6 +168,14 @@ class TurnTapEnv(RLBenchMirrorEnv):
 
     def _success(self) -> bool:
         return handle_angle(self.tap, self.variation) >= TURNED
+
+    def declare_objects(self) -> dict[str, NamedObject]:
+        """The two handles by side (each its axis and the point of its lever a hand pinches), the named one the
+        referent; a grasp of a lever holds its link."""
+        links = {f"{name} handle": self.tap.links_map[f"{self.tap.name}_handle_{name}"] for name in HANDLE_NAMES}
+        lever = [(0, 0, 0), (-GEOM.grasp_radius, 0, 0)]
+        return choices({name: world_points(link, lever) for name, link in links.items()},
+                       f"{HANDLE_NAMES[self.variation]} handle", grasp=links)
 
     def _tap_frame(self) -> tuple[np.ndarray, np.ndarray, float]:
         """(origin, rotation matrix, yaw) of the tap in the world."""

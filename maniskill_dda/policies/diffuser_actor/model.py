@@ -428,14 +428,18 @@ class DiffuserActor(Policy):
         return loss, metrics
 
     def _target_point(self, batch: dict[str, Any], action: torch.Tensor) -> torch.Tensor:
-        """Where the auxiliary scores should peak (B, 3), world frame (``config.target_point``)."""
+        """Where the auxiliary scores should peak (B, 3), world frame (``config.target_point``): with
+        ``"referent"``, the referent's position, and the next keypose for samples without one (NaN rows:
+        tasks whose instruction names no object)."""
+        keypose = action[:, -1, :3]
         if self.config.target_point == "keypose":
-            return action[:, -1, :3]
+            return keypose
         if "referent_position" not in batch:
             raise ValueError("config.target_point='referent' needs batch['referent_position'] (B, 3), the world "
                              "position of the object each instruction names: train on data that records it, or "
                              "set target_point='keypose'")
-        return torch.as_tensor(batch["referent_position"]).to(action.device, action.dtype)
+        referent = torch.as_tensor(batch["referent_position"]).to(action.device, action.dtype)
+        return torch.where(torch.isnan(referent), keypose, referent)
 
     def target_loss(self, context: SceneContext, target: torch.Tensor) -> torch.Tensor:
         """Soft cross-entropy of the per-token target scores against ``softmax(-d / temperature)``.

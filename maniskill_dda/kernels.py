@@ -17,7 +17,6 @@ operation.
 from __future__ import annotations
 
 import os
-import sys
 
 __all__ = ["PINNED_CAPABILITY", "NATIVE_KERNELS_ENV", "pin_cpu_kernels"]
 
@@ -31,8 +30,10 @@ def pin_cpu_kernels() -> str:
     """Pin torch to the AVX2 kernels unless the user chose (``ATEN_CPU_CAPABILITY`` or
     ``MDDA_NATIVE_KERNELS=1``); returns the capability torch now runs ('AVX2', 'AVX512', ...).
 
-    If torch had already chosen before this call, the pin cannot take effect: the variable is
-    removed again, so that the recorded settings stay true, and a warning says so.
+    If torch had already chosen before this call (a caller that ran torch code first, such as a
+    notebook or a test calling `maniskill_dda.cli.main`), the pin cannot take effect: the
+    variable is removed again, so that the recorded settings stay true, and the kernel set that
+    torch runs is what results record.
     """
     import torch
 
@@ -42,9 +43,6 @@ def pin_cpu_kernels() -> str:
     capability = torch.backends.cpu.get_cpu_capability()
     if capability != PINNED_CAPABILITY.upper() and _cpu_has_avx2():
         del os.environ["ATEN_CPU_CAPABILITY"]
-        print(f"mdda: warning: torch chose its {capability} kernels before they could be pinned to "
-              f"{PINNED_CAPABILITY.upper()}; outcomes may differ from other machines' (the result records "
-              f"{capability})", file=sys.stderr)
     return capability
 
 

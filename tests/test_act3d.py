@@ -7,7 +7,7 @@ import pytest
 import torch
 from maniskill_dda.baselines.act3d import Act3D, Act3DConfig
 from maniskill_dda.baselines.act3d.model import ghost_targets, sample_ball
-from test_diffuser_actor import STATS, HashText, marker_scene
+from test_diffuser_actor import STATS, HashText, fit, marker_scene
 
 from maniskill_dda.policies.base import make_config
 
@@ -37,18 +37,6 @@ def test_ball_samples_stay_inside_and_soft_targets_peak_at_the_nearest_point() -
 
 #: ghost-point draws per scene at evaluation; rounds (and their steps) of extra training while not yet localised
 GHOST_DRAWS, EXTRA_ROUNDS, EXTRA_STEPS = 5, 2, 200
-
-
-def _train(model: Act3D, batch: dict, steps: int, lr: float, warmup: float) -> None:
-    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=lr, weight_decay=0.0)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=warmup)
-    model.train()
-    for _ in range(steps):
-        loss, _ = model.compute_loss(batch)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sched.step()
 
 
 def _errors(model: Act3D, batch: dict, target: torch.Tensor) -> np.ndarray:
@@ -88,12 +76,12 @@ def test_overfit_a_few_samples_to_within_1cm(cpu_kernel: str) -> None:
         model = tiny(cameras=("front",), embedding_dim=48, num_heads=2)
         batch, target = marker_scene()
         torch.manual_seed(1)
-        _train(model, batch, OVERFIT_STEPS, lr=3e-3, warmup=0.1)
+        fit(model, batch, OVERFIT_STEPS, lr=3e-3, warmup=0.1)
         errors = _errors(model, batch, target)
         for _ in range(EXTRA_ROUNDS):
             if _localised(errors):
                 break
-            _train(model, batch, EXTRA_STEPS, lr=1e-3, warmup=0.05)
+            fit(model, batch, EXTRA_STEPS, lr=1e-3, warmup=0.05)
             errors = _errors(model, batch, target)
         assert _localised(errors), np.round(100 * errors, 2)
     finally:

@@ -446,9 +446,10 @@ SAME_NOISE_SEED = 1
 EXTRA_ROUNDS, EXTRA_STEPS, EXTRA_LR = 2, 200, 1e-3
 
 
-def fit(model: DiffuserActor, train: dict, steps: int, lr: float, warmup: float) -> list[float]:
-    """`steps` AdamW steps on the batch `train` under a one-cycle schedule; returns the position losses."""
-    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=0.0)
+def fit(model: torch.nn.Module, train: dict, steps: int, lr: float, warmup: float) -> list[float]:
+    """`steps` AdamW steps of any policy on the batch `train` under a one-cycle schedule (frozen parameters
+    left out); returns the position losses."""
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=lr, weight_decay=0.0)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=warmup)
     model.train()
     losses = []

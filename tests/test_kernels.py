@@ -35,14 +35,14 @@ def test_pin_chooses_avx2_unless_the_user_chose():
 
 
 @pytest.mark.skipif(not _has_avx2(), reason="this CPU has no AVX2")
-def test_a_pin_that_comes_too_late_warns_and_leaves_no_false_record():
+def test_a_pin_that_comes_too_late_leaves_no_false_record():
     code = ("import os, torch; first = torch.backends.cpu.get_cpu_capability(); " + PIN.replace("; print", "; x =")
             + "; print(first, x, os.environ.get('ATEN_CPU_CAPABILITY'))")
     proc = _python(code)
     first, after, env = proc.stdout.split()[-3:]
     assert after == first
-    if first != "AVX2":  # torch had chosen AVX-512: the pin could not apply, and says so
-        assert env == "None" and "before they could be pinned" in proc.stderr
+    if first != "AVX2":  # torch had chosen AVX-512: the pin could not apply, and no setting claims it did
+        assert env == "None"
     else:
         assert env == "avx2"
 

@@ -174,7 +174,9 @@ def demo(episodes: int = 3, checkpoint: Path = DEMO_CHECKPOINT, reference: Path 
     The episodes are the first ones of the committed leaderboard run (same seeds), so the
     demo also reports whether it reproduced that run's outcome on each of them: against the
     committed record made on this platform where there is one (leaderboard/platforms/), else
-    against the committed result, saying how far outcomes differ across platforms.
+    against the committed result, saying how far outcomes differ across platforms. It runs
+    torch on one thread, as the committed records were made (the leaderboard's workers use one
+    each): the thread count changes how reductions round.
 
     Args:
         episodes: held-out episodes per task.
@@ -182,6 +184,8 @@ def demo(episodes: int = 3, checkpoint: Path = DEMO_CHECKPOINT, reference: Path 
         reference: the committed result whose outcomes the run should reproduce.
         out: folder for the two result JSONs (rewritten, not resumed).
     """
+    import torch
+
     from maniskill_dda.evaluation import evaluate, load_checkpoint_policy, make_policy
     from maniskill_dda.io import read_json
     from maniskill_dda.report import markdown_table, table_rows
@@ -193,10 +197,15 @@ def demo(episodes: int = 3, checkpoint: Path = DEMO_CHECKPOINT, reference: Path 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = []
-    for name, target in (("3dda", checkpoint), ("oracle", make_policy("oracle"))):
-        path = out / f"{name}.json"
-        path.unlink(missing_ok=True)  # a demo re-evaluates rather than resuming an older run
-        results.append(evaluate(target, tasks, episodes, 0, path, progress=True))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for name, target in (("3dda", checkpoint), ("oracle", make_policy("oracle"))):
+            path = out / f"{name}.json"
+            path.unlink(missing_ok=True)  # a demo re-evaluates rather than resuming an older run
+            results.append(evaluate(target, tasks, episodes, 0, path, progress=True))
+    finally:
+        torch.set_num_threads(threads)
     print(markdown_table(table_rows(results)), end="")
     reference = Path(reference)
     if reference.is_file():

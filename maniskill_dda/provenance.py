@@ -77,10 +77,21 @@ KERNEL_SETTINGS = ("ATEN_CPU_CAPABILITY", "LP_NATIVE_VECTOR_WIDTH", "MKL_ENABLE_
 
 
 def platform() -> dict:
-    """What outcomes depend on beyond the code: the CPU, torch's CPU kernel set, the renderer, and
-    the kernel-selecting environment variables that are set (`KERNEL_SETTINGS`)."""
+    """What outcomes depend on beyond the code: the CPU, torch's CPU kernel set and thread count, the
+    renderer, and the kernel-selecting environment variables that are set (`KERNEL_SETTINGS`)."""
     return {"cpu": cpu_model(), "cpu_isa": cpu_isa(), "torch_cpu_capability": torch_cpu_capability(),
-            "renderer": renderer(), "kernel_settings": {k: os.environ[k] for k in KERNEL_SETTINGS if k in os.environ}}
+            "torch_num_threads": torch_num_threads(), "renderer": renderer(),
+            "kernel_settings": {k: os.environ[k] for k in KERNEL_SETTINGS if k in os.environ}}
+
+
+def torch_num_threads() -> int | None:
+    """torch's intra-op thread count in this process: it sets how reductions are split, so 1 and 2 threads
+    round differently (one `mdda demo` episode of 15 turned on it); None without torch."""
+    try:
+        import torch
+    except ImportError:
+        return None
+    return torch.get_num_threads()
 
 
 def cpu_isa() -> str | None:
@@ -106,13 +117,14 @@ def describe_platform(record: dict | None) -> str:
         return "not recorded"
     parts = [record.get("cpu"), f"{record['cpu_isa']} CPU" if record.get("cpu_isa") else None,
              f"torch {record['torch_cpu_capability']}" if record.get("torch_cpu_capability") else None,
+             f"{record['torch_num_threads']} torch thread(s)" if record.get("torch_num_threads") else None,
              record.get("renderer")]
     parts += [f"{k}={v}" for k, v in sorted((record.get("kernel_settings") or {}).items())]
     return ", ".join(str(p) for p in parts if p)
 
 
 #: the fields of a `platform()` record that outcomes depend on
-PLATFORM_FIELDS = ("cpu", "cpu_isa", "torch_cpu_capability", "renderer", "kernel_settings")
+PLATFORM_FIELDS = ("cpu", "cpu_isa", "torch_cpu_capability", "torch_num_threads", "renderer", "kernel_settings")
 
 
 def platform_differences(a: dict | None, b: dict | None, unrecorded_differs: bool = False) -> list[str]:

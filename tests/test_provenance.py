@@ -56,6 +56,7 @@ def test_the_platform_names_the_kernels_torch_runs(monkeypatch):
     monkeypatch.setenv("LP_NATIVE_VECTOR_WIDTH", "256")
     record = platform()
     assert record["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert record["torch_num_threads"] == torch.get_num_threads()
     assert record["kernel_settings"]["LP_NATIVE_VECTOR_WIDTH"] == "256"
     assert f"torch {record['torch_cpu_capability']}" in describe_platform(record)
     assert describe_platform({"cpu": "AMD EPYC", "renderer": "llvmpipe (LLVM 15.0.6, 256 bits)"}) == \

@@ -59,8 +59,12 @@ VARIANTS: dict[str, tuple[str, dict]] = {
                                              target_head="grounded")),
     "hash-scratch-referent": ("hash", dict(backbone="resnet", backbone_width=8, target_loss_weight=1.0,
                                            target_point="referent")),
+    "minilm-scratch-referent": ("minilm", dict(backbone="resnet", backbone_width=8, target_loss_weight=1.0,
+                                               target_point="referent")),
     "minilm-lite0-referent": ("minilm", dict(backbone="efficientnet_lite0", target_loss_weight=1.0,
                                              target_point="referent")),
+    "minilm-lite0-colour-referent": ("minilm", dict(backbone="efficientnet_lite0", token_colour=True,
+                                                    target_loss_weight=1.0, target_point="referent")),
     "minilm-lite0-referent-bias": ("minilm", dict(backbone="efficientnet_lite0", target_loss_weight=1.0,
                                                   target_point="referent", target_attention_bias=True)),
 }

@@ -12,6 +12,7 @@ import pytest
 from maniskill_dda.cli import DEMO_CHECKPOINT, DEMO_RESULT, PLATFORM_RESULTS, print_reproduction
 from maniskill_dda.io import read_json
 from maniskill_dda.kernels import NATIVE_KERNELS_ENV
+from maniskill_dda.policies.base import make_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -73,7 +74,10 @@ def test_committed_platform_records_repeat_their_result_on_another_platform():
         record, result = read_json(path, "result"), read_json(main, "result")
         assert resolve_checkpoint(record["policy"]["checkpoint"], path) == \
             resolve_checkpoint(result["policy"]["checkpoint"], main)
-        assert record["policy"]["config"] == result["policy"]["config"]
+        mine, theirs = record["policy"]["config"], result["policy"]["config"]
+        assert {k: mine[k] for k in theirs} == theirs
+        defaults = make_config(theirs["policy"], None).to_dict()  # fields added since: at their defaults
+        assert {k: mine[k] for k in set(mine) - set(theirs)} == {k: defaults[k] for k in set(mine) - set(theirs)}
         keys = ("tasks", "episodes", "seed", "depth_noise", "sampler", "steps")
         assert {k: record["settings"][k] for k in keys} == {k: result["settings"][k] for k in keys}
         assert platform_differences(record["provenance"]["platform"], result["provenance"]["platform"], True)

@@ -245,9 +245,9 @@ def print_reproduction(mine: dict, references: list[tuple[Path, dict]]) -> None:
     print(f"  it was made on another platform ({describe_platform(ref['provenance'].get('platform'))}; this run: "
           f"{describe_platform(here)}); outcomes are reproducible per platform, not across platforms")
     for other_path, other in references[1:]:
-        a, b = outcomes(ref), outcomes(other)
-        both = [k for k in a if k in b]
-        agree = sum(a[k] == b[k] for k in both)
+        b = outcomes(other)
+        both = [k for k in theirs if k in b]
+        agree = sum(theirs[k] == b[k] for k in both)
         print(f"  expected difference: the committed records of {path.name} and {other_path.name} "
               f"({describe_platform(other['provenance'].get('platform'))}) agree on {agree}/{len(both)} outcomes")
     if len(references) == 1:

@@ -37,18 +37,12 @@ def pin_cpu_kernels() -> str:
     """
     import torch
 
+    from maniskill_dda.provenance import cpu_isa
+
     if os.environ.get(NATIVE_KERNELS_ENV) == "1" or "ATEN_CPU_CAPABILITY" in os.environ:
         return torch.backends.cpu.get_cpu_capability()
     os.environ["ATEN_CPU_CAPABILITY"] = PINNED_CAPABILITY
     capability = torch.backends.cpu.get_cpu_capability()
-    if capability != PINNED_CAPABILITY.upper() and _cpu_has_avx2():
+    if capability != PINNED_CAPABILITY.upper() and cpu_isa() in ("avx2", "avx512"):
         del os.environ["ATEN_CPU_CAPABILITY"]
     return capability
-
-
-def _cpu_has_avx2() -> bool:
-    try:
-        with open("/proc/cpuinfo") as f:
-            return any(line.startswith("flags") and " avx2" in line for line in f)
-    except OSError:
-        return False

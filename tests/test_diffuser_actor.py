@@ -12,6 +12,7 @@ import torch
 
 from maniskill_dda.actions import Keypose, Trajectory
 from maniskill_dda.data.stats import DatasetStats
+from maniskill_dda.evaluation.grounding_probe import table_plane
 from maniskill_dda.nn.backbone import ClipResNet50Trunk, ImageBackbone, WorkspaceNormalizer, lift_features
 from maniskill_dda.nn.text import TextTokens
 from maniskill_dda.observation import CameraView, PosedObservation
@@ -409,11 +410,7 @@ def marker_scene(b: int = 8, size: int = 32, seed: int = 3) -> tuple[dict, torch
     proprio = torch.cat([lo + torch.rand(1, 2, 3, generator=gen) * (hi - lo), random_quats(gen, 1, 2),
                          torch.ones(1, 2, 1)], -1).expand(b, 2, 8).clone()
     action = torch.cat([target[:, None], random_quats(gen, b, 1), (torch.arange(b) % 2).float().view(b, 1, 1)], -1)
-    u = (torch.arange(size) + 0.5) / size
-    plane = torch.stack([lo[0] + u[None, :].expand(size, size) * (hi - lo)[0],
-                         lo[1] + u[:, None].expand(size, size) * (hi - lo)[1],
-                         torch.full((size, size), float(lo[2]) + 0.05)])
-    xyz = plane.expand(b, 1, 3, size, size).clone()
+    xyz = table_plane(lo, hi, size).expand(b, 1, 3, size, size).clone()
     rgb = 0.3 * torch.rand(b, 1, 3, size, size, generator=gen)
     grid = size // 8
     cells = torch.randperm(grid * grid, generator=gen)[:b]

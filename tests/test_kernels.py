@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from maniskill_dda.kernels import NATIVE_KERNELS_ENV, PINNED_CAPABILITY
+from maniskill_dda.provenance import cpu_isa
 
 ROOT = Path(__file__).resolve().parents[1]
 PIN = "from maniskill_dda.kernels import pin_cpu_kernels; print(pin_cpu_kernels())"
@@ -23,7 +24,7 @@ def _python(code: str, **env: str | None) -> subprocess.CompletedProcess:
 
 
 def _has_avx2() -> bool:
-    return " avx2" in Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else False
+    return cpu_isa() in ("avx2", "avx512")
 
 
 @pytest.mark.skipif(not _has_avx2(), reason="this CPU has no AVX2")

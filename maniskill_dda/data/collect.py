@@ -46,6 +46,7 @@ from maniskill_dda.io import check_writable_dir, remove_stale_temp_dirs, replace
 from maniskill_dda.provenance import provenance
 from maniskill_dda.seeds import check_demo_seeds
 from maniskill_dda.tasks import GYM_MODULE_PREFIX, get_suite, get_task
+from maniskill_dda.tasks.common.named_objects import referent_of
 from maniskill_dda.tasks.rlbench.base import RLBENCH_CAMERAS
 
 SUMMARY = "summary.json"
@@ -87,10 +88,11 @@ def referent_record(env) -> dict | None:
     """What an annotation keeps of the object the instruction names at one observation frame: its name and
     world points (privileged state for training-time supervision, e.g. 3DDA's ``target_point='referent'``);
     None where the task declares no referent."""
-    name = env.referent()
+    objects = env.declare_objects() or {}
+    name = referent_of(objects)
     if name is None:
         return None
-    return {"name": name, "points": np.asarray(env.named_objects()[name], dtype=float).round(6).tolist()}
+    return {"name": name, "points": np.asarray(objects[name].points, dtype=float).round(6).tolist()}
 
 
 def make_env(task: str, cameras: tuple[str, ...], image_size: int, **env_kwargs) -> gym.Env:

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-__all__ = ["PALETTE", "TEMPLATES", "GroundingScenes", "make_scenes", "referent_accuracy", "swapped",
+__all__ = ["PALETTE", "TEMPLATES", "GroundingScenes", "make_scenes", "referent_accuracy", "swapped", "table_plane",
            "train_on_scenes"]
 
 #: colours (RGB in [0, 1]) the probe's blocks take, by the word that names them
@@ -43,6 +43,15 @@ class GroundingScenes:
     target: torch.Tensor
     distractor: torch.Tensor
     colours: list[tuple[str, str]]
+
+
+def table_plane(lo: torch.Tensor, hi: torch.Tensor, size: int) -> torch.Tensor:
+    """The xyz map (3, size, size) of a camera looking straight down at a plane spanning the workspace box
+    [lo, hi] in x and y, 5 cm above its floor: the synthetic scenes' table."""
+    u = (torch.arange(size) + 0.5) / size
+    return torch.stack([lo[0] + u[None, :].expand(size, size) * (hi - lo)[0],
+                        lo[1] + u[:, None].expand(size, size) * (hi - lo)[1],
+                        torch.full((size, size), float(lo[2]) + 0.05)])
 
 
 #: how far behind the grey block the "push" layout's keypose is (m)
@@ -73,11 +82,7 @@ def make_scenes(n: int, workspace_min, workspace_max, gen: torch.Generator, size
         raise ValueError(f"layout must be one of {sorted(TEMPLATES)}, got '{layout}'")
     lo, hi = torch.tensor(workspace_min, dtype=torch.float32), torch.tensor(workspace_max, dtype=torch.float32)
     margin = 0.1 * (hi - lo)
-    u = (torch.arange(size) + 0.5) / size
-    plane = torch.stack([lo[0] + u[None, :].expand(size, size) * (hi - lo)[0],
-                         lo[1] + u[:, None].expand(size, size) * (hi - lo)[1],
-                         torch.full((size, size), float(lo[2]) + 0.05)])
-    xyz = plane.expand(n, 1, 3, size, size).clone()
+    xyz = table_plane(lo, hi, size).expand(n, 1, 3, size, size).clone()
     rgb = 0.3 * torch.rand(n, 1, 3, size, size, generator=gen)
     grid = size // stride
     blocks = 3 if layout == "push" else 2

@@ -260,14 +260,14 @@ def test_stochastic_policy_episodes_depend_on_their_seed_only(tmp_path):
 
 
 def test_nan_observation_is_recorded_and_the_run_goes_on(tmp_path, monkeypatch):
-    real = ev._render_observation
+    real = ev.render_observation
 
     def poisoned(base, proprio, with_cameras):
         obs = real(base, proprio, with_cameras)
         obs.cameras["front"].xyz[0, 0, 0] = np.nan
         return obs
 
-    monkeypatch.setattr(ev, "_render_observation", poisoned)
+    monkeypatch.setattr(ev, "render_observation", poisoned)
     policy = _ProbePolicy(_ProbeConfig(behaviour="look"))
     result = evaluate(policy, [CHEAP_TASK], episodes=2, seed=0, out_json=tmp_path / "nanobs.json")
     assert len(result["episodes"]) == 2 and not policy.seen

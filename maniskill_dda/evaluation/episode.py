@@ -49,7 +49,7 @@ class _StepClock(gym.Wrapper):
         return out
 
 
-def _render_observation(base, proprio: np.ndarray, with_cameras: bool) -> PosedObservation:
+def render_observation(base, proprio: np.ndarray, with_cameras: bool) -> PosedObservation:
     """The posed observation now (cameras rendered only if asked)."""
     if with_cameras:
         return base.posed_observation(proprio)
@@ -99,12 +99,15 @@ class TaskRunner:
             return "trajectory", self.trajectory_executor.execute(action)
         raise TypeError(f"policy.act returned {type(action).__name__}; expected Keypose, Trajectory or None")
 
-    def begin_episode(self, seed: int) -> tuple[ProprioHistory, np.random.Generator]:
-        """Reset the env and policy for an episode with `seed`; returns the proprio history and the
-        episode's noise RNG. Also seeds torch, so that an episode's outcome does not depend on the ones
-        run before it (a diffusion policy draws its noise from torch's global RNG)."""
+    def begin_episode(self, seed: int, variation: int | None = None) -> tuple[ProprioHistory, np.random.Generator]:
+        """Reset the env and policy for an episode with `seed` (and `variation`, else the seed's own); returns
+        the proprio history and the episode's noise RNG. Also seeds torch, so that an episode's outcome does
+        not depend on the ones run before it (a diffusion policy draws its noise from torch's global RNG)."""
         env, base, policy = self.env, self.base, self.policy
-        env.reset(seed=seed, options={"reconfigure": True} if self.reconfigure else {})
+        options = {"reconfigure": True} if self.reconfigure else {}
+        if variation is not None:
+            options["variation"] = variation
+        env.reset(seed=seed, options=options)
         self.keypose_executor.reset()
         policy.reset()
         if self.needs_env:
@@ -128,7 +131,7 @@ class TaskRunner:
         to `rec` and the time to `timings`. Returns the execution outcome, or None when the policy stops."""
         env, base = self.env, self.base
         t0 = time.perf_counter()
-        obs = _render_observation(base, history.array(), self.with_cameras)
+        obs = render_observation(base, history.array(), self.with_cameras)
         obs = add_depth_noise(obs, self.depth_noise, rng)
         obs.validate()
         timings["render_s"] += time.perf_counter() - t0

@@ -15,11 +15,12 @@ subtask's record names the commit it was measured at.
 
 from __future__ import annotations
 
-import argparse
+import sys
 import time
 from pathlib import Path
+from typing import Annotated, Literal, NoReturn
 
-from maniskill_dda.tasks.calvin.constants import VARIANTS
+import tyro
 from maniskill_dda.tasks.calvin.experts import EXPERTS, set_up_subtask
 from maniskill_dda.tasks.calvin.subtasks import SUBTASK_NAMES
 
@@ -131,26 +132,38 @@ def table(records: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--variant", default="A", choices=sorted(VARIANTS))
-    ap.add_argument("--seeds", type=int, default=50)
-    ap.add_argument("--out", help="the sweep's JSON (resumed if it exists)")
-    ap.add_argument("--readme", help="splice the table of the JSONs given as arguments into this README")
-    ap.add_argument("args", nargs="*", help="subtasks to measure (with --out) or JSON files (with --readme)")
-    args = ap.parse_args()
-    if args.readme:
-        text = table([read_json(p, "expert sweep") for p in args.args])
-        readme = Path(args.readme)
+def _usage_error(message: str) -> NoReturn:
+    print(f"{Path(__file__).name}: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def main(
+    variant: Literal["A", "B", "C", "D"] = "A",
+    seeds: int = 50,
+    out: Path | None = None,
+    readme: Path | None = None,
+    args: Annotated[tuple[str, ...], tyro.conf.Positional, tyro.conf.arg(metavar="[SUBTASK ... | JSON ...]")] = (),
+) -> None:
+    """Measure the experts of one environment into --out, or splice the table of sweep JSONs into --readme.
+
+    Args:
+        variant: the CALVIN environment to measure.
+        seeds: starts per subtask, seeds 0..N-1.
+        out: the sweep's JSON (resumed if it exists).
+        readme: splice the table of the JSONs given as arguments into this README.
+        args: subtasks to measure (with --out; none given: every subtask with an expert) or JSON files (with --readme).
+    """
+    if readme:
+        text = table([read_json(p, "expert sweep") for p in args])
         if not readme.is_file():
             raise SystemExit(f"README not found: {readme}")
         write_text_atomic(readme, splice_readme(readme.read_text(), text, README_START, README_END))
         print(text)
-    elif args.out:
-        sweep(args.variant, args.seeds, args.out, args.args or None)
+    elif out:
+        sweep(variant, seeds, out, list(args) or None)
     else:
-        ap.error("give --out FILE to measure or --readme README to write the table")
+        _usage_error("give --out FILE to measure or --readme README to write the table")
 
 
 if __name__ == "__main__":
-    main()
+    tyro.cli(main, description=__doc__)

@@ -12,12 +12,13 @@ chain, and the discovery time. Prints figures; not a test.
 
 from __future__ import annotations
 
-import argparse
 import time
+from typing import Literal
 
 import gymnasium as gym
 import maniskill_dda.tasks  # noqa: F401  (registers the tasks)
 import numpy as np
+import tyro
 
 from maniskill_dda.control import KeyposeExecutor
 from maniskill_dda.data.keyposes import KeyposeMatch, MotionKeyposeParams, discover_keyposes_motion, match_keyposes
@@ -38,20 +39,22 @@ class _Recorder(gym.Wrapper):
         return out
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--variant", default="D", choices=list("ABCD"))
-    parser.add_argument("--chains", type=int, default=10)
-    parser.add_argument("--min-gap", type=int, default=5)
-    args = parser.parse_args()
-    env = _Recorder(gym.make("CALVIN-PlayTable-v1", env_variant=args.variant, obs_mode="state_dict",
+def main(variant: Literal["A", "B", "C", "D"] = "D", chains: int = 10, min_gap: int = 5) -> None:
+    """Play --chains expert chains on the play desk of --variant and print how well discovery finds their keyposes.
+
+    Args:
+        variant: the CALVIN environment.
+        chains: expert chains of 5 instructions to play (seeds 1 000 000, 1 000 001, ...).
+        min_gap: `MotionKeyposeParams.min_gap`: a rest ends a keypose only this many frames after the previous one.
+    """
+    env = _Recorder(gym.make("CALVIN-PlayTable-v1", env_variant=variant, obs_mode="state_dict",
                              render_every_step=False))
     base, executor = env.unwrapped, KeyposeExecutor(env)
-    params = MotionKeyposeParams(min_gap=args.min_gap)
+    params = MotionKeyposeParams(min_gap=min_gap)
     discover_keyposes_motion(np.zeros((3, 3)), np.ones(3, bool), params)  # imports scipy outside the timing
     totals = {3: KeyposeMatch(0, 0, 0), 8: KeyposeMatch(0, 0, 0)}
     found_n, expert_n, frames, secs = [], [], [], 0.0
-    for i in range(args.chains):
+    for i in range(chains):
         seed = 1_000_000 + i
         env.reset(seed=seed)
         executor.reset()
@@ -74,13 +77,13 @@ def main() -> None:
         expert_n.append(len(ends))
         frames.append(len(env.positions))
     env.close()
-    print(f"CALVIN-PlayTable-v1 env {args.variant}, {args.chains} expert chains of 5, min_gap {args.min_gap}")
+    print(f"CALVIN-PlayTable-v1 env {variant}, {chains} expert chains of 5, min_gap {min_gap}")
     print(f"frames per chain {np.mean(frames):.0f}; keyposes per chain: expert {np.mean(expert_n):.1f}, "
           f"found {np.mean(found_n):.1f}")
     for tol, m in totals.items():
         print(f"within +-{tol} frames: precision {m.precision:.2f}, recall {m.recall:.2f}")
-    print(f"discovery: {1000 * secs / args.chains:.2f} ms per chain")
+    print(f"discovery: {1000 * secs / chains:.2f} ms per chain")
 
 
 if __name__ == "__main__":
-    main()
+    tyro.cli(main, description=__doc__)

@@ -9,19 +9,23 @@ seconds per sequence, snapshots per sequence and the share of the time spent in 
 
 from __future__ import annotations
 
-import argparse
 import json
 import tempfile
 import time
+from typing import Literal
+
+import tyro
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--variant", default="B")
-    parser.add_argument("--sequences", type=int, default=2)
-    parser.add_argument("--snapshots", type=int, default=300)
-    parser.add_argument("--seed", type=int, default=5)
-    args = parser.parse_args()
+def main(variant: Literal["A", "B", "C", "D"] = "B", sequences: int = 2, snapshots: int = 300, seed: int = 5) -> None:
+    """Time --snapshots state snapshots, then a collection of --sequences play sequences, and print one JSON line.
+
+    Args:
+        variant: the CALVIN environment.
+        sequences: successful play sequences to collect (timed, snapshots counted).
+        snapshots: snapshots to time after 20 warm-up ones.
+        seed: the reset seed of the snapshot timing and the first sequence seed of the collection.
+    """
 
     import gymnasium as gym
     import maniskill_dda.tasks  # noqa: F401  (registers the task)
@@ -29,16 +33,16 @@ def main() -> None:
 
     from maniskill_dda.data.collect_play import collect_play
 
-    env = gym.make("CALVIN-PlayTable-v1", env_variant=args.variant, obs_mode="state_dict",
+    env = gym.make("CALVIN-PlayTable-v1", env_variant=variant, obs_mode="state_dict",
                    render_every_step=False, success_every_step=False, reward_mode="none")
-    env.reset(seed=args.seed)
+    env.reset(seed=seed)
     base = env.unwrapped
     for _ in range(20):  # warm-up
         base.snapshot()
     t0 = time.perf_counter()
-    for _ in range(args.snapshots):
+    for _ in range(snapshots):
         base.snapshot()
-    ms_per_snapshot = 1000 * (time.perf_counter() - t0) / args.snapshots
+    ms_per_snapshot = 1000 * (time.perf_counter() - t0) / snapshots
     env.close()
 
     spent = {"calls": 0, "seconds": 0.0}
@@ -56,12 +60,12 @@ def main() -> None:
     try:
         with tempfile.TemporaryDirectory() as out:
             t0 = time.perf_counter()
-            summary = collect_play(out, args.variant, args.sequences, seed=args.seed)
+            summary = collect_play(out, variant, sequences, seed=seed)
             wall = time.perf_counter() - t0
     finally:
         PlayTableEnv.snapshot = original
     n = summary["succeeded"]
-    print(json.dumps({"variant": args.variant, "ms_per_snapshot": round(ms_per_snapshot, 2),
+    print(json.dumps({"variant": variant, "ms_per_snapshot": round(ms_per_snapshot, 2),
                       "sequences": n, "attempted": summary["attempted"],
                       "seconds_per_sequence": round(summary["seconds_per_sequence"], 2),
                       "snapshots_per_sequence": round(spent["calls"] / max(n, 1)),
@@ -69,4 +73,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    tyro.cli(main, description=__doc__)

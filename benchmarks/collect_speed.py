@@ -6,16 +6,19 @@ Each task runs in its own process so its peak RSS is its own. Usage:
 
 from __future__ import annotations
 
-import argparse
 import json
 import resource
 import subprocess
 import sys
 import tempfile
 import time
+from typing import Annotated
+
+import tyro
 
 
 def worker(task: str, episodes: int, image_size: int) -> None:
+    """Collect `episodes` demos of `task` into a temporary folder and print its JSON row (one process per task)."""
     from maniskill_dda.data.collect import CollectRequest, collect_task
 
     with tempfile.TemporaryDirectory() as out:
@@ -28,28 +31,35 @@ def worker(task: str, episodes: int, image_size: int) -> None:
                       "seconds_per_demo": s["seconds_per_demo"], "wall_s": wall, "peak_rss_mb": peak_mb}))
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--episodes", type=int, default=5)
-    ap.add_argument("--image-size", type=int, default=128)
-    ap.add_argument("--tasks", nargs="*")
-    ap.add_argument("--worker", help=argparse.SUPPRESS)
-    args = ap.parse_args()
-    if args.worker:
-        worker(args.worker, args.episodes, args.image_size)
+def main(
+    episodes: int = 5,
+    image_size: int = 128,
+    tasks: tuple[str, ...] = (),
+    worker_task: Annotated[str | None, tyro.conf.arg(name="worker")] = None,
+) -> None:
+    """Collect --episodes demos of each task, one subprocess per task, and print the table.
+
+    Args:
+        episodes: successful demos per task (seeds from 0).
+        image_size: square image side in pixels.
+        tasks: the tasks to collect; none given: every single-instruction task.
+        worker_task: internal: collect this one task in this process and print its JSON row.
+    """
+    if worker_task:
+        worker(worker_task, episodes, image_size)
         return
-    import maniskill_dda.tasks as tasks
+    import maniskill_dda.tasks as registry
 
     rows = []
-    for task in args.tasks or sorted(tasks.TASKS):
-        proc = subprocess.run([sys.executable, __file__, "--worker", task, "--episodes", str(args.episodes),
-                               "--image-size", str(args.image_size)], capture_output=True, text=True)
+    for task in tasks or sorted(registry.TASKS):
+        proc = subprocess.run([sys.executable, __file__, "--worker", task, "--episodes", str(episodes),
+                               "--image-size", str(image_size)], capture_output=True, text=True)
         line = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
         if proc.returncode != 0 or not line:
             print(f"{task}: failed\n{proc.stderr[-1500:]}", file=sys.stderr)
             continue
         rows.append(json.loads(line[-1]))
-    print(f"4 cameras at {args.image_size}x{args.image_size}, {args.episodes} demos per task "
+    print(f"4 cameras at {image_size}x{image_size}, {episodes} demos per task "
           "(seconds per demo include rendering at every keypose; the first demo pays the renderer warm-up)")
     print(f"{'task':<26} {'ok/tried':>9} {'s/demo':>8} {'wall s':>8} {'peak RSS MB':>12}")
     for r in rows:
@@ -61,4 +71,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    tyro.cli(main, description=__doc__)

@@ -9,7 +9,6 @@ Prints figures; not a test.
 
 from __future__ import annotations
 
-import argparse
 import json
 import tempfile
 import time
@@ -17,6 +16,7 @@ from pathlib import Path
 
 import h5py
 import torch
+import tyro
 from torch.utils.data import DataLoader
 
 from maniskill_dda.data.keypose_dataset import KeyposeDataset, collate
@@ -25,6 +25,7 @@ from maniskill_dda.data.training_set import build_training_set, find_demo_folder
 
 
 def keypose_agreement(folders: list[Path], params: KeyposeParams, tolerance: int = 3) -> dict[str, KeyposeMatch]:
+    """Per task, how the keyposes `params` discover in each demo match the expert's `keypose_steps`."""
     per_task: dict[str, KeyposeMatch] = {}
     for folder in folders:
         ann = json.loads((folder / "annotations.json").read_text())
@@ -37,6 +38,7 @@ def keypose_agreement(folders: list[Path], params: KeyposeParams, tolerance: int
 
 
 def read_speed(path: Path, reads: int, **kwargs) -> float:
+    """Training samples read per second from the file at `path` in this process (KeyposeDataset `kwargs`)."""
     ds = KeyposeDataset(path, "train", **kwargs)
     ds[0]  # open the file
     t0 = time.perf_counter()
@@ -45,30 +47,40 @@ def read_speed(path: Path, reads: int, **kwargs) -> float:
     return reads / (time.perf_counter() - t0)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--demos", type=Path, nargs="*", default=None, help="demo folders (else collect --tasks)")
-    ap.add_argument("--tasks", nargs="*", default=["RLB-OpenDrawer-v1", "RLB-CloseJar-v1"])
-    ap.add_argument("--episodes", type=int, default=2)
-    ap.add_argument("--image-size", type=int, default=64)
-    ap.add_argument("--cameras", nargs="*", default=["front", "wrist"])
-    ap.add_argument("--reads", type=int, default=200)
-    ap.add_argument("--workers", type=int, default=2)
-    args = ap.parse_args()
+def main(
+    demos: tuple[Path, ...] = (),
+    tasks: tuple[str, ...] = ("RLB-OpenDrawer-v1", "RLB-CloseJar-v1"),
+    episodes: int = 2,
+    image_size: int = 64,
+    cameras: tuple[str, ...] = ("front", "wrist"),
+    reads: int = 200,
+    workers: int = 2,
+) -> None:
+    """Compare keypose discovery with the experts, build a training set of the demos and time reading it.
+
+    Args:
+        demos: demo folders (`mdda collect` output); none given: collect --tasks first (not timed).
+        tasks: tasks to collect when no --demos.
+        episodes: demos per task to collect when no --demos.
+        image_size: square image side of the collected demos, pixels.
+        cameras: cameras of the collected demos.
+        reads: samples read per read timing.
+        workers: DataLoader worker processes of the last timing; 0 skips it.
+    """
     # DataLoader workers run with one torch thread each; measure the single process the same way
     # (on a busy machine extra intra-op threads make the small per-sample tensor ops several times slower).
     torch.set_num_threads(1)
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        demo_dirs = args.demos
+        demo_dirs = list(demos)
         if not demo_dirs:
             from maniskill_dda.data.collect import CollectRequest, collect_task
 
             demo_dirs = [tmp / "demos"]
-            for task in args.tasks:
-                collect_task(CollectRequest(task=task, episodes=args.episodes, cameras=tuple(args.cameras),
-                                            image_size=args.image_size), demo_dirs[0], progress=False)
+            for task in tasks:
+                collect_task(CollectRequest(task=task, episodes=episodes, cameras=tuple(cameras),
+                                            image_size=image_size), demo_dirs[0], progress=False)
         folders = find_demo_folders(demo_dirs)
         for name, params in (("command", KeyposeParams()), ("measured", KeyposeParams(velocity="measured"))):
             per_task = keypose_agreement(folders, params)
@@ -86,20 +98,20 @@ def main() -> None:
               f"{s['seconds']:.2f} s = {s['samples_per_s']:.1f} samples/s; file {size_mb:.1f} MiB "
               f"({size_mb * 1024 / s['num_samples']:.0f} KiB/sample)")
         for label, kw in (("keypose", {}), ("trajectory", {"traj_mode": True}), ("augmented", {"augment": True})):
-            print(f"read ({label}, 1 process): {read_speed(out, args.reads, **kw):.0f} samples/s")
-        if args.workers:
+            print(f"read ({label}, 1 process): {read_speed(out, reads, **kw):.0f} samples/s")
+        if workers:
             loader = DataLoader(KeyposeDataset(out, "train", augment=True), batch_size=8, shuffle=True,
-                                num_workers=args.workers, collate_fn=collate, persistent_workers=True)
+                                num_workers=workers, collate_fn=collate, persistent_workers=True)
             n = 0
             for batch in loader:  # warm-up epoch (worker start)
                 n += len(batch["instruction"])
             t0, n = time.perf_counter(), 0
-            while n < args.reads:
+            while n < reads:
                 for batch in loader:
                     n += len(batch["instruction"])
-            print(f"read (augmented, DataLoader {args.workers} workers, batch 8): "
+            print(f"read (augmented, DataLoader {workers} workers, batch 8): "
                   f"{n / (time.perf_counter() - t0):.0f} samples/s")
 
 
 if __name__ == "__main__":
-    main()
+    tyro.cli(main, description=__doc__)

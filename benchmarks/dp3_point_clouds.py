@@ -6,26 +6,28 @@ Prints milliseconds per batch for both and their ratio (one torch thread).
 
 from __future__ import annotations
 
-import argparse
 import time
+from pathlib import Path
 
 import torch
+import tyro
 from maniskill_dda.baselines.dp3 import DP3
 
 from maniskill_dda.data.keypose_dataset import KeyposeDataset, collate
 from maniskill_dda.policies.base import make_config
 
 
-def main() -> None:
-    """Time one cache miss and the median of five cache hits on the first `--batch` samples."""
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--batch", type=int, default=8)
-    args = ap.parse_args()
+def main(data: Path, batch: int = 8) -> None:
+    """Time one cache miss and the median of five cache hits on the first `--batch` samples.
+
+    Args:
+        data: a training set built by `mdda build-dataset` (.h5).
+        batch: samples in the batch (the first ones of the train split).
+    """
     torch.set_num_threads(1)
     config = make_config("dp3", "cpu")
-    ds = KeyposeDataset(args.data, cameras=list(config.cameras))
-    xyz = collate([ds[i] for i in range(args.batch)])["xyz"].float()
+    ds = KeyposeDataset(data, cameras=list(config.cameras))
+    xyz = collate([ds[i] for i in range(batch)])["xyz"].float()
     model = DP3(config, ds.stats)
     t0 = time.perf_counter()
     model._point_clouds(xyz)
@@ -36,9 +38,9 @@ def main() -> None:
         model._point_clouds(xyz)
         hits.append(time.perf_counter() - t0)
     hit = sorted(hits)[2]
-    print(f"batch {args.batch}, {len(config.cameras)} cameras, point_stride {config.point_stride}: "
+    print(f"batch {batch}, {len(config.cameras)} cameras, point_stride {config.point_stride}: "
           f"miss {1000 * miss:.0f} ms, hit {1000 * hit:.1f} ms, ratio {miss / hit:.0f}x")
 
 
 if __name__ == "__main__":
-    main()
+    tyro.cli(main, description=__doc__)

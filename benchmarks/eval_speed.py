@@ -16,13 +16,14 @@ plus a frozen heap (`maniskill_dda.heap`), which is what `evaluate` does. The ou
 
 from __future__ import annotations
 
-import argparse
 import gc
 import tempfile
 import time
 from pathlib import Path
+from typing import Annotated, Literal
 
 import numpy as np
+import tyro
 from maniskill_dda.tasks import TASKS
 
 import maniskill_dda.data.collect as collect
@@ -33,30 +34,43 @@ from maniskill_dda.io import write_json_atomic
 COLUMNS = ("reset_s", "render_s", "inference_s", "planning_s", "physics_s", "total_s")
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--episodes", type=int, default=3)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--tasks", nargs="*")
-    ap.add_argument("--policy", default="oracle")
-    ap.add_argument("--preset")
-    ap.add_argument("--checkpoint")
-    ap.add_argument("--sampler", choices=("ddpm", "ddim"))
-    ap.add_argument("--sampler-steps", type=int)
-    ap.add_argument("--json")
-    ap.add_argument("--ab", action="store_true", help="compare the evaluator's shortcuts with ManiSkill's defaults")
-    args = ap.parse_args()
-    if args.ab:
-        return ab(args.tasks or ["RLB-PlaceCups-v1", "RLB-StackCups-v1", "RLB-OpenDrawer-v1"], args.episodes, args.seed)
-    target = args.checkpoint if args.checkpoint else make_policy(args.policy, args.preset)
+def main(
+    episodes: int = 3,
+    seed: int = 0,
+    tasks: tuple[str, ...] = (),
+    policy: str = "oracle",
+    preset: str | None = None,
+    checkpoint: Path | None = None,
+    sampler: Literal["ddpm", "ddim"] | None = None,
+    sampler_steps: int | None = None,
+    json_out: Annotated[Path | None, tyro.conf.arg(name="json")] = None,
+    ab_mode: Annotated[bool, tyro.conf.arg(name="ab")] = False,
+) -> None:
+    """Evaluate --policy (or --checkpoint) on held-out seeds and print its time per episode, split by phase.
+
+    Args:
+        episodes: episodes per task.
+        seed: episode seeds are the evaluation's held-out seeds from this offset (as `mdda eval --seed`).
+        tasks: tasks to evaluate; none given: a checkpoint's own tasks, else every single-instruction task
+            (with --ab: RLB-PlaceCups-v1, RLB-StackCups-v1, RLB-OpenDrawer-v1).
+        policy: a registered policy to evaluate (see `mdda eval --help`); not with --checkpoint.
+        preset: the --policy's preset.
+        checkpoint: a run folder to evaluate instead of --policy.
+        sampler: the diffusion sampler of the policy or checkpoint, if not its own.
+        sampler_steps: denoising steps of the sampler, if not the policy's own.
+        json_out: also write the rows, the mean and the settings to this JSON.
+        ab_mode: compare the evaluator's shortcuts with ManiSkill's defaults instead (oracle only; see above).
+    """
+    if ab_mode:
+        return ab(list(tasks) or ["RLB-PlaceCups-v1", "RLB-StackCups-v1", "RLB-OpenDrawer-v1"], episodes, seed)
+    target = checkpoint if checkpoint else make_policy(policy, preset)
     # a checkpoint runs on the tasks it was trained on unless told otherwise
-    tasks = args.tasks or (list(load_checkpoint_policy(args.checkpoint).stats.tasks) if args.checkpoint
-                           else sorted(TASKS))
+    tasks = list(tasks) or (list(load_checkpoint_policy(checkpoint).stats.tasks) if checkpoint else sorted(TASKS))
     with tempfile.TemporaryDirectory() as tmp:
-        result = evaluate(target, tasks, args.episodes, args.seed, Path(tmp) / "result.json",
-                          sampler=args.sampler, sampler_steps=args.sampler_steps)
-    name = result["policy"]["name"] + (f" ({args.checkpoint})" if args.checkpoint else "")
-    print(f"policy: {name}; s/episode over {args.episodes} episode(s) per task")
+        result = evaluate(target, tasks, episodes, seed, Path(tmp) / "result.json",
+                          sampler=sampler, sampler_steps=sampler_steps)
+    name = result["policy"]["name"] + (f" ({checkpoint})" if checkpoint else "")
+    print(f"policy: {name}; s/episode over {episodes} episode(s) per task")
     print(f"{'task':<26} {'success':>8} " + " ".join(f"{c[:-2]:>9}" for c in COLUMNS))
     rows = []
     for task in tasks:
@@ -66,8 +80,8 @@ def main() -> None:
         print(f"{task:<26} {s['successes']:>4}/{s['episodes']:<3} " + " ".join(f"{t[c]:>9.3f}" for c in COLUMNS))
     mean = {c: float(np.mean([r[c] for r in rows])) for c in COLUMNS}
     print(f"{'mean':<26} {result['summary']['mean_success']:>8.2f} " + " ".join(f"{mean[c]:>9.3f}" for c in COLUMNS))
-    if args.json:
-        write_json_atomic(args.json, {"policy": result["policy"], "settings": result["settings"], "rows": rows,
+    if json_out:
+        write_json_atomic(json_out, {"policy": result["policy"], "settings": result["settings"], "rows": rows,
                                       "mean": mean, "provenance": result["provenance"]})
 
 
@@ -93,4 +107,4 @@ def ab(tasks: list[str], episodes: int, seed: int) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    tyro.cli(main, description=__doc__)

@@ -6,12 +6,14 @@ Seeds 0..N-1 (the demo range). Prints one row per task.
 
 from __future__ import annotations
 
-import argparse
 import time
+from pathlib import Path
+from typing import Annotated
 
 import gymnasium as gym
-import maniskill_dda.tasks as tasks
+import maniskill_dda.tasks as registry
 import numpy as np
+import tyro
 
 from maniskill_dda.control import KeyposeExecutor
 from maniskill_dda.data.expert import run_expert
@@ -20,6 +22,7 @@ from maniskill_dda.io import write_json_atomic
 
 
 def measure(task: str, seeds: int) -> dict:
+    """Run the expert of `task` on seeds 0..seeds-1 (no rendering); returns its row (success, s/demo, keyposes)."""
     freeze_heap()  # see maniskill_dda.heap: cheaper resets
     env = gym.make(task, obs_mode="rgb+depth+segmentation", render_every_step=False,
                    success_every_step=False, reward_mode="none", cameras=("front",))
@@ -42,22 +45,28 @@ def measure(task: str, seeds: int) -> dict:
             "failures": failures}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--seeds", type=int, default=50)
-    ap.add_argument("--tasks", nargs="*")
-    ap.add_argument("--json")
-    args = ap.parse_args()
+def main(
+    seeds: int = 50,
+    tasks: tuple[str, ...] = (),
+    json_out: Annotated[Path | None, tyro.conf.arg(name="json")] = None,
+) -> None:
+    """Measure each task's expert on seeds 0..N-1 and print one row per task.
+
+    Args:
+        seeds: episodes per task, seeds 0..N-1.
+        tasks: the tasks to measure; none given: every single-instruction task.
+        json_out: also write the rows (with each failure's seed and reason) to this JSON.
+    """
     rows = []
     print(f"{'task':<26} {'success':>9} {'s/demo':>7} {'keyposes (mean, range)':>24}")
-    for task in args.tasks or sorted(tasks.TASKS):
-        r = measure(task, args.seeds)
+    for task in tasks or sorted(registry.TASKS):
+        r = measure(task, seeds)
         rows.append(r)
         print(f"{task:<26} {r['succeeded']:>4}/{r['seeds']:<4} {r['seconds_per_demo']:>7.2f} "
               f"{r['keyposes_mean']:>12.1f} ({r['keyposes_min']}-{r['keyposes_max']})", flush=True)
-    if args.json:
-        write_json_atomic(args.json, rows)
+    if json_out:
+        write_json_atomic(json_out, rows)
 
 
 if __name__ == "__main__":
-    main()
+    tyro.cli(main, description=__doc__)

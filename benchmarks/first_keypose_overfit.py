@@ -14,12 +14,14 @@ Usage:
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
+from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 import torch
+import tyro
 
 from maniskill_dda.data.keypose_dataset import collate
 from maniskill_dda.policies.base import get_policy_entry, make_configs
@@ -51,39 +53,51 @@ def median_error_cm(policy, samples: list[dict]) -> float:
     return float(np.median(errs))
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--preset", default="cpu")
-    ap.add_argument("--episodes", type=int, default=24)
-    ap.add_argument("--val-episodes", type=int, default=15)
-    ap.add_argument("--steps", type=int, default=600)
-    ap.add_argument("--eval-every", type=int, default=200)
-    ap.add_argument("--lr", type=float, default=3e-4)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    args = ap.parse_args()
+def main(
+    data: Path,
+    preset: str = "cpu",
+    episodes: int = 24,
+    val_episodes: int = 15,
+    steps: int = 600,
+    eval_every: int = 200,
+    lr: float = 3e-4,
+    seed: int = 0,
+    set: Annotated[tuple[str, ...], tyro.conf.UseAppendAction] = (),  # noqa: A002  (the flag is --set)
+) -> None:
+    """Overfit a fresh 3DDA of --preset on first keyposes and print their median error every --eval-every steps.
+
+    Args:
+        data: a training set built by `mdda build-dataset` (.h5).
+        preset: the 3dda preset of the config.
+        episodes: first-keypose training samples to fit (one per episode, spread over the tasks).
+        val_episodes: first-keypose validation samples to measure.
+        steps: training steps.
+        eval_every: steps between two error reports (and one at the last step).
+        lr: AdamW learning rate.
+        seed: seed of the model's initialisation and of the batch draws.
+        set: KEY=VALUE config override, JSON value (repeat the flag for several).
+    """
     torch.set_num_threads(1)
-    overrides = {k.strip(): json.loads(v) for k, _, v in (s.partition("=") for s in args.set)}
-    config, train_config = make_configs("3dda", args.preset, augment=False, **overrides)
-    train_set, stats, _ = load_datasets([args.data], "train", config, augment=False)
-    val_set, _, _ = load_datasets([args.data], "val", config, augment=False)
-    train = first_keypose_samples(train_set, args.episodes)
-    val = first_keypose_samples(val_set, args.val_episodes)
-    torch.manual_seed(args.seed)
+    overrides = {k.strip(): json.loads(v) for k, _, v in (s.partition("=") for s in set)}
+    config, train_config = make_configs("3dda", preset, augment=False, **overrides)
+    train_set, stats, _ = load_datasets([data], "train", config, augment=False)
+    val_set, _, _ = load_datasets([data], "val", config, augment=False)
+    train = first_keypose_samples(train_set, episodes)
+    val = first_keypose_samples(val_set, val_episodes)
+    torch.manual_seed(seed)
     policy = get_policy_entry("3dda").policy_cls(config, stats)
-    opt = torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=args.lr,
+    opt = torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=lr,
                             weight_decay=config.weight_decay)
-    rng = np.random.RandomState(args.seed)
+    rng = np.random.RandomState(seed)
     print(f"# {len(train)} first-keypose train samples, {len(val)} val; overrides {overrides}", flush=True)
     t0 = time.perf_counter()
-    for step in range(1, args.steps + 1):
+    for step in range(1, steps + 1):
         batch = collate([train[i] for i in rng.randint(0, len(train), train_config.batch_size)])
         loss, metrics = policy.compute_loss(batch)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        if step % args.eval_every == 0 or step == args.steps:
+        if step % eval_every == 0 or step == steps:
             print(json.dumps({"step": step, "s": round(time.perf_counter() - t0, 1),
                               **{k: round(v, 4) for k, v in metrics.items()},
                               "train_first_cm": round(median_error_cm(policy, train), 2),
@@ -91,4 +105,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    tyro.cli(main, description=__doc__)

@@ -75,6 +75,11 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "minilm-lite0-colour-referent-grounded": ("minilm", dict(backbone="efficientnet_lite0", token_colour=True,
                                                              target_loss_weight=1.0, target_point="referent",
                                                              target_head="grounded")),
+    "minilm-lite0-norm-referent-grounded": ("minilm", dict(backbone="efficientnet_lite0", scene_token_norm=True,
+                                                           target_loss_weight=1.0, target_point="referent",
+                                                           target_head="grounded")),
+    "minilm-lite0-norm-referent": ("minilm", dict(backbone="efficientnet_lite0", scene_token_norm=True,
+                                                  target_loss_weight=1.0, target_point="referent")),
     "minilm-lite0-referent-bias": ("minilm", dict(backbone="efficientnet_lite0", target_loss_weight=1.0,
                                                   target_point="referent", target_attention_bias=True)),
 }

@@ -15,29 +15,39 @@ samples that start a new instruction are also grouped apart ("segment start").
 
 from __future__ import annotations
 
-import argparse
 from collections import defaultdict
+from pathlib import Path
+from typing import Literal
 
 import h5py
 import numpy as np
 import torch
+import tyro
 
 from maniskill_dda.policies.checkpoint import load_policy
 from maniskill_dda.train import final_position, load_datasets, predict_sample
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--checkpoint", required=True)
-    ap.add_argument("--which", default="best", choices=("best", "last"))
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--split", default="val", choices=("train", "val"))
-    ap.add_argument("--max-samples", type=int, default=200)
-    args = ap.parse_args()
-    policy = load_policy(args.checkpoint, which=args.which)
-    dataset, _, _ = load_datasets([args.data], args.split, policy.config, augment=False)
-    with h5py.File(args.data, "r") as f:
-        ids = f["splits"][args.split][:]
+def main(
+    checkpoint: Path,
+    data: Path,
+    which: Literal["best", "last"] = "best",
+    split: Literal["train", "val"] = "val",
+    max_samples: int = 200,
+) -> None:
+    """Predict evenly spaced samples of --split open loop and print the position error per keypose index and task.
+
+    Args:
+        checkpoint: a run folder or checkpoint folder.
+        data: a training set built by `mdda build-dataset` (.h5).
+        which: the run's best or last checkpoint.
+        split: the split of --data to predict.
+        max_samples: samples to predict, evenly spaced over the split.
+    """
+    policy = load_policy(checkpoint, which=which)
+    dataset, _, _ = load_datasets([data], split, policy.config, augment=False)
+    with h5py.File(data, "r") as f:
+        ids = f["splits"][split][:]
         keypose_index = f["samples"]["keypose_index"][:][ids]
         episode = f["samples"]["episode"][:][ids]
         folders = [x.decode() if isinstance(x, bytes) else str(x) for x in f["episodes"]["folder"][:]]
@@ -45,7 +55,7 @@ def main() -> None:
     segment_start = np.r_[True, (instruction[1:] != instruction[:-1]) | (episode[1:] != episode[:-1])]
     play = bool(np.any(segment_start & (keypose_index != 0)))
     by_index, by_task, by_segment = defaultdict(list), defaultdict(list), defaultdict(list)
-    picks = np.unique(np.linspace(0, len(dataset) - 1, min(args.max_samples, len(dataset))).round().astype(int))
+    picks = np.unique(np.linspace(0, len(dataset) - 1, min(max_samples, len(dataset))).round().astype(int))
     for j in picks:
         sample = dataset[int(j)]
         torch.manual_seed(int(j))
@@ -58,7 +68,7 @@ def main() -> None:
         by_task[(task, "first" if keypose_index[j] == 0 else "later")].append((err, stay))
         if play and keypose_index[j] != 0:
             by_segment["segment start" if segment_start[j] else "within segment"].append((err, stay))
-    print(f"{args.checkpoint} ({args.which}), {args.split} split, {len(picks)} samples; position error in cm")
+    print(f"{checkpoint} ({which}), {split} split, {len(picks)} samples; position error in cm")
 
     def row(label: str, e: list[tuple[float, float]]) -> None:
         err, stay = np.array(e).T
@@ -78,4 +88,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    tyro.cli(main, description=__doc__)

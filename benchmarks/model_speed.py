@@ -35,15 +35,18 @@ The localisation-fix comparison quoted in the project notes:
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import resource
 import subprocess
 import sys
 import time
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Annotated, NoReturn
 
 import numpy as np
+import tyro
 
 CAMERA_NAMES = ("front", "left_shoulder", "right_shoulder", "wrist", "overhead", "back")
 WORKSPACE_MIN, WORKSPACE_MAX = [-0.5, -0.6, 0.0], [0.5, 0.6, 0.8]
@@ -66,6 +69,7 @@ def _peak_rss_mb() -> float:
 
 
 def synthetic_batch(config, batch_size: int, seed: int = 0) -> dict:
+    """A seeded random training batch in `config`'s layout: scenes in the workspace box, unit quaternions."""
     import torch
 
     gen = torch.Generator().manual_seed(seed)
@@ -83,6 +87,7 @@ def synthetic_batch(config, batch_size: int, seed: int = 0) -> dict:
 
 
 def observation(batch: dict, cameras):
+    """The first scene of `batch` as the `PosedObservation` that `act` takes."""
     from maniskill_dda.observation import CameraView, PosedObservation
 
     views = {c: CameraView(rgb=(batch["rgb"][0, i].permute(1, 2, 0).numpy() * 255).astype(np.uint8),
@@ -91,8 +96,8 @@ def observation(batch: dict, cameras):
     return PosedObservation(views, batch["proprio"][0].numpy(), batch["instruction"][0])
 
 
-def run_one(args: argparse.Namespace, num_cameras: int) -> dict:
-    """Benchmark one configuration in this process; returns the result row."""
+def run_one(args: SimpleNamespace, num_cameras: int) -> dict:
+    """Benchmark one configuration in this process (`args`: `main`'s settings); returns the result row."""
     import torch
 
     from maniskill_dda.data.stats import DatasetStats
@@ -170,32 +175,64 @@ def run_one(args: argparse.Namespace, num_cameras: int) -> dict:
     return result
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--policy", default="3dda", help="any registered trainable policy (3dda, act3d, 2dda, dp3)")
-    ap.add_argument("--preset", default="cpu")
-    ap.add_argument("--cameras", default="4,1", help="comma-separated camera counts, one subprocess each")
-    ap.add_argument("--image-size", type=int, help="default: the preset's image_size (128 for cpu)")
-    ap.add_argument("--iters", type=int, default=5, help="timed training steps (after 1 warm-up step)")
-    ap.add_argument("--act-iters", type=int, default=3, help="timed act() calls per sampler (after 1 warm-up)")
-    ap.add_argument("--batch-size", type=int, help="default: the preset's batch_size")
-    ap.add_argument("--device", default="cpu")
-    ap.add_argument("--threads", type=int, help="torch threads; default 1 on the CPU, 0 = torch's default")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="config override, JSON value (repeatable)")
-    ap.add_argument("--worker", type=int, help=argparse.SUPPRESS)  # internal: run one configuration, print JSON
-    args = ap.parse_args()
+def worker_flags(settings: SimpleNamespace) -> list[str]:
+    """`settings` (`main`'s parameters but --cameras) as this script's flags, for a configuration's process."""
+    flags = []
+    for key, value in vars(settings).items():
+        for item in value if isinstance(value, tuple) else (value,):
+            if item is not None:  # None: the flag's default
+                flags += [f"--{key.replace('_', '-')}", str(item)]
+    return flags
 
-    if args.worker is not None:
-        print(json.dumps(run_one(args, args.worker)), flush=True)
+
+def _usage_error(message: str) -> NoReturn:
+    print(f"{Path(__file__).name}: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def main(
+    policy: str = "3dda",
+    preset: str = "cpu",
+    cameras: str = "4,1",
+    image_size: int | None = None,
+    iters: int = 5,
+    act_iters: int = 3,
+    batch_size: int | None = None,
+    device: str = "cpu",
+    threads: int | None = None,
+    set: Annotated[tuple[str, ...], tyro.conf.UseAppendAction] = (),  # noqa: A002  (the flag is --set)
+    worker: int | None = None,
+) -> None:
+    """Time each camera count of --cameras in its own process and print one JSON row each, then the table.
+
+    Args:
+        policy: any registered trainable policy (3dda, act3d, 2dda, dp3).
+        preset: the policy's preset.
+        cameras: comma-separated camera counts, one subprocess each.
+        image_size: square image side in pixels; none given: the preset's (128 for cpu).
+        iters: timed training steps (after 1 warm-up step).
+        act_iters: timed act() calls per sampler (after 1 warm-up).
+        batch_size: training batch size; none given: the preset's.
+        device: the torch device, e.g. cpu or cuda.
+        threads: torch threads; none given: 1 on the CPU, torch's default elsewhere; 0: torch's default.
+        set: KEY=VALUE config override, JSON value (repeat the flag for several).
+        worker: internal: time this camera count in this process and print its JSON row.
+    """
+    settings = SimpleNamespace(policy=policy, preset=preset, image_size=image_size, iters=iters, act_iters=act_iters,
+                               batch_size=batch_size, device=device, threads=threads, set=tuple(set))
+    if worker is not None:
+        print(json.dumps(run_one(settings, worker)), flush=True)
         return
 
-    counts = [int(c) for c in args.cameras.split(",") if c.strip()]
+    try:
+        counts = [int(c) for c in cameras.split(",") if c.strip()]
+    except ValueError:
+        counts = []
     if not counts or min(counts) < 1 or max(counts) > len(CAMERA_NAMES):
-        ap.error(f"--cameras must be counts in 1..{len(CAMERA_NAMES)}, got {args.cameras!r}")
-    forwarded = list(sys.argv[1:])
+        _usage_error(f"--cameras must be counts in 1..{len(CAMERA_NAMES)}, got {cameras!r}")
+    forwarded = worker_flags(settings)
     load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
-    print(f"# {args.policy} preset={args.preset}, one subprocess per configuration; load average "
+    print(f"# {policy} preset={preset}, one subprocess per configuration; load average "
           f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} CPUs", flush=True)
     rows = []
     for n in counts:
@@ -227,4 +264,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    tyro.cli(main, description=__doc__)

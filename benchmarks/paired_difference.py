@@ -12,14 +12,18 @@ its renders differ slightly, so read the paired interval as approximate then.
 
 from __future__ import annotations
 
-import argparse
+import os
+import sys
+from pathlib import Path
+from typing import Annotated, NoReturn
 
 import numpy as np
+import tyro
 
 from maniskill_dda.evaluation import validate_result
 
 
-def outcomes(path: str) -> dict[tuple[str, int], float]:
+def outcomes(path: str | os.PathLike) -> dict[tuple[str, int], float]:
     """(task, seed) -> 1.0 for a success, 0.0 otherwise."""
     return {(e["task"], e["seed"]): float(e["success"]) for e in validate_result(path)["episodes"]}
 
@@ -47,19 +51,32 @@ def difference(a: dict, b: dict, samples: int = 10_000, seed: int = 0) -> dict[s
             "paired": tuple(np.percentile(paired, [2.5, 97.5]))}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("a")
-    ap.add_argument("b", nargs="+")
-    ap.add_argument("--samples", type=int, default=10_000)
-    args = ap.parse_args()
-    a = outcomes(args.a)
-    for path in args.b:
-        r = difference(a, outcomes(path), args.samples)
+def _usage_error(message: str) -> NoReturn:
+    print(f"{Path(__file__).name}: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def main(
+    a: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="A")],
+    b: Annotated[tuple[Path, ...], tyro.conf.Positional, tyro.conf.arg(metavar="B [B ...]")],
+    samples: int = 10_000,
+) -> None:
+    """Print A - B, with its intervals, for each result B.
+
+    Args:
+        a: the result JSON to compare (A).
+        b: the result JSONs to compare it with (B), at least one; one line each.
+        samples: bootstrap resamples per interval.
+    """
+    if not b:
+        _usage_error("give the result A and at least one result B to compare it with")
+    outcomes_a = outcomes(a)
+    for path in b:
+        r = difference(outcomes_a, outcomes(path), samples)
         (ulo, uhi), (plo, phi) = r["unpaired"], r["paired"]
-        print(f"{args.a} - {path}: {100 * r['difference']:+.1f} points over {r['episodes']} episodes; 95% "
+        print(f"{a} - {path}: {100 * r['difference']:+.1f} points over {r['episodes']} episodes; 95% "
               f"unpaired [{100 * ulo:+.1f}, {100 * uhi:+.1f}], paired [{100 * plo:+.1f}, {100 * phi:+.1f}]")
 
 
 if __name__ == "__main__":
-    main()
+    tyro.cli(main, description=__doc__)

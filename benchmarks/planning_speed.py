@@ -13,12 +13,12 @@ prints both with their ratio: the outcomes must be the same. Prints figures; not
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import gymnasium as gym
 import maniskill_dda.tasks  # noqa: F401  (registers the tasks)
 import numpy as np
+import tyro
 
 from maniskill_dda.control import KeyposeExecutor
 from maniskill_dda.geometry import axis_angle_to_quat
@@ -34,12 +34,14 @@ def _targets(n: int, seed: int = 0) -> list[np.ndarray]:
     return out
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--task", default="RLB-OpenDrawer-v1")
-    parser.add_argument("--targets", type=int, default=12)
-    args = parser.parse_args()
-    env = gym.make(args.task, obs_mode="state_dict", render_every_step=False)
+def main(task: str = "RLB-OpenDrawer-v1", targets: int = 12) -> None:
+    """Time `move_to` on --targets random poses from one start of --task, both ways, and print the table.
+
+    Args:
+        task: the task whose scene and start the moves use.
+        targets: random TCP poses to move to (seeded).
+    """
+    env = gym.make(task, obs_mode="state_dict", render_every_step=False)
     ex = KeyposeExecutor(env)
     shared_solve = ex.solve_ik
 
@@ -47,7 +49,7 @@ def main() -> None:
         return ex.ik.solve(target, ex.qpos())
 
     rows = {"shared": {}, "per planner": {}}
-    for i, target in enumerate(_targets(args.targets)):
+    for i, target in enumerate(_targets(targets)):
         outcomes = []
         for mode in ("shared", "per planner"):
             env.reset(seed=0)
@@ -61,7 +63,7 @@ def main() -> None:
             outcomes.append((out.failure, out.detail))
         if outcomes[0] != outcomes[1]:
             raise SystemExit(f"target {i}: the outcome differs: {outcomes}")
-    print(f"{args.task}, {args.targets} random poses, same outcome both ways")
+    print(f"{task}, {targets} random poses, same outcome both ways")
     print("| outcome | poses | ms, goal IK shared | ms, per planner | ratio |")
     print("| --- | ---: | ---: | ---: | ---: |")
     for kind in sorted(rows["shared"]):
@@ -70,4 +72,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    tyro.cli(main, description=__doc__)

@@ -26,14 +26,15 @@ settings, the seeds, the table and every episode's outcome atomically.
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 import time
 from collections.abc import Sequence
-from typing import Any
+from pathlib import Path
+from typing import Annotated, Any, NoReturn
 
 import numpy as np
+import tyro
 from maniskill_dda.tasks import get_suite, get_task
 
 from maniskill_dda.actions import Keypose, Trajectory
@@ -192,37 +193,52 @@ def format_table(result: dict[str, Any], markdown: bool = True) -> str:
     return "\n".join(" ".join(c.rjust(w) for c, w in zip(line, widths, strict=True)) for line in [header, *rows])
 
 
-def main(argv: Sequence[str] | None = None) -> None:
-    """Command line: measure, print the table, optionally write the JSON."""
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--suite", help="a suite of tasks/suites.py (default foundation5 when no --tasks)")
-    ap.add_argument("--tasks", nargs="*", help="task ids (instead of --suite)")
-    ap.add_argument("--sigmas", type=float, nargs="+", default=list(DEFAULT_SIGMAS),
-                    help="noise standard deviations, metres per axis")
-    ap.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per (task, sigma) cell")
-    ap.add_argument("--seed", type=int, default=0, help=f"episode seeds are {EVAL_SEED_START} + seed + i")
-    ap.add_argument("--noise-seed", type=int, default=0, help="seed of the keypose noise")
-    ap.add_argument("--first-only", action="store_true", help="perturb only the first keypose of each episode")
-    ap.add_argument("--markdown", action="store_true", help="print the table as markdown")
-    ap.add_argument("--json", help="write the result here (atomically)")
-    args = ap.parse_args(argv)
-    if args.suite and args.tasks:
-        ap.error("give --suite or --tasks, not both")
+def _usage_error(message: str) -> NoReturn:
+    print(f"{Path(__file__).name}: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def main(
+    suite: str | None = None,
+    tasks: tuple[str, ...] = (),
+    sigmas: tuple[float, ...] = DEFAULT_SIGMAS,
+    episodes: int = DEFAULT_EPISODES,
+    seed: int = 0,
+    noise_seed: int = 0,
+    first_only: bool = False,
+    markdown: bool = False,
+    json_out: Annotated[Path | None, tyro.conf.arg(name="json")] = None,
+) -> None:
+    """Measure each task's noisy expert at each sigma, print the table, optionally write the JSON.
+
+    Args:
+        suite: a suite of tasks/suites.py; neither it nor --tasks given: foundation5.
+        tasks: task ids (instead of --suite).
+        sigmas: noise standard deviations, metres per axis.
+        episodes: episodes per (task, sigma) cell.
+        seed: episode seeds are EVAL_SEED_START (maniskill_dda/seeds.py) + seed + i.
+        noise_seed: seed of the keypose noise.
+        first_only: perturb only the first keypose of each episode.
+        markdown: print the table as markdown.
+        json_out: write the result here (atomically).
+    """
+    if suite and tasks:
+        _usage_error("give --suite or --tasks, not both")
     try:
-        tasks = resolve_tasks(args.suite, args.tasks)
-        check_sigmas(args.sigmas)
-        episode_seeds(args.episodes, args.seed)
+        task_ids = resolve_tasks(suite, tasks)
+        check_sigmas(sigmas)
+        episode_seeds(episodes, seed)
     except ValueError as e:
-        ap.error(str(e))
-    result = precision_budget(tasks, args.sigmas, args.episodes, args.seed, args.noise_seed, args.first_only,
+        _usage_error(str(e))
+    result = precision_budget(task_ids, sigmas, episodes, seed, noise_seed, first_only,
                               log=lambda line: print(line, file=sys.stderr, flush=True))
     st = result["settings"]
     print(f"\n{st['episodes']} episodes per cell, seeds {st['seeds'][0]}..{st['seeds'][-1]}, noise seed "
           f"{st['noise_seed']}, noise on {st['noise_on']}; success rate (%), {result['seconds']:.0f} s\n")
-    print(format_table(result, markdown=args.markdown))
-    if args.json:
-        write_json_atomic(args.json, result)
+    print(format_table(result, markdown=markdown))
+    if json_out:
+        write_json_atomic(json_out, result)
 
 
 if __name__ == "__main__":
-    main()
+    tyro.cli(main, description=__doc__)

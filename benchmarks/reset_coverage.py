@@ -15,11 +15,12 @@ reset. Prints figures; not a test.
 
 from __future__ import annotations
 
-import argparse
 import time
+from typing import Annotated
 
 import gymnasium as gym
 import maniskill_dda.tasks  # noqa: F401  (registers the tasks)
+import tyro
 from maniskill_dda.tasks import TASKS
 
 from maniskill_dda.seeds import EVAL_SEED_START
@@ -50,25 +51,33 @@ def _calvin(seeds: list[int], pinned: bool) -> None:
         env.close()
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("tasks", nargs="*", help="task ids (default: every single-instruction task)")
-    parser.add_argument("--demo-seeds", type=int, default=400)
-    parser.add_argument("--eval-seeds", type=int, default=100)
-    parser.add_argument("--calvin", action="store_true", help="the CALVIN play desk's environments and subtasks")
-    parser.add_argument("--pinned", action="store_true", help="with --calvin: also each subtask pinned")
-    args = parser.parse_args()
-    seeds = [*range(args.demo_seeds), *range(EVAL_SEED_START, EVAL_SEED_START + args.eval_seeds)]
+def main(
+    tasks: Annotated[tuple[str, ...], tyro.conf.Positional, tyro.conf.arg(metavar="[TASK ...]")] = (),
+    demo_seeds: int = 400,
+    eval_seeds: int = 100,
+    calvin: bool = False,
+    pinned: bool = False,
+) -> None:
+    """Reset each task on the first demo and evaluation seeds and print the failing resets and ms per reset.
+
+    Args:
+        tasks: task ids; none given: every single-instruction task.
+        demo_seeds: demo seeds to reset, 0, 1, ...
+        eval_seeds: evaluation seeds to reset, 1 000 000, 1 000 001, ...
+        calvin: the CALVIN play desk's environments and subtasks instead of the tasks.
+        pinned: with --calvin: also each subtask pinned.
+    """
+    seeds = [*range(demo_seeds), *range(EVAL_SEED_START, EVAL_SEED_START + eval_seeds)]
     print(f"| task | failed resets of {len(seeds)} | ms per reset | first failing seeds |")
     print("| --- | ---: | ---: | --- |")
-    if args.calvin:
-        _calvin(seeds, args.pinned)
+    if calvin:
+        _calvin(seeds, pinned)
         return
-    for task in args.tasks or sorted(TASKS):
+    for task in tasks or sorted(TASKS):
         env = gym.make(task, obs_mode="state_dict", render_every_step=False)
         _coverage(task, env, seeds)
         env.close()
 
 
 if __name__ == "__main__":
-    main()
+    tyro.cli(main, description=__doc__)

@@ -14,12 +14,13 @@ the machine falls on both alike. One torch thread.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
+import tyro
 
 import maniskill_dda.policies.diffuser_actor.model as model_module
 from maniskill_dda.data.collect import make_env
@@ -27,28 +28,31 @@ from maniskill_dda.evaluation import load_checkpoint_policy
 from maniskill_dda.seeds import EVAL_SEED_START
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--checkpoint", default="leaderboard/checkpoints/3dda_cpu_foundation")
-    ap.add_argument("--task", default="RLB-OpenDrawer-v1")
-    ap.add_argument("--repeats", type=int, default=3)
-    args = ap.parse_args()
+def main(checkpoint: Path = Path("leaderboard/checkpoints/3dda_cpu_foundation"), task: str = "RLB-OpenDrawer-v1",
+         repeats: int = 3) -> None:
+    """Time the checkpoint's `act` on one observation of --task, context keys reused and recomputed.
+
+    Args:
+        checkpoint: a 3dda run folder.
+        task: the task to render the observation of.
+        repeats: timed predictions per sampler and way (after one warm-up round).
+    """
     torch.set_num_threads(1)
-    policy = load_checkpoint_policy(args.checkpoint)
+    policy = load_checkpoint_policy(checkpoint)
     policy.eval()
-    env = make_env(args.task, tuple(policy.config.cameras), policy.config.image_size)
+    env = make_env(task, tuple(policy.config.cameras), policy.config.image_size)
     env.reset(seed=EVAL_SEED_START)
     obs = env.unwrapped.posed_observation()
     env.close()
     reuse = model_module.reusing_context_keys
-    print(f"{args.checkpoint} on {args.task}: ms per keypose (median of {args.repeats})")
+    print(f"{checkpoint} on {task}: ms per keypose (median of {repeats})")
     print(f"{'sampler':<9} {'recomputed':>10} {'reused':>8} {'ratio':>6}  same action")
     for sampler, steps in (("ddim", 10), ("ddpm", 100)):
         policy.set_sampler(sampler, steps)
         variants = {"recomputed": lambda module: contextlib.nullcontext(), "reused": reuse}
         times: dict[str, list[float]] = {name: [] for name in variants}
         actions = {}
-        for r in range(args.repeats + 1):  # the first round warms up; the two ways alternate against drift
+        for r in range(repeats + 1):  # the first round warms up; the two ways alternate against drift
             for name, ctx in variants.items():
                 model_module.reusing_context_keys = ctx
                 torch.manual_seed(0)
@@ -64,4 +68,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    tyro.cli(main, description=__doc__)

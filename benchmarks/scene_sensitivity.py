@@ -36,17 +36,18 @@ of samples (dicts in `KeyposeDataset`'s layout, optionally with `episode`, `keyp
 
 from __future__ import annotations
 
-import argparse
 import json
+import sys
 import time
 from collections import defaultdict
 from collections.abc import Hashable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal, NoReturn
 
 import h5py
 import numpy as np
 import torch
+import tyro
 
 MIN_TARGET_DISTANCE = 0.02  # m: scene pairs whose targets are closer than this are skipped
 
@@ -363,37 +364,54 @@ def _first_rows(episode: np.ndarray, keypose_index: np.ndarray, rows: np.ndarray
     return np.array(sorted(best.values()), dtype=np.int64)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--checkpoint", required=True, help="a 3dda run folder or checkpoint folder")
-    ap.add_argument("--which", default="best", choices=("best", "last"))
-    ap.add_argument("--data", required=True, help="a training set built by build_training_set (.h5)")
-    ap.add_argument("--split", default="val", choices=("train", "val"))
-    ap.add_argument("--max-pairs", type=int, default=20, help="per task: scene pairs, swaps, samples loaded")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--sampler", choices=("ddim", "ddpm"), default=None, help="default: the checkpoint's")
-    ap.add_argument("--sampler-steps", type=int, default=None, help="DDIM steps (calls policy.set_sampler)")
-    ap.add_argument("--json", default=None, help="also write the figures as JSON to this path")
-    args = ap.parse_args()
-    if args.max_pairs < 1:
-        ap.error("--max-pairs must be >= 1")
+def _usage_error(message: str) -> NoReturn:
+    print(f"{Path(__file__).name}: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def main(
+    checkpoint: Path,
+    data: Path,
+    which: Literal["best", "last"] = "best",
+    split: Literal["train", "val"] = "val",
+    max_pairs: int = 20,
+    seed: int = 0,
+    sampler: Literal["ddim", "ddpm"] | None = None,
+    sampler_steps: int | None = None,
+    json_out: Annotated[Path | None, tyro.conf.arg(name="json")] = None,
+) -> None:
+    """Load the first and some later keyposes of --split, measure the three sensitivities and print their tables.
+
+    Args:
+        checkpoint: a 3dda run folder or checkpoint folder.
+        data: a training set built by build_training_set (.h5).
+        which: the run's best or last checkpoint.
+        split: the split of --data to measure on.
+        max_pairs: per task: scene pairs, swaps, samples loaded.
+        seed: the seed of a sample's predictions is this + its position in the loaded samples.
+        sampler: the diffusion sampler; none given: the checkpoint's.
+        sampler_steps: DDIM steps (calls policy.set_sampler).
+        json_out: also write the figures as JSON to this path.
+    """
+    if max_pairs < 1:
+        _usage_error("--max-pairs must be >= 1")
 
     from maniskill_dda.io import write_json_atomic
     from maniskill_dda.policies.checkpoint import load_policy
     from maniskill_dda.train import load_datasets
 
     t0 = time.perf_counter()
-    policy = load_policy(args.checkpoint, which=args.which)
-    if args.sampler_steps is not None or args.sampler is not None:
-        policy.set_sampler(args.sampler or policy.config.sampler, args.sampler_steps)
+    policy = load_policy(checkpoint, which=which)
+    if sampler_steps is not None or sampler is not None:
+        policy.set_sampler(sampler or policy.config.sampler, sampler_steps)
     cameras = tuple(policy.config.cameras)
-    dataset, _, _ = load_datasets([Path(args.data).expanduser()], args.split, policy.config, augment=False)
-    with h5py.File(Path(args.data).expanduser(), "r") as f:
+    dataset, _, _ = load_datasets([Path(data).expanduser()], split, policy.config, augment=False)
+    with h5py.File(Path(data).expanduser(), "r") as f:
         tasks = json.loads(f.attrs["stats"])["tasks"]
         s = f["samples"]
         episode, keypose_index = s["episode"][:], s["keypose_index"][:]
         task_id, variation, targets, proprio = s["task_id"][:], s["variation"][:], s["keypose"][:], s["proprio"][:]
-        ids = f["splits"][args.split][:]
+        ids = f["splits"][split][:]
         eg = f["episodes"]
         ep_task, ep_var, ep_instr = _strings(eg["task"]), eg["variation"][:], _strings(eg["instruction"])
     # The first keypose of each episode: the smallest stored keypose index. Its proprio history is the
@@ -408,7 +426,7 @@ def main() -> None:
     for t in range(len(tasks)):
         firsts = [int(j) for j in split_first if task_id[ids[j]] == t]
         laters = [j for j in range(len(ids)) if task_id[ids[j]] == t and j not in first_set]
-        picks += _spread(firsts, max(2, args.max_pairs)) + _spread(laters, args.max_pairs)
+        picks += _spread(firsts, max(2, max_pairs)) + _spread(laters, max_pairs)
     samples = []
     for j in sorted(picks):
         row = int(ids[j])
@@ -420,22 +438,22 @@ def main() -> None:
     all_first = _first_rows(episode, keypose_index, np.arange(len(episode)))
     reference = [{"task": tasks[int(task_id[r])], "variation": int(variation[r]), "episode": int(episode[r]),
                   "target": targets[r, :3].astype(np.float64)} for r in all_first]
-    report = sensitivity_report(policy, samples, cameras, max_pairs=args.max_pairs, seed=args.seed,
+    report = sensitivity_report(policy, samples, cameras, max_pairs=max_pairs, seed=seed,
                                 instructions={k: sorted(v) for k, v in instructions.items()}, reference=reference)
     seconds = time.perf_counter() - t0
-    sampler = f"{policy.config.sampler}" + (f" {policy.config.ddim_steps} steps" if policy.config.sampler == "ddim"
-                                            else "")
-    print(f"{args.checkpoint} ({args.which}), {args.data} {args.split} split: {len(split_first)} episodes, "
-          f"{len(samples)} samples loaded, {report['act_calls']} act calls, {sampler}, seed {args.seed}, "
+    sampling = f"{policy.config.sampler}" + (f" {policy.config.ddim_steps} steps" if policy.config.sampler == "ddim"
+                                             else "")
+    print(f"{checkpoint} ({which}), {data} {split} split: {len(split_first)} episodes, "
+          f"{len(samples)} samples loaded, {report['act_calls']} act calls, {sampling}, seed {seed}, "
           f"{seconds:.0f} s\n")
     print(format_report(report))
-    if args.json:
-        write_json_atomic(args.json, {
-            "checkpoint": str(args.checkpoint), "which": args.which, "data": str(args.data), "split": args.split,
-            "max_pairs": args.max_pairs, "seed": args.seed, "sampler": policy.config.sampler,
+    if json_out:
+        write_json_atomic(json_out, {
+            "checkpoint": str(checkpoint), "which": which, "data": str(data), "split": split,
+            "max_pairs": max_pairs, "seed": seed, "sampler": policy.config.sampler,
             "ddim_steps": policy.config.ddim_steps, "cameras": list(cameras), "episodes": len(split_first),
             "samples": len(samples), "seconds": seconds, **report})
 
 
 if __name__ == "__main__":
-    main()
+    tyro.cli(main, description=__doc__)

@@ -10,6 +10,7 @@ from types import SimpleNamespace
 import gymnasium as gym
 import numpy as np
 import pytest
+import tyro
 
 from maniskill_dda.actions import Keypose
 from maniskill_dda.control import KeyposeExecutor
@@ -95,9 +96,11 @@ def test_bad_input_gives_one_clear_line(capsys):
     with pytest.raises(ValueError, match="--episodes"):
         pb.episode_seeds(0)
     for argv, needle in ((["--tasks", "RLB-NoSuchTask-v1"], "RLB-NoSuchTask-v1"),
-                         (["--tasks", CHEAP_TASK, "--sigmas", "-0.01"], "sigma must be")):
-        with pytest.raises(SystemExit):
-            pb.main(argv)
+                         (["--tasks", CHEAP_TASK, "--sigmas", "-0.01"], "sigma must be"),
+                         (["--suite", "peract18", "--tasks", CHEAP_TASK], "not both")):
+        with pytest.raises(SystemExit) as exit_info:
+            tyro.cli(pb.main, args=argv)  # as `python benchmarks/precision_budget.py ARGV` parses it
+        assert exit_info.value.code == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert needle in err[-1]
     assert pb.resolve_tasks("peract18", None)[4] == "RLB-PushButtons-v1"

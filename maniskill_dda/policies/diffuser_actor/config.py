@@ -63,6 +63,11 @@ class DiffuserActorConfig(PolicyConfig):
         token_colour: add a Linear of each token's mean patch colour (valid pixels only) to
             its features, so that colour words ("the red jar") have a direct match in the
             scene (not in the paper; its CLIP trunk is trained to align with colour words).
+        scene_token_norm: a LayerNorm on the lifted scene tokens (after ``token_colour``), before
+            any attention. The frozen Lite0 trunk's FPN output is about 8x the scale of the
+            from-scratch trunk's (per-token norm 27 against 3 at initialisation), so without it the
+            language cross-attention's residual updates, and the colour projection, are small
+            against the visual features they are added to (not in the paper).
         fps_ratio: fraction of scene tokens kept by farthest point sampling (1/5 RLBench).
         fps_space: FPS on token ``"features"`` (the reference) or on their ``"xyz"``.
         text_max_length: padded instruction length in tokens (53 as CLIP's in the paper).
@@ -149,6 +154,7 @@ class DiffuserActorConfig(PolicyConfig):
     text_max_length: int = 53
     workspace_mask: bool = True
     token_colour: bool = False
+    scene_token_norm: bool = False
     # transformer
     attention: str = "relative"
     absolute_embedding: str = "sinusoidal"

@@ -7,7 +7,8 @@ Pipeline (B samples, V cameras, T poses, C = ``embedding_dim``):
    ``feature_stride``); the xyz map is resized to the feature grid and normalised to [-1, 1]
    with the workspace bounds. With ``workspace_mask`` pixels outside the workspace box (which
    includes pixels without depth) are left out of that resize and tokens without a valid pixel
-   are masked out of FPS and attention (:mod:`maniskill_dda.nn.lifting`).
+   are masked out of FPS and attention (:mod:`maniskill_dda.nn.lifting`). With
+   ``scene_token_norm`` a LayerNorm brings the lifted tokens to unit scale.
 2. Language: MiniLM token features (:class:`~maniskill_dda.nn.text.TextEncoder`) -> Linear -> C.
    Scene tokens cross-attend to them (``num_lang_layers``, with FFN, no positions). With
    ``token_colour`` each token first gets a Linear of its mean patch colour added.
@@ -173,6 +174,7 @@ class DiffuserActor(Policy):
                                       clip_weights=config.clip_weights or None)
         self.text_proj = nn.Linear(self.text_encoder.feature_dim, c)
         self.colour_proj = nn.Linear(3, c) if config.token_colour else None
+        self.scene_norm = nn.LayerNorm(c) if config.scene_token_norm else None
         # Language tokens have no positions: their stacks get no position-aware values.
         no_pos = dict(layer, position_values=False)
         self.scene_language = AttentionStack(config.num_lang_layers, c, heads, kind="cross", **no_pos)
@@ -261,8 +263,11 @@ class DiffuserActor(Policy):
                              f"{list(self.config.cameras)}")
         rgb = self._resize(rgb.flatten(0, 1))
         xyz = self._resize(xyz.flatten(0, 1))
-        return lift_scene(self.backbone(rgb), rgb, xyz, v, self.normalizer, self.config.workspace_mask,
-                          self.colour_proj)
+        tokens, positions, valid = lift_scene(self.backbone(rgb), rgb, xyz, v, self.normalizer,
+                                              self.config.workspace_mask, self.colour_proj)
+        if self.scene_norm is not None:
+            tokens = self.scene_norm(tokens)
+        return tokens, positions, valid
 
     def condition(
         self,

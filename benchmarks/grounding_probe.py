@@ -8,23 +8,26 @@ training. The variants change one thing at a time from a small 3DDA: the text en
 frozen EfficientNet-Lite0), and the grounding options of the config.
 
     python benchmarks/grounding_probe.py --steps 600
-    python benchmarks/grounding_probe.py --variant minilm-lite0 --variant minilm-lite0-colour --steps 1500
+    python benchmarks/grounding_probe.py --variant minilm-lite0 minilm-lite0-colour --steps 1500
 """
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import time
+from typing import Literal
 
 import numpy as np
 import torch
+import tyro
 
 from maniskill_dda.data.stats import DatasetStats
-from maniskill_dda.evaluation.grounding_probe import PALETTE, make_scenes, referent_accuracy, train_on_scenes
+from maniskill_dda.evaluation.grounding_probe import make_scenes, referent_accuracy, train_on_scenes
 from maniskill_dda.nn.text import TextTokens
 from maniskill_dda.policies.base import make_config
 from maniskill_dda.policies.diffuser_actor import DiffuserActor
+
+Colour = Literal["red", "blue", "green", "yellow"]  # the keys of PALETTE
 
 STATS = DatasetStats(workspace_min=[-0.4, -0.5, 0.0], workspace_max=[0.4, 0.3, 0.6], cameras=["front"],
                      image_size=32)
@@ -104,30 +107,33 @@ def run(variant: str, steps: int, batch_size: int, lr: float, held_out: int, see
             "loss_first": float(np.mean(losses[:20])), "loss_last": float(np.mean(losses[-20:])), "seconds": seconds}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--variant", action="append", choices=sorted(VARIANTS), help="default: all")
-    parser.add_argument("--steps", type=int, default=600)
-    parser.add_argument("--batch-size", type=int, default=32)
-    parser.add_argument("--lr", type=float, default=1e-3)
-    parser.add_argument("--held-out", type=int, default=64, help="held-out scenes measured")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--image-size", type=int, default=32, help="pixels; blocks are one 8 px token cell")
-    parser.add_argument("--colours", nargs="+", default=["red", "blue"], choices=sorted(PALETTE),
-                        help="the colours blocks take (two per scene)")
-    parser.add_argument("--layout", default="reach", choices=("reach", "push"),
-                        help="reach the named block, or push a grey block towards it (SlideBlock)")
-    args = parser.parse_args()
+def main(variant: tuple[str, ...] = (), steps: int = 600, batch_size: int = 32, lr: float = 1e-3, held_out: int = 64,
+         seed: int = 0, image_size: int = 32, colours: tuple[Colour, ...] = ("red", "blue"),
+         layout: Literal["reach", "push"] = "reach") -> None:
+    """Train each variant from scratch on fresh probe scenes and print its referent accuracy on held-out layouts.
+
+    Args:
+        variant: the variants to run (default: all); see VARIANTS.
+        steps: training steps per variant.
+        batch_size: scenes per training step.
+        lr: AdamW learning rate.
+        held_out: held-out scenes measured.
+        seed: seeds the weights, the training scenes and (offset) the held-out scenes.
+        image_size: pixels; blocks are one 8 px token cell.
+        colours: the colours blocks take (two per scene).
+        layout: reach the named block, or push a grey block towards it (SlideBlock).
+    """
+    unknown = sorted(set(variant) - set(VARIANTS))
+    if unknown:
+        raise SystemExit(f"grounding_probe.py: error: unknown variant(s) {unknown}; choose from {sorted(VARIANTS)}")
     torch.set_num_threads(1)
-    print(f"layout {args.layout}, colours {args.colours}, {args.image_size} px, {args.steps} steps of "
-          f"{args.batch_size}, chance 0.50")
+    print(f"layout {layout}, colours {list(colours)}, {image_size} px, {steps} steps of {batch_size}, chance 0.50")
     print(f"{'variant':<24} {'referent acc.':>13} {'median cm':>9} {'loss first/last':>16} {'train s':>8}")
-    for variant in args.variant or list(VARIANTS):
-        r = run(variant, args.steps, args.batch_size, args.lr, args.held_out, args.seed, args.image_size,
-                tuple(args.colours), args.layout)
+    for name in variant or tuple(VARIANTS):
+        r = run(name, steps, batch_size, lr, held_out, seed, image_size, tuple(colours), layout)
         print(f"{r['variant']:<24} {r['accuracy']:>13.2f} {r['median_cm']:>9.1f} "
               f"{r['loss_first']:>7.3f}/{r['loss_last']:<8.3f} {r['seconds']:>8.0f}", flush=True)
 
 
 if __name__ == "__main__":
-    main()
+    tyro.cli(main, description=__doc__)

@@ -18,7 +18,7 @@ from pathlib import Path
 #: files that runs write into the source tree (results, generated tables and plots): changing them
 #: does not change what runs, so they do not make a commit '+dirty'
 GENERATED_PATHS = ("leaderboard/results", "leaderboard/platforms", "leaderboard/table.md", "leaderboard/plots",
-                   "README.md")
+                   "leaderboard/README.md", "README.md")
 
 
 #: the source folders, relative to the checkout, whose untracked (and not ignored) *.py files run too:

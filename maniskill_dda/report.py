@@ -1,10 +1,17 @@
 """`mdda report`: a markdown success table generated from evaluation result JSONs only.
 
 Results are grouped by evaluated policy (its name, preset, checkpoint, sampler, steps and
-depth noise). Runs of the same policy on the same task are pooled: the success rate and its
-95% Wilson interval are over all their episodes, and the std column is the standard
-deviation of the per-run success rates (blank with a single run). The `mean` row of a policy
-averages its per-task rates; its interval is the Wilson interval of all its episodes pooled.
+depth noise) and by the suite they were evaluated on (:func:`result_suite`). Runs of the same
+policy on the same task of a suite are pooled: the success rate and its 95% Wilson interval are
+over all their episodes, and the std column is the standard deviation of the per-run success
+rates (blank with a single run). The `mean` row of a policy averages its per-task rates; its
+interval is the Wilson interval of all its episodes pooled.
+
+Generated blocks of a README lie between marker lines, and `report(readme=...)` fills every
+block a README has: the summary (:data:`SUMMARY_START`, one row per policy and suite: mean and
+worst task, :func:`summary_table`; the landing README's), the tables (:data:`README_START`,
+:func:`results_text` without the per-task long table; ``leaderboard/README.md``'s) and the
+comparison with the paper (:data:`PAPER_START`).
 
 Results whose episodes carry failure classes (:mod:`maniskill_dda.evaluation.taxonomy`) add a
 table of them, one row per policy and task: the failed episodes, the main failure class, the
@@ -73,11 +80,34 @@ def policy_label(result: dict) -> str:
     return label
 
 
+def result_suite(result: dict) -> str:
+    """The name of the suite a result was evaluated on.
+
+    The suite its leaderboard record names (``leaderboard.eval_suite``, written by `mdda
+    leaderboard run`; a suite file is named by its stem); else the first registered suite, in
+    :data:`~maniskill_dda.tasks.SUITES` order, with the same set of tasks and the same
+    ``env_kwargs``; else ``"N tasks"``.
+    """
+    named = (result.get("leaderboard") or {}).get("eval_suite")
+    if isinstance(named, str) and named:
+        return Path(named).stem if named.endswith(".toml") else named
+    settings = result.get("settings") or {}
+    tasks = set(settings.get("tasks") or (ep["task"] for ep in result.get("episodes", [])))
+    env_kwargs = settings.get("env_kwargs") or {}
+    from maniskill_dda.tasks import SUITES
+
+    for suite in SUITES.values():
+        if set(suite.tasks) == tasks and dict(suite.env_kwargs) == env_kwargs:
+            return suite.name
+    return f"{len(tasks)} task{'s' * (len(tasks) != 1)}"
+
+
 def table_rows(results: Sequence[dict]) -> list[dict]:
-    """One row per (policy, task), then a mean row per policy. Chained episodes (CALVIN) are left to
-    :func:`chain_table`: their success is a whole chain's, not comparable with one instruction's."""
-    groups: dict[str, dict[str, list[list[bool]]]] = {}
-    commits: dict[str, set[str]] = {}
+    """One row per (policy, suite, task), then a mean row per policy and suite; each row names its
+    ``suite`` (:func:`result_suite`). Chained episodes (CALVIN) are left to :func:`chain_table`: their
+    success is a whole chain's, not comparable with one instruction's."""
+    groups: dict[tuple[str, str], dict[str, list[list[bool]]]] = {}
+    commits: dict[tuple[str, str], set[str]] = {}
     for res in results:
         per_task: dict[str, list[bool]] = {}
         for ep in res["episodes"]:
@@ -85,27 +115,29 @@ def table_rows(results: Sequence[dict]) -> list[dict]:
                 per_task.setdefault(ep["task"], []).append(bool(ep["success"]))
         if not per_task:
             continue
-        commits.setdefault(policy_label(res), set()).add(short_commit(res["provenance"].get("git_commit")))
-        tasks = groups.setdefault(policy_label(res), {})
+        key = (policy_label(res), result_suite(res))
+        commits.setdefault(key, set()).add(short_commit(res["provenance"].get("git_commit")))
+        tasks = groups.setdefault(key, {})
         for task, outcomes in per_task.items():
             tasks.setdefault(task, []).append(outcomes)
     rows = []
-    for label in sorted(groups):
-        tasks = groups[label]
+    for key in sorted(groups):
+        label, suite = key
+        tasks = groups[key]
         rates, k_all, n_all = [], 0, 0
         for task in sorted(tasks):
             runs = tasks[task]
             k, n = sum(map(sum, runs)), sum(map(len, runs))
             lo, hi = wilson_interval(k, n)
             std = float(np.std([sum(r) / len(r) for r in runs], ddof=1)) if len(runs) > 1 else None
-            rows.append({"policy": label, "task": task, "success": k / n, "ci95": (lo, hi), "std": std,
-                         "episodes": n, "runs": len(runs), "commits": sorted(commits[label])})
+            rows.append({"policy": label, "suite": suite, "task": task, "success": k / n, "ci95": (lo, hi),
+                         "std": std, "episodes": n, "runs": len(runs), "commits": sorted(commits[key])})
             rates.append(k / n)
             k_all, n_all = k_all + k, n_all + n
         lo, hi = wilson_interval(k_all, n_all)
-        rows.append({"policy": label, "task": "mean", "success": float(np.mean(rates)), "ci95": (lo, hi),
-                     "std": None, "episodes": n_all, "runs": max(len(r) for r in tasks.values()),
-                     "commits": sorted(commits[label])})
+        rows.append({"policy": label, "suite": suite, "task": "mean", "success": float(np.mean(rates)),
+                     "ci95": (lo, hi), "std": None, "episodes": n_all, "runs": max(len(r) for r in tasks.values()),
+                     "commits": sorted(commits[key])})
     return rows
 
 
@@ -141,33 +173,38 @@ def short_task(task: str) -> str:
 def comparison_table(rows: Sequence[dict]) -> str:
     """Policies x tasks: success % (95% Wilson interval) per cell, then the mean and the worst task.
 
-    Rows evaluated on the same set of tasks share a table, so that their means compare; each further
-    set of tasks (another suite) gets its own table, headed by its task count, in order of size. The
-    worst task is the one with the lowest success (ties: the first in task order), so an aggregate
-    cannot hide it. When the rows carry their results' commits (:func:`table_rows`), a last column
-    names the code each row was evaluated with (:func:`short_commit`).
+    Rows evaluated on the same suite and set of tasks share a table, so that their means compare;
+    each further suite gets its own table, headed by its name (when the rows carry their
+    ``suite``, :func:`table_rows`) and task count, in order of size. The worst task is the one with
+    the lowest success (ties: the first in task order), so an aggregate cannot hide it. When the
+    rows carry their results' commits, a last column names the code each row was evaluated with
+    (:func:`short_commit`).
     """
-    by_policy: dict[str, dict[str, dict]] = {}
+    by_policy: dict[tuple[str, str | None], dict[str, dict]] = {}
     for r in rows:
-        by_policy.setdefault(r["policy"], {})[r["task"]] = r
-    groups: dict[tuple[str, ...], list[str]] = {}
-    for label, cells in by_policy.items():
-        groups.setdefault(tuple(sorted(t for t in cells if t != "mean")), []).append(label)
+        by_policy.setdefault((r["policy"], r.get("suite")), {})[r["task"]] = r
+    groups: dict[tuple[str | None, tuple[str, ...]], list[tuple[str, str | None]]] = {}
+    for key, cells in by_policy.items():
+        groups.setdefault((key[1], tuple(sorted(t for t in cells if t != "mean"))), []).append(key)
     code = any("commits" in r for r in rows)
 
     def cell(r: dict) -> str:
         return f"{100 * r['success']:.1f} ({100 * r['ci95'][0]:.1f}-{100 * r['ci95'][1]:.1f})"
 
     tables = []
-    for tasks, labels in sorted(groups.items(), key=lambda kv: (len(kv[0]), kv[0])):
-        lines = [f"Evaluated on {len(tasks)} task{'s' * (len(tasks) != 1)}:", ""] if len(groups) > 1 else []
+    for (suite, tasks), keys in sorted(groups.items(), key=lambda kv: (len(kv[0][1]), kv[0][1], kv[0][0] or "")):
+        count = f"{len(tasks)} task{'s' * (len(tasks) != 1)}"
+        if suite is not None:
+            lines = [f"Suite `{suite}`, {count}:" if suite != count else f"Evaluated on {count}:", ""]
+        else:
+            lines = [f"Evaluated on {count}:", ""] if len(groups) > 1 else []
         lines += ["| policy | " + " | ".join(short_task(t) for t in tasks) + " | **mean** | worst task |"
                   + (" code |" if code else ""),
                   "| --- |" + " ---: |" * (len(tasks) + 1) + " --- |" + (" --- |" if code else "")]
-        for label in labels:
-            cells = by_policy[label]
+        for key in keys:
+            cells = by_policy[key]
             worst = min((cells[t] for t in tasks), key=lambda r: r["success"])
-            lines.append(f"| {label} | " + " | ".join(cell(cells[t]) for t in tasks)
+            lines.append(f"| {key[0]} | " + " | ".join(cell(cells[t]) for t in tasks)
                          + f" | **{cell(cells['mean'])}** | {short_task(worst['task'])} {100 * worst['success']:.1f} |"
                          + (f" {', '.join(cells['mean'].get('commits', []))} |" if code else ""))
         tables.append("\n".join(lines) + "\n")
@@ -267,20 +304,20 @@ def failure_table(rows: Sequence[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def leaderboard_text(rows: Sequence[dict], chains: str = "") -> str:
-    """What `mdda report` writes: the policies x tasks comparison, the per-task table, then the chain
-    table of chained (CALVIN) results if any."""
-    text = (comparison_table(rows) + "\n" + markdown_table(rows)) if rows else ""
+def leaderboard_text(rows: Sequence[dict], chains: str = "", per_task: bool = True) -> str:
+    """What `mdda report` writes: the policies x tasks comparison, the per-task table (unless not
+    `per_task`: it repeats the comparison's cells), then the chain table of chained (CALVIN) results if any."""
+    text = (comparison_table(rows) + ("\n" + markdown_table(rows) if per_task else "")) if rows else ""
     if chains:
         text += ("\n" if text else "") + "Chained instructions (CALVIN protocol):\n\n" + chains
     return text
 
 
-def results_text(results: Sequence[dict]) -> str:
+def results_text(results: Sequence[dict], per_task: bool = True) -> str:
     """The leaderboard text of validated results: :func:`leaderboard_text` of their rows and chain table,
     then the failure classes of the results that carry them (:func:`failure_table`)."""
     kept = [r for r in results if r["episodes"]]
-    text = leaderboard_text(table_rows(kept), chain_table(kept))
+    text = leaderboard_text(table_rows(kept), chain_table(kept), per_task)
     failures = failure_table(failure_rows(kept))
     if failures:
         text += ("\n" if text else "") + ("Why episodes failed (failure classes, `maniskill_dda/evaluation/"
@@ -288,9 +325,74 @@ def results_text(results: Sequence[dict]) -> str:
     return text
 
 
-README_START = "<!-- leaderboard:start (generated by `mdda report --readme README.md`; do not edit) -->"
+def summary_rows(results: Sequence[dict]) -> list[dict]:
+    """One row per (suite, policy) of validated results: ``suite``, ``policy``, ``tasks`` (their count),
+    ``mean`` (the per-task success averaged, with ``ci95`` over all episodes pooled) and the ``worst``
+    task with its ``worst_success`` (ties: the first alphabetically). Chained (CALVIN) results give rows
+    with ``chains`` and ``length`` instead of ``tasks``: ``mean`` is then the average number of
+    instructions completed per chain, ``worst`` the subtask done least often (``worst_done`` of
+    ``worst_given``). Suites come in order of task count, chained ones last; within a suite the
+    best mean first (ties: by policy)."""
+    from maniskill_dda.evaluation.statistics import chain_metrics
+
+    kept = [r for r in results if r["episodes"]]
+    by_key: dict[tuple[str, str], dict[str, dict]] = {}
+    for r in table_rows(kept):
+        by_key.setdefault((r["policy"], r["suite"]), {})[r["task"]] = r
+    out = []
+    for (label, suite), cells in by_key.items():
+        mean = cells.pop("mean")
+        worst = min((cells[t] for t in sorted(cells)), key=lambda t: t["success"])
+        out.append({"suite": suite, "policy": label, "tasks": len(cells), "mean": mean["success"],
+                    "ci95": mean["ci95"], "worst": worst["task"], "worst_success": worst["success"]})
+    out.sort(key=lambda r: (r["tasks"], r["suite"], -r["mean"], r["policy"]))
+    chained: dict[tuple[str, str], list[dict]] = {}
+    for res, _, eps in _chained_episodes(kept):
+        chained.setdefault((result_suite(res), policy_label(res)), []).extend(eps)
+    chain_out = []
+    for (suite, label), eps in chained.items():
+        m = chain_metrics(eps)
+        worst = m["worst_subtask"]
+        w = m["subtasks"].get(worst, {})
+        chain_out.append({"suite": suite, "policy": label, "chains": m["chains"], "length": m["length"],
+                          "mean": m["avg_len"], "worst": worst, "worst_done": w.get("successes"),
+                          "worst_given": w.get("attempts")})
+    chain_out.sort(key=lambda r: (r["suite"], -r["mean"], r["policy"]))
+    return out + chain_out
+
+
+def summary_table(results: Sequence[dict]) -> str:
+    """The landing README's table (:func:`summary_rows`): per suite and policy, the mean success
+    (95% Wilson interval) and the worst task with its success; for chained suites the average
+    chain length and the worst subtask. Empty without results."""
+    rows = summary_rows(results)
+    if not rows:
+        return ""
+    lines = ["| suite | policy | tasks | mean success % (95% interval) | worst task |",
+             "| --- | --- | ---: | ---: | --- |"]
+    for r in rows:
+        if "chains" in r:
+            worst = f"{r['worst']} {r['worst_done']}/{r['worst_given']}" if r["worst"] else ""
+            lines.append(f"| `{r['suite']}` | {r['policy']} | {r['chains']} chains of {r['length']} "
+                         f"| avg. length **{r['mean']:.2f}** of {r['length']} | {worst} |")
+        else:
+            lines.append(f"| `{r['suite']}` | {r['policy']} | {r['tasks']} | **{100 * r['mean']:.1f}** "
+                         f"({100 * r['ci95'][0]:.1f}-{100 * r['ci95'][1]:.1f}) "
+                         f"| {short_task(r['worst'])} {100 * r['worst_success']:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+#: the landing README's summary block (:func:`summary_table`)
+SUMMARY_START = ("<!-- summary:start (generated by `mdda report --results leaderboard/results --readme README.md`; "
+                 "do not edit) -->")
+SUMMARY_END = "<!-- summary:end -->"
+#: the tables block of leaderboard/README.md (:func:`results_text` without the per-task long table)
+README_START = ("<!-- leaderboard:start (generated by `mdda report --results leaderboard/results --readme "
+                "leaderboard/README.md`; do not edit) -->")
 README_END = "<!-- leaderboard:end -->"
-PAPER_START = "<!-- paper:start (generated by `mdda report --paper FIGURES --readme README.md`; do not edit) -->"
+#: the comparison with the paper's figures (:func:`maniskill_dda.paper_figures.paper_comparison`)
+PAPER_START = ("<!-- paper:start (generated by `mdda report --results leaderboard/results --paper "
+               "leaderboard/paper_figures.toml --readme leaderboard/README.md`; do not edit) -->")
 PAPER_END = "<!-- paper:end -->"
 
 
@@ -322,22 +424,23 @@ def plot_success(rows: Sequence[dict], out: str | os.PathLike) -> Path:
     import matplotlib.pyplot as plt
 
     out = Path(out)
-    policies = list(dict.fromkeys(r["policy"] for r in rows))
+    series = list(dict.fromkeys((r["policy"], r.get("suite")) for r in rows))
+    several = {p for p, _ in series if sum(q == p for q, _ in series) > 1}  # a policy shown on several suites
     tasks = sorted({r["task"] for r in rows if r["task"] != "mean"}) + ["mean"]
-    by_key = {(r["policy"], r["task"]): r for r in rows}
-    width = 0.8 / len(policies)
+    by_key = {(r["policy"], r.get("suite"), r["task"]): r for r in rows}
+    width = 0.8 / len(series)
     fig, ax = plt.subplots(figsize=(max(6.0, 1.1 * len(tasks) + 2), 4.0))
-    for i, pol in enumerate(policies):
+    for i, (pol, suite) in enumerate(series):
         xs, ys, errs = [], [], [[], []]
         for j, task in enumerate(tasks):
-            r = by_key.get((pol, task))
+            r = by_key.get((pol, suite, task))
             if r is None:
                 continue
             xs.append(j - 0.4 + width * (i + 0.5))
             ys.append(100 * r["success"])
             errs[0].append(100 * max(r["success"] - r["ci95"][0], 0.0))
             errs[1].append(100 * max(r["ci95"][1] - r["success"], 0.0))
-        ax.bar(xs, ys, width, yerr=errs, capsize=3, label=pol)
+        ax.bar(xs, ys, width, yerr=errs, capsize=3, label=f"{pol} ({suite})" if pol in several else pol)
     ax.set_xticks(range(len(tasks)), [t.removeprefix("RLB-").removesuffix("-v1") for t in tasks],
                   rotation=30, ha="right")
     ax.set_ylabel("success % (95% Wilson interval)")
@@ -352,21 +455,48 @@ def plot_success(rows: Sequence[dict], out: str | os.PathLike) -> Path:
     return out
 
 
-def report(paths: Iterable[str | os.PathLike], out: str | os.PathLike | None = None,
-           readme: str | os.PathLike | None = None, plot: str | os.PathLike | None = None,
-           paper: str | os.PathLike | None = None) -> str:
-    """Validate every result and build the tables (policies x tasks, then one row per policy
-    and task with the std over runs); optionally write it to `out`, into `readme`,
-    and as a bar chart to `plot`. With `paper` (a figures file, see
-    :mod:`maniskill_dda.paper_figures`) the per-task comparison with the published numbers
-    follows, in `out` and in the README's paper block.
+def readme_blocks(results: Sequence[dict], comparison: str | None = None) -> list[tuple[str, str, str]]:
+    """(start marker, end marker, text) of every block a README can hold: the summary, the tables
+    without the per-task long table, and, when `comparison` is given, the paper block."""
+    blocks = [(SUMMARY_START, SUMMARY_END, summary_table(results)),
+              (README_START, README_END, results_text(results, per_task=False))]
+    if comparison is not None:
+        blocks.append((PAPER_START, PAPER_END, comparison))
+    return blocks
 
-    Returns the markdown. Every write is atomic; the README keeps everything outside its
+
+def spliced_readme(readme: str | os.PathLike, blocks: Sequence[tuple[str, str, str]]) -> str:
+    """The text of `readme` with every block of `blocks` whose start marker it has filled in; a
+    ValueError when the file is missing or holds none of them."""
+    readme = Path(readme)
+    if not readme.is_file():
+        raise ValueError(f"README not found: {readme}")
+    text = original = readme.read_text()
+    for start, end, block in blocks:
+        if start in original:
+            text = splice_readme(text, block, start, end)
+    if not any(start in original for start, _, _ in blocks):
+        raise ValueError(f"{readme} has no generated block: add the lines {SUMMARY_START} and {SUMMARY_END} "
+                         f"(the summary) or {README_START} and {README_END} (the tables) where they should go")
+    return text
+
+
+def report(paths: Iterable[str | os.PathLike], out: str | os.PathLike | None = None,
+           readme: str | os.PathLike | Sequence[str | os.PathLike] | None = None,
+           plot: str | os.PathLike | None = None, paper: str | os.PathLike | None = None) -> str:
+    """Validate every result and build the tables (policies x tasks, then one row per policy
+    and task with the std over runs); optionally write it to `out`, fill the generated blocks of
+    `readme` (one README or several: :func:`spliced_readme`), and draw a bar chart to `plot`. With
+    `paper` (a figures file, see :mod:`maniskill_dda.paper_figures`) the per-task comparison with
+    the published numbers follows, in `out` and in a README's paper block.
+
+    Returns the markdown. Every write is atomic; a README keeps everything outside its
     generated blocks.
     """
     results = [validate_result(f) for f in find_results(paths)]
     if not any(r["episodes"] for r in results):
         raise ValueError("the result files hold no episodes yet")
+    readmes = [] if readme is None else [readme] if isinstance(readme, (str, os.PathLike)) else list(readme)
     rows = table_rows([r for r in results if r["episodes"]])
     text = results_text(results)
     comparison = None
@@ -374,6 +504,8 @@ def report(paths: Iterable[str | os.PathLike], out: str | os.PathLike | None = N
         from maniskill_dda.paper_figures import load_paper_figures, paper_comparison
 
         comparison = paper_comparison(results, load_paper_figures(paper)) or "No result matches the figures.\n"
+    blocks = readme_blocks(results, comparison) if readmes else []
+    spliced = [(Path(path), spliced_readme(path, blocks)) for path in readmes]  # a bad README fails before any write
     if plot is not None:
         plot_success(rows, plot)
     if out is not None:
@@ -381,12 +513,6 @@ def report(paths: Iterable[str | os.PathLike], out: str | os.PathLike | None = N
         if subtasks:
             subtasks = "\nChained instructions per subtask (done/given):\n\n" + subtasks
         write_text_atomic(Path(out), text + subtasks + ("\n" + comparison if comparison else ""))
-    if readme is not None:
-        readme = Path(readme)
-        if not readme.is_file():
-            raise ValueError(f"README not found: {readme}")
-        spliced = splice_readme(readme.read_text(), text)
-        if comparison is not None:
-            spliced = splice_readme(spliced, comparison, PAPER_START, PAPER_END)
-        write_text_atomic(readme, spliced)
+    for path, filled in spliced:
+        write_text_atomic(path, filled)
     return text + ("\n" + comparison if comparison else "")

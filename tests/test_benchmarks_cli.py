@@ -20,7 +20,7 @@ import tyro
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 #: scripts not on tyro yet: the lead converts grounding_probe.py (drop it from here then)
-NOT_CONVERTED = {"grounding_probe.py"}
+NOT_CONVERTED: set[str] = set()
 SCRIPTS = sorted(p for p in BENCHMARKS.glob("*.py") if p.name not in NOT_CONVERTED)
 #: what tyro appends to a flag's help by itself; help text made of these alone documents nothing
 _TYRO_SUFFIX = re.compile(r"\s*\((default: .*|required|repeatable|fixed to: .*)\)\s*$")

@@ -94,3 +94,17 @@ def test_referent_target_point_reads_the_named_objects_position_and_says_when_it
     del batch["referent_position"]
     with pytest.raises(ValueError, match=r"needs batch\['referent_position'\]"):
         policy.compute_loss(batch)
+
+
+def test_the_benchmark_offers_every_palette_colour():
+    import importlib.util
+    import typing
+    from pathlib import Path
+
+    from maniskill_dda.evaluation.grounding_probe import PALETTE
+
+    path = Path(__file__).parents[1] / "benchmarks" / "grounding_probe.py"
+    spec = importlib.util.spec_from_file_location("grounding_probe_script", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    assert set(typing.get_args(script.Colour)) == set(PALETTE)

@@ -1,7 +1,8 @@
-"""The committed leaderboard: results validate, their checkpoints load, and the README table is generated."""
+"""The committed leaderboard: results validate, their checkpoints load, and both READMEs' tables are generated."""
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -9,14 +10,24 @@ import pytest
 
 from maniskill_dda.evaluation import RESULT_KIND, evaluate, make_policy, resolve_checkpoint, validate_result
 from maniskill_dda.report import (
+    PAPER_END,
+    PAPER_START,
     README_END,
     README_START,
+    SUMMARY_END,
+    SUMMARY_START,
     comparison_table,
     find_results,
+    readme_blocks,
     readme_table,
     report,
+    result_suite,
     results_text,
     splice_readme,
+    spliced_readme,
+    summary_rows,
+    summary_table,
+    table_rows,
 )
 from maniskill_dda.sweeps.leaderboard import MAX_CHECKPOINT_BYTES
 
@@ -24,10 +35,12 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "leaderboard" / "results"
 
 
-def _committed() -> list[dict]:
+@functools.cache
+def _committed() -> tuple[dict, ...]:
+    """The committed results, validated once per test process (validation reads every episode)."""
     if not RESULTS.is_dir() or not any(RESULTS.glob("*.json")):
-        return []
-    return [validate_result(f) for f in find_results([RESULTS])]
+        return ()
+    return tuple(validate_result(f) for f in find_results([RESULTS]))
 
 
 def test_splice_replaces_only_the_block(tmp_path):
@@ -41,25 +54,154 @@ def test_splice_replaces_only_the_block(tmp_path):
         splice_readme("# no markers\n", "| a |\n")
 
 
-def test_report_writes_the_readme_block(tmp_path):
+LONG_TABLE = "| policy | task | success % | 95% interval | std over runs | episodes | runs |"
+
+
+def test_report_fills_every_block_a_readme_has(tmp_path):
     result = tmp_path / "oracle.json"
     evaluate(make_policy("oracle"), ["RLB-SlideBlock-v1"], episodes=1, seed=0, out_json=result)
-    readme = tmp_path / "README.md"
-    readme.write_text(f"intro\n{README_START}\n{README_END}\n")
-    text = report([result], readme=readme, plot=tmp_path / "plots" / "success.png")
-    assert readme_table(readme.read_text()) == text and readme.read_text().startswith("intro\n")
+    landing, tables = tmp_path / "README.md", tmp_path / "leaderboard.md"
+    landing.write_text(f"intro\n{SUMMARY_START}\n{SUMMARY_END}\nlinks\n")
+    tables.write_text(f"# board\n{README_START}\n{README_END}\n")
+    text = report([result], readme=[landing, tables], plot=tmp_path / "plots" / "success.png")
+    validated = [validate_result(result)]
+    assert LONG_TABLE in text and text == results_text(validated)  # what `mdda report` prints keeps the long table
+    assert readme_table(tables.read_text()) == results_text(validated, per_task=False)
+    assert LONG_TABLE not in tables.read_text() and "| oracle | 100.0 (20.7-100.0) |" in tables.read_text()
+    assert readme_table(landing.read_text(), SUMMARY_START, SUMMARY_END) == summary_table(validated)
+    assert landing.read_text().startswith("intro\n") and landing.read_text().endswith(f"{SUMMARY_END}\nlinks\n")
+    assert "SlideBlock 100.0" in summary_table(validated) and README_START not in landing.read_text()
     png = (tmp_path / "plots" / "success.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 2000
     assert not list((tmp_path / "plots").glob(".*tmp*"))
+    # A README without any block is refused before anything is written, naming the file and the markers.
+    bare = tmp_path / "bare.md"
+    bare.write_text("# nothing generated\n")
+    landing.write_text(f"intro\n{SUMMARY_START}\nold\n{SUMMARY_END}\n")
+    with pytest.raises(ValueError, match=r"bare\.md has no generated block: add the lines <!-- summary:start"):
+        report([result], readme=[landing, bare])
+    assert readme_table(landing.read_text(), SUMMARY_START, SUMMARY_END) == "old\n"  # not written either
+    assert bare.read_text() == "# nothing generated\n"
+    with pytest.raises(ValueError, match="README not found"):
+        report([result], readme=tmp_path / "missing.md")
 
 
-def test_readme_table_is_generated_from_the_committed_results():
-    results = _committed()
+def test_leaderboard_run_regenerates_its_own_readme_and_the_landing_one(tmp_path, monkeypatch):
+    import textwrap
+
+    from maniskill_dda.tasks import suites
+
+    from maniskill_dda.sweeps import leaderboard as lb
+
+    monkeypatch.setitem(suites.SUITES, "tiny1", suites.Suite("tiny1", ("RLB-SlideBlock-v1",), ("front",), 1, "one"))
+    board = tmp_path / "board"
+    (board / "lb.toml").parent.mkdir()
+    (board / "lb.toml").write_text(textwrap.dedent(f"""\
+        [protocol]
+        episodes = 1
+        runs = "{tmp_path / 'runs'}"
+        [entries.o]
+        policy = "oracle"
+        eval_suite = "tiny1"
+        """))
+    evaluate(make_policy("oracle"), ["RLB-SlideBlock-v1"], episodes=1, seed=0, out_json=board / "results" / "o.json")
+    (board / "README.md").write_text(f"# board\n{README_START}\n{README_END}\n")
+    landing = tmp_path / "README.md"
+    landing.write_text(f"# project\n{SUMMARY_START}\n{SUMMARY_END}\n")
+    status = lb.run_leaderboard(board / "lb.toml", readme=landing)
+    assert (status["train"], status["eval"], status["failed"]) == (0, 0, [])  # complete: only regenerated
+    results = [validate_result(board / "results" / "o.json")]
+    assert readme_table((board / "README.md").read_text()) == results_text(results, per_task=False)
+    assert readme_table(landing.read_text(), SUMMARY_START, SUMMARY_END) == summary_table(results)
+    assert "| `tiny1` | oracle | 1 |" in landing.read_text()
+    assert (board / "table.md").read_text().startswith(results_text(results))
+    assert (board / "plots" / "success.png").is_file()
+
+
+def _result(label: str, outcomes: dict[str, list[bool]], suite: str | None = None, commit: str = "a" * 40,
+            env_kwargs: dict | None = None) -> dict:
+    """A result of policy `label` with these outcomes per task (named by its leaderboard entry's suite, if given)."""
+    res = {"policy": {"name": label, "preset": "custom", "checkpoint": None, "config": {}},
+           "settings": {"tasks": list(outcomes), "depth_noise": 0.0, "env_kwargs": env_kwargs},
+           "provenance": {"git_commit": commit},
+           "episodes": [{"task": t, "seed": 1_000_000 + i, "success": s} for t, o in outcomes.items()
+                        for i, s in enumerate(o)]}
+    if suite is not None:
+        res["leaderboard"] = {"entry": label, "eval_suite": suite}
+    return res
+
+
+def test_a_results_suite_is_its_entrys_else_the_suite_with_its_tasks():
+    from maniskill_dda.tasks import get_suite
+
+    foundation = {t: [True] for t in get_suite("foundation5").tasks}
+    assert result_suite(_result("p", foundation)) == "foundation5"
+    assert result_suite(_result("p", foundation, suite="my_suite")) == "my_suite"  # the entry's word wins
+    assert result_suite(_result("p", foundation, suite="suites/mine.toml")) == "mine"  # a suite file: its stem
+    two = {"RLB-OpenDrawer-v1": [True], "RLB-TurnTap-v1": [False]}
+    assert result_suite(_result("p", two)) == "2 tasks"
+    # CALVIN's evaluation suite is the play table on environment D: the env kwargs must match too
+    calvin = {"CALVIN-PlayTable-v1": [True]}
+    assert result_suite(_result("p", calvin, env_kwargs={"env_variant": "D"})) == "calvin_d"
+    assert result_suite(_result("p", calvin, env_kwargs={"env_variant": "A"})) == "1 task"
+
+
+def test_summary_gives_mean_and_worst_task_per_policy_and_suite():
+    a = _result("a", {"RLB-OpenDrawer-v1": [True, True, False, False], "RLB-TurnTap-v1": [True] * 4,
+                      "RLB-CloseJar-v1": [False] * 4}, suite="s3")
+    b = _result("b", {"RLB-OpenDrawer-v1": [True] * 4, "RLB-TurnTap-v1": [True] * 4,
+                      "RLB-CloseJar-v1": [True] * 4}, suite="s3")
+    # the same policy label on another suite is another row, not pooled with the first
+    a_other = _result("a", {"RLB-SlideBlock-v1": [True, False], "RLB-PushButtons-v1": [True, False]}, suite="s2")
+    rows = summary_rows([a, b, a_other])
+    assert [(r["suite"], r["policy"]) for r in rows] == [("s2", "a"), ("s3", "b"), ("s3", "a")]  # size, then best
+    s2, s3b, s3a = rows
+    assert s3a["tasks"] == 3 and abs(s3a["mean"] - (0.5 + 1.0 + 0.0) / 3) < 1e-12
+    assert (s3a["worst"], s3a["worst_success"]) == ("RLB-CloseJar-v1", 0.0)
+    assert s3b["mean"] == 1.0 and s3b["worst"] == "RLB-CloseJar-v1"  # a tie: the first task alphabetically
+    assert (s2["worst"], s2["worst_success"]) == ("RLB-PushButtons-v1", 0.5)
+    lo, hi = s3a["ci95"]
+    assert lo < 6 / 12 < hi  # the interval pools all 12 episodes (6 successes)
+    lines = summary_table([a, b, a_other]).splitlines()
+    assert lines[0] == "| suite | policy | tasks | mean success % (95% interval) | worst task |"
+    assert lines[4].startswith("| `s3` | a | 3 | **50.0** (") and lines[4].endswith("| CloseJar 0.0 |")
+    assert summary_table([]) == ""
+
+
+def test_summary_reports_chains_by_average_length_and_worst_subtask():
+    chains = _chain_result("3dda", "run/best", "D", [5, 3, 1, 0])
+    chains["provenance"] = {"git_commit": "b" * 40}
+    (row,) = summary_rows([chains])
+    assert (row["suite"], row["chains"], row["length"]) == ("calvin_d", 4, 5)
+    assert row["mean"] == (5 + 3 + 1 + 0) / 4
+    assert row["worst_done"] <= row["worst_given"] and row["worst"] == "open_drawer"
+    line = summary_table([chains]).splitlines()[2]
+    assert "| 4 chains of 5 | avg. length **2.25** of 5 | open_drawer " in line
+
+
+def test_both_readmes_regenerate_from_the_committed_results():
+    """Regenerating the landing README and leaderboard/README.md from the committed results changes nothing."""
+    from maniskill_dda.paper_figures import load_paper_figures, paper_comparison
+
+    results = list(_committed())
     if not results:
         pytest.skip("no committed results")
-    expected = results_text(results)
-    assert readme_table((ROOT / "README.md").read_text()) == expected, \
-        "README's leaderboard table is stale: run `mdda report --results leaderboard/results --readme README.md`"
+    comparison = paper_comparison(results, load_paper_figures(ROOT / "leaderboard" / "paper_figures.toml"))
+    blocks = readme_blocks(results, comparison or "No result matches the figures.\n")
+    fix = ("run `mdda report --results leaderboard/results --paper leaderboard/paper_figures.toml "
+           "--readme {}` (or `mdda leaderboard run`)")
+    for name in ("README.md", "leaderboard/README.md"):
+        path = ROOT / name
+        assert spliced_readme(path, blocks) == path.read_text(), f"{name} is stale: " + fix.format(name)
+    board = (ROOT / "leaderboard" / "README.md").read_text()
+    assert readme_table(board) and readme_table(board, PAPER_START, PAPER_END) == comparison
+    assert LONG_TABLE not in board, "the per-task long table repeats the wide tables: it belongs to table.md only"
+    landing = (ROOT / "README.md").read_text()
+    summary = readme_table(landing, SUMMARY_START, SUMMARY_END)
+    for res in results:  # every committed result has its row in the summary
+        if any("chain" not in ep for ep in res["episodes"]):
+            assert any(f"| `{result_suite(res)}` | {label} |" in summary
+                       for label in {r["policy"] for r in summary_rows([res])}), res["policy"]
 
 
 def _every_committed_result() -> list[Path]:
@@ -117,6 +259,18 @@ def test_comparison_table_shows_each_cell_the_mean_and_the_worst_task():
     assert comparison_table(rows).splitlines()[4].endswith("| a37f37f |")
 
 
+def test_comparison_tables_are_one_per_suite_even_for_one_policy_label():
+    oracle_a = _result("oracle", {"RLB-OpenDrawer-v1": [True], "RLB-TurnTap-v1": [True]}, suite="two")
+    oracle_b = _result("oracle", {"MS-PickCube-v1": [True, False]}, suite="other_family")
+    text = comparison_table(table_rows([oracle_a, oracle_b]))
+    assert text.startswith("Suite `other_family`, 1 task:\n\n| policy | PickCube | **mean** |")
+    assert "Suite `two`, 2 tasks:\n\n| policy | OpenDrawer | TurnTap | **mean** |" in text
+    rows = [line for line in text.splitlines() if line.startswith("| oracle |")]
+    assert rows[0].startswith("| oracle | 50.0 (") and rows[1].startswith("| oracle | 100.0 (")  # not pooled
+    # one suite alone is still named
+    assert comparison_table(table_rows([oracle_a])).startswith("Suite `two`, 2 tasks:")
+
+
 def test_a_results_commit_is_shortened_and_marks_a_dirty_tree():
     from maniskill_dda.report import short_commit
 
@@ -136,19 +290,6 @@ def test_paper_figures_agree_with_the_papers_averages():
         figures = settings[setting]["methods"][method]
         assert len(figures) == count
         assert abs(sum(figures.values()) / count - mean) < 0.2, (setting, method)
-
-
-def test_readme_paper_block_is_generated_from_the_committed_results():
-    from maniskill_dda.paper_figures import load_paper_figures, paper_comparison
-    from maniskill_dda.report import PAPER_END, PAPER_START
-
-    results = _committed()
-    if not results:
-        pytest.skip("no committed results")
-    expected = paper_comparison(results, load_paper_figures(ROOT / "leaderboard" / "paper_figures.toml"))
-    assert readme_table((ROOT / "README.md").read_text(), PAPER_START, PAPER_END) == expected, \
-        "README's paper block is stale: run `mdda report --results leaderboard/results --paper " \
-        "leaderboard/paper_figures.toml --readme README.md`"
 
 
 def _fake_result(policy: str, cameras: list[str], outcomes: dict[str, list[bool]]) -> dict:

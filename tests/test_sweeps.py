@@ -329,10 +329,10 @@ def test_committed_sweep_files_validate_and_their_tables_regenerate(path, tmp_pa
     if (path.parent / "results").is_dir():
         assert sweep_report(path.parent, tmp_path / "table.md", tmp_path / "plot.png") == \
             (path.parent / "table.md").read_text(), f"stale: run `mdda sweep report {path.parent}`"
-        readme = path.parents[3] / "README.md"
+        readme = path.parents[2] / "README.md"  # leaderboard/README.md holds the sweep blocks
         name, summary = readme_summary(path.parent, readme)
         assert readme_table(readme.read_text(), *readme_markers(name)) == summary, \
-            f"stale README block: run `mdda sweep report {path.parent.relative_to(readme.parent)} --readme README.md`"
+            f"stale README block: run `mdda sweep report leaderboard/sweeps/{name} --readme leaderboard/README.md`"
 
 
 def test_committed_leaderboard_lists_every_result_and_runs_only_what_is_missing():

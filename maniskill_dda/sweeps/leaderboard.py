@@ -26,11 +26,17 @@
     policy = "oracle"                   # a registered policy that is not trained
     eval_suite = "foundation5"
 
+    [entries.oracle_mine]
+    policy = "oracle"
+    eval_suite = "suites/mine.toml"     # a suite file, relative to this file (train_suite too)
+    # tasks = ["Example-PushCubeToGoal-v1"]   # or the evaluated tasks themselves, instead of eval_suite
+
 An entry whose result holds every episode is done. One without a committed checkpoint is
 trained first (resumably, in ``runs``), and its ``best/`` weights, ``run.json`` and
 ``validation.json`` are copied to ``checkpoints/NAME``. Then the table, the plot and the
-README block are regenerated from every result. ``--reevaluate`` evaluates finished entries
-again with today's code (see :func:`run_leaderboard`).
+generated blocks of the leaderboard's own ``README.md`` (the tables, the paper comparison) and of
+the landing README (the summary) are regenerated from every result. ``--reevaluate`` evaluates
+finished entries again with today's code (see :func:`run_leaderboard`).
 """
 
 from __future__ import annotations
@@ -46,17 +52,45 @@ __all__ = ["load_leaderboard", "selected_entries", "leaderboard_jobs", "run_lead
 
 _PROTOCOL_KEYS = {"episodes", "seed", "runs"}
 _ENTRY_KEYS = {"policy", "preset", "train_suite", "demos_per_task", "steps", "seed", "set", "eval_suite",
-               "sampler", "checkpoint_of", "depth_noise", "episodes"}
+               "tasks", "sampler", "checkpoint_of", "depth_noise", "episodes"}
+
+
+def _entry_suite(board: dict[str, Any], entry: dict[str, Any], key: str, where: str):
+    """(suite, what `get_suite` resolves it by) of an entry's ``eval_suite`` or ``train_suite``: a registered
+    name, or a suite file relative to the leaderboard file's folder."""
+    from maniskill_dda.tasks.suites import resolve_suite
+
+    return resolve_suite(entry[key], board["folder"], f"{where}.{key}")
+
+
+def _eval_tasks(board: dict[str, Any], entry: dict[str, Any], where: str) -> tuple[tuple[str, ...], dict]:
+    """(the tasks an entry is evaluated on, their constructor arguments): its ``tasks``, or its eval suite's."""
+    from maniskill_dda.tasks import get_task
+
+    if "tasks" in entry:
+        tasks = entry["tasks"]
+        if not isinstance(tasks, list) or not tasks or not all(isinstance(t, str) for t in tasks) \
+                or len(set(tasks)) != len(tasks):
+            raise ValueError(f"{where}.tasks: must be a non-empty list of distinct task ids, got {tasks!r}")
+        for t in tasks:
+            try:
+                get_task(t)
+            except ValueError as e:
+                raise ValueError(f"{where}.tasks: {e}") from None
+        return tuple(tasks), {}
+    suite, _ = _entry_suite(board, entry, "eval_suite", where)
+    return suite.tasks, dict(suite.env_kwargs)
 
 
 def load_leaderboard(path: str | os.PathLike) -> dict[str, Any]:
-    """Read and check ``leaderboard.toml``; returns ``{"protocol": {...}, "entries": {name: {...}}}``."""
+    """Read and check ``leaderboard.toml``; returns ``{"protocol": {...}, "entries": {name: {...}}, "folder": ...}``
+    (the file's folder, which the suite files its entries name are relative to)."""
     from maniskill_dda.policies.base import get_policy_entry, make_configs
     from maniskill_dda.sweeps.spec import parse_sampler
-    from maniskill_dda.tasks import get_suite
 
     path = Path(path)
     raw = read_toml(path, "leaderboard file")
+    board = {"folder": str(path.parent)}  # what suite files are relative to
     protocol, entries = raw.get("protocol", {}), raw.get("entries", {})
     unknown = sorted(set(raw) - {"protocol", "entries"}) + sorted(set(protocol) - _PROTOCOL_KEYS)
     if unknown:
@@ -68,9 +102,12 @@ def load_leaderboard(path: str | os.PathLike) -> dict[str, Any]:
         bad = sorted(set(e) - _ENTRY_KEYS)
         if bad:
             raise ValueError(f"{where}: unknown key(s) {bad}; allowed: {sorted(_ENTRY_KEYS)}")
-        if "eval_suite" not in e:
-            raise ValueError(f"{where}: 'eval_suite' is required")
-        get_suite(e["eval_suite"])
+        if "eval_suite" not in e and "tasks" not in e:
+            raise ValueError(f"{where}: 'eval_suite' is required (a suite name or a suite file), or give the "
+                             "evaluated 'tasks' = [...] instead")
+        if "eval_suite" in e and "tasks" in e:
+            raise ValueError(f"{where}: give one of 'eval_suite' or 'tasks', not both")
+        _eval_tasks(board, e, where)
         parse_sampler(e.get("sampler", "default"))
         if "checkpoint_of" in e:
             if e["checkpoint_of"] not in entries or "checkpoint_of" in entries[e["checkpoint_of"]]:
@@ -83,10 +120,10 @@ def load_leaderboard(path: str | os.PathLike) -> dict[str, Any]:
             for key in ("train_suite", "steps"):
                 if key not in e:
                     raise ValueError(f"{where}: a trained policy needs '{key}'")
-            get_suite(e["train_suite"])
+            _entry_suite(board, e, "train_suite", where)
             make_configs(e["policy"], e.get("preset", "cpu"), **e.get("set", {}))
     return {"protocol": {"episodes": 25, "seed": 0, "runs": "~/mdda-runs/leaderboard", **protocol},
-            "entries": entries}
+            "entries": entries, **board}
 
 
 def _complete(path: Path, tasks: tuple[str, ...], episodes: int) -> bool:
@@ -120,16 +157,15 @@ def leaderboard_jobs(board: dict[str, Any], root: Path, only: str | None = None,
     the selected entries' evaluations even where a complete result exists.
     """
     from maniskill_dda.sweeps.spec import parse_sampler
-    from maniskill_dda.tasks import get_suite
 
+    board = {"folder": str(root), **board}  # a board made without load_leaderboard: files relative to root
     protocol, entries = board["protocol"], board["entries"]
     runs = Path(os.path.expanduser(protocol["runs"]))
     train_jobs, eval_jobs = [], []
     for name in selected_entries(board, only, entries_only):
         e = entries[name]
         owner = entries[e["checkpoint_of"]] if "checkpoint_of" in e else e
-        eval_suite = get_suite(e["eval_suite"])
-        tasks = eval_suite.tasks
+        tasks, env_kwargs = _eval_tasks(board, e, f"entries.{name}")
         episodes = int(e.get("episodes", protocol["episodes"]))
         if not reevaluate and _complete(root / "results" / f"{name}.json", tasks, episodes):
             continue
@@ -137,11 +173,11 @@ def leaderboard_jobs(board: dict[str, Any], root: Path, only: str | None = None,
         trained = "train_suite" in owner
         checkpoint = root / "checkpoints" / ckpt_name
         if trained and not (checkpoint / "best").is_dir() and not any(j["name"] == ckpt_name for j in train_jobs):
-            suite = get_suite(owner["train_suite"])
+            suite, reference = _entry_suite(board, owner, "train_suite", f"entries.{ckpt_name}")
             n = int(owner.get("demos_per_task", suite.demos_per_task))
             train_jobs.append({"kind": "train", "name": ckpt_name, "run_dir": str(runs / ckpt_name),
                                "policy": owner["policy"], "preset": owner.get("preset", "cpu"),
-                               "data": [str(runs / "data" / f"{suite.name}-{n}.h5")], "train_suite": suite.name,
+                               "data": [str(runs / "data" / f"{suite.name}-{n}.h5")], "train_suite": reference,
                                "demos_per_task": n, "steps": int(owner["steps"]), "seed": int(owner.get("seed", 0)),
                                "overrides": dict(owner.get("set", {})), "point": {"entry": ckpt_name},
                                "config": {"entry": ckpt_name, **owner}, "install_to": str(checkpoint)})
@@ -151,7 +187,7 @@ def leaderboard_jobs(board: dict[str, Any], root: Path, only: str | None = None,
                           "preset": owner.get("preset"), "tasks": list(tasks), "episodes": episodes,
                           "seed": protocol["seed"], "sampler": sampler, "sampler_steps": steps,
                           "depth_noise": float(e.get("depth_noise", 0.0)), "point": {"entry": name},
-                          "env_kwargs": dict(eval_suite.env_kwargs) or None,
+                          "env_kwargs": env_kwargs or None,
                           "record_key": "leaderboard", "record": {"entry": name, **e},
                           # the protocol owns the result's task list: a task added to the suite is evaluated into it
                           "add_tasks": True})
@@ -205,7 +241,8 @@ def run_leaderboard(path: str | os.PathLike, policy: str | None = None, jobs: in
                     address: str | None = None, readme: str | os.PathLike | None = "README.md",
                     dry_run: bool = False, entries: tuple[str, ...] = (), reevaluate: bool = False) -> dict[str, Any]:
     """Train and evaluate what the leaderboard at ``path`` lacks (of ``entries`` only, if given),
-    then regenerate its table, plot and README.
+    then regenerate its table, plot and READMEs: the ``README.md`` beside ``path``, where there is
+    one, and ``readme`` (the landing README; None: not that one).
 
     ``reevaluate`` evaluates the selected entries again with today's code, from their committed
     checkpoints: each result is set aside as ``results/.NAME.json.previous`` and removed once the
@@ -260,7 +297,9 @@ def run_leaderboard(path: str | os.PathLike, policy: str | None = None, jobs: in
             os.replace(_previous(result), result)
     if any((root / "results").glob("*.json")):
         paper = root / "paper_figures.toml"
-        report([root / "results"], root / "table.md", readme, root / "plots" / "success.png",
+        own = [root / "README.md"] if (root / "README.md").is_file() else []
+        readmes = list({p.resolve(): p for p in [*own, *([Path(readme)] if readme is not None else [])]}.values())
+        report([root / "results"], root / "table.md", readmes, root / "plots" / "success.png",
                paper if paper.is_file() else None)
     return {"train": len(train_jobs), "eval": len(runnable),
             "failed": [{"name": r["name"], "kind": r["kind"], "error": r["error"]} for r in records if not r["ok"]]}

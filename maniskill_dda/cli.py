@@ -1,81 +1,118 @@
-"""`mdda`: the command-line interface (tyro subcommands).
+"""`mdda`: the command-line interface.
 
-Every parameter's help comes from its function's "Args:" section. `--import MODULE` is global:
-`main` takes it out of the command line and imports MODULE first (`maniskill_dda.plugins`).
+`mdda --help` (or `mdda` alone) lists the subcommands of :data:`SUBCOMMANDS` with their one-line
+summaries without importing any of them: no torch, no ManiSkill, so it answers at once. `mdda SUB
+...` imports SUB's function alone and builds its parser with tyro. Every flag's help comes from
+its function's "Args:" section; the flags named in :data:`CHOICES` (task, suite, policy, preset,
+family) end it with what is registered when the command runs (:func:`parser_function`).
+
+`--import MODULE` is global: `main` takes it out of the command line and imports MODULE first
+(`maniskill_dda.plugins`). A flag that was renamed (:data:`RENAMED`) is an error naming the new one.
 """
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
+import importlib
+import inspect
+import io
 import json
+import os
+import re
 import sys
+import textwrap
+import tokenize
+import types
+import typing
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import tyro
 
 from maniskill_dda.kernels import pin_cpu_kernels
-from maniskill_dda.tasks.rlbench.base import RLBENCH_CAMERAS
 
 
 def tasks(
     suite: str | None = None,
+    family: str | None = None,
     json_output: Annotated[bool, tyro.conf.arg(name="json", help="print the rows as JSON instead of a table")] = False,
 ) -> None:
-    """List the registered tasks (or one suite's): variations, keyposes, cameras, an example instruction.
+    """List the registered tasks of every family: variations, keyposes, cameras, an example instruction.
 
     Args:
         suite: list only this suite's tasks, with its cameras (see tasks/suites.py).
+        family: list only this family's tasks (a family follows one protocol: rlbench single
+            instructions, calvin chains of instructions, ...).
     """
-    from maniskill_dda.tasks import TASKS, get_suite, get_task
+    from maniskill_dda.tasks import get_suite, get_task
+    from maniskill_dda.tasks.common.registry import FAMILIES
 
+    if family is not None and family not in FAMILIES:
+        raise ValueError(f"unknown task family '{family}'; families: {', '.join(sorted(FAMILIES))} (or drop --family)")
+    s = None
     if suite is not None:
         s = get_suite(suite)
         s.check_registered()
-        uids, cameras = list(s.tasks), list(s.cameras)
+        uids = list(s.tasks)
     else:
-        uids, cameras = sorted(TASKS), list(RLBENCH_CAMERAS)
+        uids = sorted((u for members in FAMILIES.values() for u in members), key=lambda u: (get_task(u).task_family, u))
     rows = []
     for uid in uids:
         cls = get_task(uid)
+        if family is not None and cls.task_family != family:
+            continue
         rows.append({
             "task": uid,
+            "family": cls.task_family,
             "variations": cls.num_variations,
             "max_keyposes": cls.max_keyposes,
-            "cameras": cameras,
-            "camera_setups": ({"multi_view": list(RLBENCH_CAMERAS), "single_view": ["front"]}
+            "cameras": list(s.cameras) if s is not None else list(cls.available_cameras),
+            "camera_setups": ({"multi_view": list(cls.available_cameras), "single_view": ["front"]}
                               if cls.task_family == "rlbench" else {"default": list(cls.available_cameras)}),
             "example_instruction": cls.instructions(0)[0],
         })
     if json_output:
         print(json.dumps(rows, indent=2))
         return
-    if suite is not None:
+    if s is not None:
         print(f"suite {s.name}: {s.description}")
-    header = f"{'task':<31} {'variations':>10} {'max keyposes':>12}  {'cameras':<44} example instruction"
+    header = (f"{'task':<31} {'family':<10} {'variations':>10} {'max keyposes':>12}  {'cameras':<44} "
+              "example instruction")
     print(header)
     print("-" * len(header))
     for r in rows:
-        cams = "+".join(r["cameras"]) if suite is not None else "multi-view (4 cameras) / single-view (front)"
-        print(f"{r['task']:<31} {r['variations']:>10} {r['max_keyposes']:>12}  {cams:<44} {r['example_instruction']}")
+        if s is None and len(r["camera_setups"]) > 1:  # e.g. "multi-view (4 cameras) / single-view (front)"
+            cams = " / ".join(f"{setup.replace('_', '-')} ({f'{len(c)} cameras' if len(c) > 1 else c[0]})"
+                              for setup, c in r["camera_setups"].items())
+        else:
+            cams = "+".join(r["cameras"])
+        print(f"{r['task']:<31} {r['family']:<10} {r['variations']:>10} {r['max_keyposes']:>12}  {cams:<44} "
+              f"{r['example_instruction']}")
     print("-" * len(header))
-    print(f"{f'total ({len(rows)} tasks)':<31} {sum(r['variations'] for r in rows):>10}")
+    total = f"total ({len(rows)} task{'s' * (len(rows) != 1)})"
+    print(f"{total:<31} {'':<10} {sum(r['variations'] for r in rows):>10}")
     classes = [get_task(r["task"]) for r in rows]
-    differ = [c for c in classes if c.benchmark_variations is not None]
-    if differ:  # e.g. RLBench's 249 for PerAct's 18 tasks
-        theirs = sum(c.benchmark_variations or c.num_variations for c in classes)
-        names = ", ".join(f"{c.__name__.removesuffix('Env')} {c.num_variations} (theirs {c.benchmark_variations})"
-                          for c in differ)
-        print(f"{'benchmark count':<31} {theirs:>10}  where ours differ: {names}; see each task's docstring")
+    for fam in sorted({c.task_family for c in classes}):
+        members = [c for c in classes if c.task_family == fam]
+        differ = [c for c in members if getattr(c, "benchmark_variations", None) is not None]
+        if differ:  # e.g. RLBench's 249 for PerAct's 18 tasks
+            theirs = sum(getattr(c, "benchmark_variations", None) or c.num_variations for c in members)
+            names = ", ".join(f"{c.__name__.removesuffix('Env')} {c.num_variations} (theirs {c.benchmark_variations})"
+                              for c in differ)
+            print(f"{'benchmark count':<31} {fam:<10} {theirs:>10}  where ours differ: {names}; see each task's "
+                  "docstring")
 
 
 def collect(
     out: Path,
     task: str | None = None,
     suite: str | None = None,
-    episodes: int | None = None,
+    demos: int | None = None,
     seed: int = 0,
-    cameras: tuple[str, ...] = RLBENCH_CAMERAS,
+    cameras: tuple[str, ...] | None = None,
     image_size: int | None = None,
     overwrite: bool = False,
     jobs: int = 1,
@@ -91,23 +128,28 @@ def collect(
         out: folder to write the task folders into.
         task: the task to collect (see `mdda tasks`); give it or --suite.
         suite: collect every task of this suite, resumably; give it or --task.
-        episodes: successful demos per task (default 10, or the suite's own count).
+        demos: successful demos per task (default 10, or the suite's own count; for a CALVIN play
+            suite, play sequences per environment).
         seed: first episode seed; each attempt takes the next one.
-        cameras: cameras to record (a suite uses its own).
+        cameras: cameras to record (default: every camera of the task; a suite uses its own).
         image_size: square image side in pixels (default 128, or the suite's own).
         overwrite: replace an existing OUT/TASK folder.
         jobs: collect this many tasks of --suite at once, one process each.
     """
     from maniskill_dda.data.collect import CollectRequest, collect_suite, collect_task
+    from maniskill_dda.tasks import get_task
 
     if (task is None) == (suite is None):
         raise ValueError("give exactly one of --task T or --suite NAME (see `mdda tasks`)")
     if jobs != 1 and suite is None:
         raise ValueError("--jobs applies to --suite collections (one process per task)")
+    if demos is not None and demos < 1:
+        raise ValueError(f"--demos must be at least 1, got {demos}")
     if suite is not None:
-        summaries = collect_suite(suite, out, episodes=episodes, seed=seed, image_size=image_size, jobs=jobs)
+        summaries = collect_suite(suite, out, episodes=demos, seed=seed, image_size=image_size, jobs=jobs)
     else:
-        req = CollectRequest(task=task, episodes=episodes or 10, seed=seed, cameras=tuple(cameras),
+        req = CollectRequest(task=task, episodes=demos or 10, seed=seed,
+                             cameras=tuple(cameras if cameras is not None else get_task(task).available_cameras),
                              image_size=image_size or 128)
         req.validate()
         if (Path(out) / task).exists() and not overwrite:
@@ -126,24 +168,29 @@ def collect_play(
     env_variant: str,
     sequences: int = 10,
     seed: int = 0,
-    length: int = 5,
+    subtasks_per_sequence: int = 5,
     image_size: int = 84,
 ) -> None:
-    """Collect play-like demos of the CALVIN desk (environment --env-variant A-D) into
-    OUT/CALVIN-PlayTable-v1-VARIANT: --sequences chains of --length subtasks, each done by its
-    scripted expert in a random style, in ManiSkill's trajectory format with per-segment language.
+    """Collect CALVIN play: sequences of subtasks on one desk, each subtask done by its scripted expert.
+
+    Writes OUT/CALVIN-PlayTable-v1-VARIANT: --sequences play sequences, each a chain of
+    --subtasks-per-sequence subtasks done one after the other without a reset, each in a random
+    style, in ManiSkill's trajectory format with per-segment language.
 
     Args:
         out: folder to write OUT/CALVIN-PlayTable-v1-VARIANT into.
         env_variant: the CALVIN environment, A, B, C or D.
-        sequences: successful play sequences to collect.
+        sequences: successful play sequences to collect (each one episode: a chain of subtasks).
         seed: first sequence seed; each attempt takes the next one.
-        length: subtasks per sequence.
+        subtasks_per_sequence: subtasks chained in each play sequence.
         image_size: square image side in pixels.
     """
     from maniskill_dda.data.collect_play import collect_play as collect
 
-    s = collect(out, env_variant, sequences, seed=seed, length=length, image_size=image_size)
+    if sequences < 1 or subtasks_per_sequence < 1:
+        raise ValueError(f"--sequences and --subtasks-per-sequence must be at least 1, got {sequences} and "
+                         f"{subtasks_per_sequence}")
+    s = collect(out, env_variant, sequences, seed=seed, length=subtasks_per_sequence, image_size=image_size)
     spd = f"{s['seconds_per_sequence']:.1f}" if s["seconds_per_sequence"] is not None else "-"
     print(f"CALVIN-PlayTable-v1-{env_variant}: {s['succeeded']}/{s['attempted']} sequences, {spd} s per sequence")
     if not s["complete"]:
@@ -168,9 +215,9 @@ PLATFORM_RESULTS = Path("leaderboard/platforms")
 
 def demo(episodes: int = 3, checkpoint: Path = DEMO_CHECKPOINT, reference: Path = DEMO_RESULT,
          out: Path = Path("runs/demo")) -> None:
-    """The main job: evaluate the committed 3D Diffuser Actor checkpoint and the oracle on every task it
-    was trained on, --episodes held-out episodes each, and print the success table.
+    """The main job: evaluate the committed 3D Diffuser Actor checkpoint and the oracle; print the table.
 
+    Both run on every task the checkpoint was trained on, --episodes held-out episodes each.
     The episodes are the first ones of the committed leaderboard run (same seeds), so the
     demo also reports whether it reproduced that run's outcome on each of them: against the
     committed record made on this platform where there is one (leaderboard/platforms/), else
@@ -284,7 +331,7 @@ def eval_(
     env_kwargs: tuple[str, ...] = (),
     add_tasks: bool = False,
 ) -> None:
-    """Closed-loop evaluation of --checkpoint RUN (or a registered --policy such as `oracle`) on --task T...
+    """Evaluate --checkpoint RUN (or a registered --policy such as `oracle`) in closed loop on --task T...
 
     Episode seeds are held out from every demo (1 000 000 + SEED + i). The result JSON at
     --out is rewritten after every episode; rerunning with the same --out resumes, skipping
@@ -297,7 +344,7 @@ def eval_(
         checkpoint: a run folder written by `mdda train` (give it or --policy).
         policy: a registered policy to evaluate, e.g. oracle; next to --checkpoint it must be the checkpoint's own.
         preset: the --policy's preset (not with --checkpoint, which carries its own config).
-        episodes: held-out episodes per task.
+        episodes: held-out episodes per task (on a CALVIN task an episode is a chain of 5 instructions).
         seed: evaluation seed; episode i of a task has seed 1 000 000 + SEED + i.
         video: folder to write an mp4 per episode into.
         depth_noise: sigma in metres of Gaussian noise added to every observed xyz point.
@@ -339,8 +386,10 @@ def _check_checkpoint_policy(checkpoint: Path, policy: str) -> None:
 
 def merge_results(shards: tyro.conf.Positional[tuple[Path, ...]], out: Path,
                   allow_mixed_commits: bool = False) -> None:
-    """Merge result shards of one evaluation (same checkpoint and settings; other tasks or episode
-    seeds, e.g. run by parallel `mdda eval --seed S --episodes N` processes) into --out.
+    """Merge the result shards of one evaluation into --out.
+
+    The shards hold the same checkpoint and settings and other tasks or episode seeds, e.g. run
+    by parallel `mdda eval --seed S --episodes N` processes.
 
     Args:
         shards: the result JSONs to merge.
@@ -356,7 +405,7 @@ def merge_results(shards: tyro.conf.Positional[tuple[Path, ...]], out: Path,
 
 def report(results: tuple[Path, ...], out: Path | None = None, readme: Path | None = None,
            plot: Path | None = None, paper: Path | None = None) -> None:
-    """Markdown table (success %, 95% interval, episodes per task and policy) from result JSONs or folders of them.
+    """Tabulate result JSONs (or folders of them): success %, 95% interval, episodes per task and policy.
 
     Args:
         results: result JSONs, or folders of them.
@@ -406,6 +455,7 @@ def train(
     to RUN/last and RUN/best, TensorBoard scalars to RUN/tb. Started by
     `torchrun --nproc_per_node N "$(which mdda)" train ...`, N processes train data-parallel
     (the batch is split over them, gradients averaged; rank 0 writes RUN).
+    `mdda config --policy P --preset S` prints every key that --set takes, with its value and doc.
 
     Args:
         policy: the registered policy to train, e.g. 3dda.
@@ -417,7 +467,7 @@ def train(
         resume: continue RUN exactly where it stopped (it keeps its own settings unless overridden).
         seed: seed of the batch draws, noise and initial weights (default 0).
         set: KEY=VALUE overrides of any policy or training config field (batch_size, val_every, augment, ...;
-            values parsed as JSON; an unknown key is an error that lists the known ones).
+            values parsed as JSON; `mdda config --policy P` lists every field; an unknown key is an error).
         device: where to train; auto takes cuda when available (default cpu).
     """
     from maniskill_dda.train import resolve_configs, resolve_training_data
@@ -482,8 +532,10 @@ def sweep_run(
 
 def sweep_report(folder: tyro.conf.Positional[Path], out: Path | None = None, plot: Path | None = None,
                  readme: Path | None = None) -> None:
-    """Tables per axis (pooled Wilson intervals per task and overall, mean and std over seeds),
-    a bootstrap verdict per compared pair, and a plot, from the result JSONs under FOLDER.
+    """Tabulate a sweep folder: tables per axis, a bootstrap verdict per compared pair, and a plot.
+
+    The tables pool Wilson intervals per task and overall, with the mean and std over seeds,
+    from the result JSONs under FOLDER.
 
     Args:
         folder: the sweep folder (the OUT of `mdda sweep run`).
@@ -514,8 +566,10 @@ def leaderboard_run(
     entry: tuple[str, ...] = (),
     reevaluate: bool = False,
 ) -> None:
-    """Train and evaluate the leaderboard entries (of --policy P only, of --entry E ... only) that
-    lack a complete result, then regenerate leaderboard/table.md, plots/success.png and the README block.
+    """Train and evaluate the leaderboard entries that lack a complete result; regenerate its tables.
+
+    Only those of --policy P, or of --entry E ..., when given. Then leaderboard/table.md,
+    plots/success.png and the README block are written again.
 
     Training runs go to the protocol's `runs` folder and resume there (see leaderboard/PROTOCOL.md).
 
@@ -543,33 +597,416 @@ def leaderboard_run(
             sys.exit(1)
 
 
-# The two groups' entries in `mdda --help` (their docstrings are what it shows): `main` hands
-# `mdda sweep ...` and `mdda leaderboard ...` to `GROUPS` before the top-level parser sees them.
-def sweep_group() -> None:
-    """Parameter sweeps: `mdda sweep run SWEEP --out OUT` trains and evaluates a sweep file's points,
-    `mdda sweep report OUT` tabulates them with a verdict per pair (see `mdda sweep --help`)."""
+# ---------------------------------------------------------------------------------------------- mdda config
+def config(
+    policy: str,
+    preset: str | None = None,
+    set: tuple[str, ...] = (),  # noqa: A002  (the flag is --set, as in `mdda train`)
+    json_output: Annotated[bool, tyro.conf.arg(name="json", help="print the fields as JSON, not a table")] = False,
+) -> None:
+    """Print every field of --policy's config and training config: type, value and what it is for.
+
+    The values are those after --preset and the --set overrides, validated as `mdda train` would
+    validate them; every field printed is a KEY that `mdda train --set KEY=VALUE` takes.
+
+    Args:
+        policy: the registered policy whose config to print.
+        preset: the preset to apply (default: none, the config's own defaults; `mdda train` takes
+            --preset cpu unless told otherwise).
+        set: KEY=VALUE overrides applied after the preset, as `mdda train --set` takes them (values parsed
+            as JSON).
+    """
+    from maniskill_dda.policies.base import make_configs
+
+    overrides = _parse_overrides(set)
+    policy_config, train_config = make_configs(policy, preset, **overrides)
+    rows = [*config_rows(policy_config, "policy"), *config_rows(train_config, "train")]
+    if json_output:
+        print(json.dumps(rows, indent=2))
+        return
+    applied = f"preset {preset}" if preset is not None else "no preset (the config's own defaults)"
+    if overrides:
+        applied += ", then --set " + " ".join(set)
+    width = {k: max(len(k), *(len(r[k]) for r in rows)) for k in ("field", "type", "value")}
+    for kind, cfg in (("policy", policy_config), ("train", train_config)):
+        what = f"policy '{policy}' config" if kind == "policy" else "training config"
+        print(f"{what} ({type(cfg).__name__}), {applied}:")
+        print(f"  {'field':<{width['field']}}  {'type':<{width['type']}}  {'value':<{width['value']}}  doc")
+        for r in (r for r in rows if r["config"] == kind):
+            print(f"  {r['field']:<{width['field']}}  {r['type']:<{width['type']}}  {r['value']:<{width['value']}}  "
+                  f"{r['doc'] or '(not documented)'}")
+        print()
+    print("Set any of them with `mdda train --set KEY=VALUE` (VALUE as JSON).")
 
 
-def leaderboard_group() -> None:
-    """The leaderboard: `mdda leaderboard run` trains and evaluates the entries of
-    leaderboard/leaderboard.toml that lack a result and regenerates the tables (see `mdda leaderboard --help`)."""
+def config_rows(cfg: Any, kind: str) -> list[dict[str, str]]:
+    """One row per dataclass field of `cfg`: config kind, field, type, value (as JSON) and one-line doc."""
+    values = cfg.to_dict()
+    return [{"config": kind, "field": f.name, "type": f.type if isinstance(f.type, str) else _type_name(f.type),
+             "value": json.dumps(values[f.name]), "doc": field_doc(type(cfg), f.name)}
+            for f in dataclasses.fields(cfg)]
 
 
-#: the subcommands of `mdda sweep` and `mdda leaderboard`, with the description of each group's --help
-GROUPS: dict[str, tuple[dict[str, Callable[..., Any]], str]] = {
-    "sweep": ({"run": sweep_run, "report": sweep_report},
-              "Parameter sweeps: `run` trains and evaluates the points of a sweep file, `report` tabulates their "
-              "results with a verdict per compared pair."),
-    "leaderboard": ({"run": leaderboard_run},
-                    "The leaderboard: `run` trains and evaluates the entries that lack a result and regenerates "
-                    "its tables, plot and README block."),
+def _type_name(tp: Any) -> str:
+    return tp.__name__ if isinstance(tp, type) else str(tp).replace("typing.", "")
+
+
+_ENTRY = re.compile(r"^(\s*)((?:``)?\w+(?:``)?(?:\s*,\s*(?:``)?\w+(?:``)?)*)\s*:\s+(\S.*)$")
+
+
+def field_doc(cls: type, name: str) -> str:
+    """The one-line doc of dataclass field `name` of `cls`, from the docstrings of `cls` and its bases.
+
+    In this order, the first found: a docstring entry ``name: text`` (Google style, in "Attributes:"
+    or any other section, several names before one colon allowed); a comment on the field's own
+    line; the text a ````name```` mention introduces in a docstring (````name````: text, or the
+    parenthesis right after it); the sentence of the defining class's docstring, then of its
+    module's docstring, whose code (````...````) names it. Its first sentence, on one line; "" if none.
+    """
+    classes = [c for c in cls.__mro__ if c is not object]
+    for find in (_entry_doc, _comment_doc, _mention_doc):
+        for c in classes:
+            text = find(c, name)
+            if text:
+                return _first_sentence(text)
+    word = re.compile(rf"``[^`]*\b{re.escape(name)}\b[^`]*``")
+    owners = [c for c in classes if name in vars(c).get("__annotations__", {})]
+    docs = [c.__doc__ for c in owners] + [getattr(sys.modules.get(c.__module__), "__doc__", None) for c in owners]
+    for doc in filter(None, docs):
+        for block in _blocks(doc):
+            for sentence in _sentences(block):
+                if word.search(sentence):
+                    return _plain(sentence)
+    return ""
+
+
+def _blocks(doc: str) -> list[str]:
+    """The paragraphs, docstring entries and sections of `doc`, each on one line."""
+    blocks: list[list[str]] = [[]]
+    for line in inspect.cleandoc(doc).splitlines():
+        if not line.strip() or _ENTRY.match(line) or re.fullmatch(r"\s*[\w ]+:\s*", line):
+            blocks.append([])
+        if line.strip():
+            blocks[-1].append(line.strip())
+    return [" ".join(b) for b in blocks if b]
+
+
+def _entry_doc(cls: type, name: str) -> str:
+    lines = inspect.cleandoc(cls.__doc__ or "").splitlines()
+    for i, line in enumerate(lines):
+        m = _ENTRY.match(line)
+        if m and name in (n.strip().strip("`") for n in m.group(2).split(",")):
+            indent, text = len(m.group(1)), [m.group(3)]
+            for more in lines[i + 1:]:
+                deeper = len(more) - len(more.lstrip()) > indent
+                if not more.strip() or not (deeper or (indent == 0 and not _ENTRY.match(more))):
+                    break
+                text.append(more.strip())
+            return " ".join(text)
+    return ""
+
+
+def _comment_doc(cls: type, name: str) -> str:
+    try:
+        source = textwrap.dedent(inspect.getsource(cls))
+    except (OSError, TypeError):  # a class made at run time has no source
+        return ""
+    tokens = list(tokenize.generate_tokens(io.StringIO(source).readline))
+    starts = (tokenize.INDENT, tokenize.DEDENT, tokenize.NEWLINE, tokenize.NL)
+    for i, tok in enumerate(tokens[:-1]):
+        if tok.type == tokenize.NAME and tok.string == name and tokens[i + 1].string == ":" and (
+                i == 0 or tokens[i - 1].type in starts):
+            for later in tokens[i + 1:]:
+                if later.type == tokenize.COMMENT and later.start[0] == tok.start[0]:
+                    return later.string.lstrip("#").strip()
+                if later.type in (tokenize.NEWLINE, tokenize.NL):
+                    break
+    return ""
+
+
+def _mention_doc(cls: type, name: str) -> str:
+    """What follows ````name```` in the docstring of `cls`: ``: text`` (to the sentence's end) or ``(text)``.
+
+    Other names may stand beside it (````a```` / ````b````, and before a colon also ````a````, ````b````)."""
+    doc = " ".join(inspect.cleandoc(cls.__doc__ or "").split())
+    other = r"``\w+``"
+    colon = re.search(rf"``{re.escape(name)}``(?:\s*(?:/|,)\s*{other})*\s*:\s+(\S.*)", doc)
+    before = re.search(rf"(?:{other}\s*(?:/|,)\s*)+``{re.escape(name)}``\s*:\s+(\S.*)", doc)
+    for m in (colon, before):
+        if m:
+            return _sentences(m.group(1))[0]
+    for m in re.finditer(rf"``{re.escape(name)}``(?:\s*/\s*{other})*\s*\(", doc):
+        depth, start = 1, m.end()
+        for j in range(start, len(doc)):
+            depth += {"(": 1, ")": -1}.get(doc[j], 0)
+            if depth == 0:
+                return doc[start:j]
+    return ""
+
+
+def _sentences(text: str) -> list[str]:
+    """`text` on one line, cut after every full stop outside parentheses that a capital letter follows."""
+    text, out, depth, start = " ".join(text.split()), [], 0, 0
+    for j, ch in enumerate(text):
+        depth += {"(": 1, ")": -1}.get(ch, 0)
+        if ch == "." and depth <= 0 and text[j + 1:j + 2] == " " and re.match(r"[A-Z`\"]", text[j + 2:j + 3]):
+            out.append(text[start:j + 1])
+            start = j + 2
+    return [*out, text[start:]] if text[start:] else out
+
+
+def _first_sentence(text: str) -> str:
+    sentences = _sentences(text)
+    return _plain(sentences[0]) if sentences else ""
+
+
+def _plain(text: str) -> str:
+    """`text` without reST markup: ``code`` and :role:`target` become plain words."""
+    return re.sub(r":\w+:`~?([^`]+)`", r"\1", text).replace("``", "").strip()
+
+
+# ---------------------------------------------------------------------------------------------- choices
+def _task_choices() -> str:
+    from maniskill_dda.tasks.common.registry import FAMILIES
+
+    return "; ".join(f"{family}: {', '.join(sorted(members))}" for family, members in sorted(FAMILIES.items()))
+
+
+def _suite_choices() -> str:
+    from maniskill_dda.tasks import SUITES
+
+    return f"{', '.join(sorted(SUITES))}, or the path of a suite file (.toml)"
+
+
+def _family_choices() -> str:
+    from maniskill_dda.tasks.common.registry import FAMILIES
+
+    return ", ".join(sorted(FAMILIES))
+
+
+def _policy_choices() -> str:
+    from maniskill_dda.policies.base import POLICIES
+
+    return ", ".join(sorted(POLICIES))
+
+
+def _preset_choices() -> str:
+    from maniskill_dda.policies.base import POLICIES
+
+    return "; ".join(f"{name}: {', '.join(sorted(entry.presets)) or '(none)'}"
+                     for name, entry in sorted(POLICIES.items()))
+
+
+#: parameters whose help ends with the registered choices, computed when the parser is built
+CHOICES: dict[str, Callable[[], str]] = {
+    "task": _task_choices, "suite": _suite_choices, "family": _family_choices, "policy": _policy_choices,
+    "preset": _preset_choices,
+}
+#: what the help shows for an optional value of these types, instead of tyro's `{None}|STR`
+_METAVARS: dict[Any, str] = {int: "INT", float: "FLOAT", str: "STR", Path: "PATH"}
+
+
+def parser_function(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """A copy of `fn` for tyro to build its parser from, with the help made explicit.
+
+    The "Args:" entry of every parameter named in :data:`CHOICES` ends with the registered
+    choices, and a parameter named there shows its name (``--task TASK``); another optional
+    ``int | None`` (str, float, Path) value shows its type (``--seed INT``) rather than ``{None}|INT``.
+    Calling the copy calls `fn`'s code.
+    """
+    hints = typing.get_type_hints(fn, include_extras=True)
+    doc, annotations = fn.__doc__ or "", dict(hints)
+    for name in inspect.signature(fn).parameters:
+        if name in CHOICES:
+            doc = _append_to_arg(doc, name, f"Choices: {CHOICES[name]()}.")
+        metavar = name.upper() if name in CHOICES else _optional_metavar(hints.get(name))
+        if metavar is not None and name in hints:
+            if _is_variadic(hints[name]):
+                metavar = f"{metavar} [{metavar} ...]"
+            annotations[name] = Annotated[hints[name], tyro.conf.arg(metavar=metavar)]
+    copy = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__, fn.__defaults__, fn.__closure__)
+    copy.__kwdefaults__, copy.__doc__, copy.__annotations__ = fn.__kwdefaults__, doc, annotations
+    copy.__qualname__, copy.__module__ = fn.__qualname__, fn.__module__
+    return copy
+
+
+def _optional_inner(hint: Any) -> Any:
+    """T for ``T | None`` (annotated or not), else None."""
+    if typing.get_origin(hint) is Annotated:
+        hint = typing.get_args(hint)[0]
+    args = [a for a in typing.get_args(hint) if a is not type(None)]
+    if typing.get_origin(hint) in (typing.Union, types.UnionType) and len(args) == 1:
+        return args[0]
+    return None
+
+
+def _is_variadic(hint: Any) -> bool:
+    """Whether `hint` is ``tuple[X, ...]`` (optional or annotated too): a flag that takes several values."""
+    if typing.get_origin(hint) is Annotated:
+        hint = typing.get_args(hint)[0]
+    hint = _optional_inner(hint) or hint
+    return typing.get_origin(hint) is tuple and typing.get_args(hint)[1:] == (Ellipsis,)
+
+
+def _optional_metavar(hint: Any) -> str | None:
+    """INT for ``int | None`` (and the other types of _METAVARS), STR for ``tuple[str, ...] | None``; else None."""
+    inner = _optional_inner(hint)
+    if _is_variadic(inner):
+        inner = typing.get_args(inner)[0]
+    return _METAVARS.get(inner)
+
+
+def _append_to_arg(doc: str, name: str, text: str) -> str:
+    """`doc` with `text` added at the end of the "Args:" entry of `name` (unchanged if it has none)."""
+    lines = doc.splitlines()
+    in_args = False
+    for i, line in enumerate(lines):
+        if line.strip() == "Args:":
+            in_args, section_indent = True, len(line) - len(line.lstrip())
+            continue
+        indent = len(line) - len(line.lstrip())
+        if in_args and line.strip() and indent <= section_indent:
+            break  # the next section
+        if in_args and re.match(rf"\s*{re.escape(name)}\s*(\([^)]*\))?:", line):
+            end = i + 1
+            while end < len(lines) and lines[end].strip() and len(lines[end]) - len(lines[end].lstrip()) > indent:
+                end += 1
+            lines.insert(end, " " * (indent + 4) + text)
+            return "\n".join(lines)
+    return doc
+
+
+# ---------------------------------------------------------------------------------------------- the table
+@dataclass(frozen=True)
+class Subcommand:
+    """One `mdda` subcommand: its function, or "module:function" to import when it runs, and its
+    one-line summary in `mdda --help` (by default the first paragraph of the function's docstring,
+    which needs the function at hand, so a "module:function" target must give one)."""
+
+    target: Callable[..., Any] | str
+    summary: str = ""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.target, str) and (":" not in self.target or not self.summary):
+            raise ValueError(f"subcommand target '{self.target}' must be 'module:function' and have a summary")
+
+    def load(self, name: str) -> Callable[..., Any]:
+        """The function (importing its module); a module that is not installed is a ValueError naming it."""
+        if callable(self.target):
+            return self.target
+        from maniskill_dda.plugins import is_missing
+
+        module, attr = self.target.split(":")
+        try:
+            return getattr(importlib.import_module(module), attr)
+        except ModuleNotFoundError as e:
+            if not is_missing(e, module):
+                raise
+            raise ValueError(f"`mdda {name}` is not available: its module {module} is not installed "
+                             "(reinstall the package: pip install -e .)") from None
+
+    def describe(self) -> str:
+        """The one-line summary."""
+        if self.summary:
+            return self.summary
+        first = inspect.cleandoc(self.target.__doc__ or "").split("\n\n")[0]  # type: ignore[union-attr]
+        return " ".join(first.split())
+
+
+@dataclass(frozen=True)
+class Group:
+    """A subcommand with subcommands of its own (`mdda sweep run`): its summary and its members."""
+
+    summary: str
+    members: dict[str, Subcommand]
+
+    def describe(self) -> str:
+        """The one-line summary."""
+        return self.summary
+
+
+#: every `mdda` subcommand, in the order `mdda --help` lists them
+SUBCOMMANDS: dict[str, Subcommand | Group] = {
+    "tasks": Subcommand(tasks),
+    "collect": Subcommand(collect),
+    "collect-play": Subcommand(collect_play),
+    "build-dataset": Subcommand("maniskill_dda.data.training_set:build_dataset_cli",
+                                "Build a keypose training set at OUT from demo folders (task folders or "
+                                "`mdda collect` OUT folders)."),
+    "train": Subcommand(train),
+    "config": Subcommand(config),
+    "eval": Subcommand(eval_),
+    "check-task": Subcommand("maniskill_dda.check_task:check_task_cli",
+                             "Run the generic conformance checks on a registered task (of this repository or "
+                             "another package): reset, variations, expert, wrong outcome, cameras, replay."),
+    "report": Subcommand(report),
+    "merge-results": Subcommand(merge_results),
+    "demo": Subcommand(demo),
+    "sweep": Group("Parameter sweeps: `run` trains and evaluates the points of a sweep file, `report` "
+                   "tabulates them with a verdict per compared pair.",
+                   {"run": Subcommand(sweep_run), "report": Subcommand(sweep_report)}),
+    "leaderboard": Group("The leaderboard: `run` trains and evaluates the entries of leaderboard/leaderboard.toml "
+                         "that lack a result and regenerates its tables, plot and README block.",
+                         {"run": Subcommand(leaderboard_run)}),
 }
 
-DESCRIPTION = ("3D Diffuser Actor and baselines on RLBench/CALVIN-mirror ManiSkill tasks. "
-               "Global option, anywhere on the line and repeatable: --import MODULE imports MODULE before the "
-               "command runs (e.g. a task or policy module on PYTHONPATH that registers itself).")
+#: flags that were renamed, by subcommand: old spelling -> (new spelling, what it counts)
+RENAMED: dict[str, dict[str, tuple[str, str]]] = {
+    "collect": {"--episodes": ("--demos", "successful demos per task")},
+    "collect-play": {"--length": ("--subtasks-per-sequence", "subtasks chained in each play sequence")},
+}
+
+DESCRIPTION = "3D Diffuser Actor and baselines on RLBench/CALVIN-mirror ManiSkill tasks."
+EPILOG = ("`mdda COMMAND --help` explains a command and every flag; `--import MODULE` is global: anywhere "
+          "on the line, repeatable.")
 
 
+def check_renamed(command: str, args: list[str]) -> None:
+    """A ValueError naming the new flag where `args` (of `mdda COMMAND`) use a renamed one."""
+    for arg in args:
+        if arg == "--":
+            return
+        old = arg.split("=", 1)[0]
+        if old in RENAMED.get(command, {}):
+            new, what = RENAMED[command][old]
+            raise ValueError(f"`mdda {command} {old}` is now `{new}` ({what}); write {new} N")
+
+
+def _parser(prog: str, description: str, members: dict[str, Subcommand | Group],
+            with_import: bool) -> argparse.ArgumentParser:
+    """An argparse parser that only lists `members` with their summaries (it never imports them)."""
+    parser = argparse.ArgumentParser(prog=prog, description=description, epilog=EPILOG if with_import else None)
+    if with_import:
+        parser.add_argument("--import", metavar="MODULE", action="append", dest="imports",
+                            help="import MODULE before the command runs, e.g. a task or policy module on "
+                                 "PYTHONPATH that registers itself (global: anywhere on the line, repeatable)")
+    sub = parser.add_subparsers(title="commands", metavar="COMMAND", dest="command")
+    for name, entry in members.items():
+        sub.add_parser(name, help=entry.describe().replace("%", "%%"), add_help=False)  # argparse formats with %
+    return parser
+
+
+def top_level_parser() -> argparse.ArgumentParser:
+    """The parser of `mdda` itself: what `mdda --help` prints (every subcommand with its summary)."""
+    return _parser("mdda", DESCRIPTION, SUBCOMMANDS, with_import=True)
+
+
+def _list_or_fail(parser: argparse.ArgumentParser, args: list[str]) -> None:
+    """Print `parser`'s help for no arguments or -h/--help, else let argparse name the unknown command."""
+    if not args or args[0] in ("-h", "--help"):
+        parser.print_help()
+        sys.exit(0)
+    parser.parse_args(args)  # an unknown command: argparse's one-line error, exit 2
+    parser.error(f"unknown command '{args[0]}'")  # a known one is dispatched before this
+
+
+def run_subcommand(prog: str, entry: Subcommand, args: list[str]) -> Any:
+    """Build the parser of one subcommand alone (tyro), parse `args` and run it."""
+    fn = entry.load(prog.removeprefix("mdda "))
+    return tyro.cli(parser_function(fn), args=args, prog=prog)
+
+
+# ---------------------------------------------------------------------------------------------- --import
 def split_imports(args: list[str]) -> tuple[list[str], list[str]]:
     """(modules, the other arguments) of a command line: every `--import MODULE` / `--import=MODULE` before
     a `--` is taken out. A `--import` without a module is a ValueError."""
@@ -611,35 +1048,26 @@ def import_modules(modules: list[str]) -> None:
         import_reporting(name, "module", "--import")
 
 
-def subcommands() -> dict[str, Callable[..., Any]]:
-    """The `mdda` subcommands by name; `sweep` and `leaderboard` stand for their groups (`GROUPS`)."""
-    from maniskill_dda.data.training_set import build_dataset_cli
-
-    return {"tasks": tasks, "collect": collect, "collect-play": collect_play, "build-dataset": build_dataset_cli,
-            "train": train, "eval": eval_, "report": report, "merge-results": merge_results, "demo": demo,
-            "sweep": sweep_group, "leaderboard": leaderboard_group}
-
-
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the `mdda` console script."""
-    import os
-
     from maniskill_dda.plugins import IMPORT_ENV
 
     args = sys.argv[1:] if argv is None else list(argv)
-    pin_cpu_kernels()
     before = os.environ.get(IMPORT_ENV)
     try:
         modules, args = split_imports(args)
+        words, leaf, listing = _resolve(args)
+        if leaf is not None:
+            pin_cpu_kernels()  # before any --import module or the command can run a torch operation
         import_modules(modules)
         if modules:  # worker processes (--jobs N) import them too
             os.environ[IMPORT_ENV] = ",".join([*filter(None, (before or "").split(",")), *modules])
-        if args[:1] and args[0] in GROUPS:
-            group, description = GROUPS[args[0]]
-            tyro.extras.subcommand_cli_from_dict(group, args=args[1:], prog=f"mdda {args[0]}",
-                                                 description=description)
+        if leaf is None:
+            _list_or_fail(listing, args[len(words):])
         else:
-            tyro.extras.subcommand_cli_from_dict(subcommands(), args=args, description=DESCRIPTION)
+            command = " ".join(words)
+            check_renamed(command, args[len(words):])
+            run_subcommand(f"mdda {command}", leaf, args[len(words):])
     except (ValueError, KeyError, OSError, RuntimeError) as e:
         print(f"mdda: error: {e}", file=sys.stderr)
         sys.exit(2)
@@ -648,6 +1076,20 @@ def main(argv: list[str] | None = None) -> None:
             os.environ.pop(IMPORT_ENV, None)
         else:
             os.environ[IMPORT_ENV] = before
+
+
+def _resolve(args: list[str]) -> tuple[list[str], Subcommand | None, argparse.ArgumentParser | None]:
+    """(the command words, the subcommand they name, None) for a command to run, or (the words so far,
+    None, the parser that lists what may follow them) for a listing or an unknown command."""
+    entry = SUBCOMMANDS.get(args[0]) if args else None
+    if entry is None:
+        return [], None, top_level_parser()
+    if isinstance(entry, Subcommand):
+        return args[:1], entry, None
+    member = entry.members.get(args[1]) if len(args) > 1 else None
+    if member is None:
+        return args[:1], None, _parser(f"mdda {args[0]}", entry.summary, dict(entry.members), False)
+    return args[:2], member, None
 
 
 if __name__ == "__main__":

@@ -5,12 +5,14 @@ is imported reaches every command in one of three ways:
 
 - an installed package declares it as an entry point of the group ``maniskill_dda.tasks`` or
   ``maniskill_dda.policies`` (``[project.entry-points."maniskill_dda.tasks"] mine = "my_pkg.tasks"``);
-  every entry point is imported when ``maniskill_dda`` is;
+  the task entry points are imported when ``maniskill_dda.tasks`` is, the policy entry points
+  when ``maniskill_dda.policies`` is (``import maniskill_dda`` alone imports neither);
 - ``mdda --import MODULE`` (repeatable, anywhere on the command line) imports MODULE, e.g. a
   task file on ``PYTHONPATH``, before the command runs;
 - the environment variable ``MDDA_IMPORT`` (module names separated by commas) is imported with
-  ``maniskill_dda``. ``mdda --import`` sets it for the command's duration, so the worker
-  processes of ``--jobs N`` import the same modules.
+  ``maniskill_dda.tasks`` and with ``maniskill_dda.policies`` (such a module may register
+  either). ``mdda --import`` sets it for the command's duration, so the worker processes of
+  ``--jobs N`` import the same modules.
 
 A module that fails to import (this repository's own task and policy modules too) costs only
 its own tasks or policies: :func:`import_reporting` prints one line naming its file and the
@@ -112,9 +114,14 @@ def load_entry_points(group: str) -> list[str]:
     return loaded
 
 
-def load_plugins() -> None:
-    """Import the task and policy entry points, then the modules named by ``MDDA_IMPORT``."""
-    load_entry_points(TASK_GROUP)
-    load_entry_points(POLICY_GROUP)
+def load_plugins(*groups: str) -> None:
+    """Import the entry points of `groups` (default: the task and the policy group), then the modules
+    named by ``MDDA_IMPORT``.
+
+    ``maniskill_dda.tasks`` calls it with :data:`TASK_GROUP` once its own tasks are registered,
+    ``maniskill_dda.policies`` with :data:`POLICY_GROUP`.
+    """
+    for group in groups or (TASK_GROUP, POLICY_GROUP):
+        load_entry_points(group)
     for name in filter(None, (n.strip() for n in os.environ.get(IMPORT_ENV, "").split(","))):
         import_reporting(name, "module", f"named by {IMPORT_ENV}")

@@ -9,11 +9,11 @@ import sys
 from collections import Counter
 
 import gymnasium as gym
+import maniskill_dda.tasks  # noqa: F401  (registers the tasks)
 import pytest
 from maniskill_dda.tasks import TASKS, get_task
 from maniskill_dda.tasks.common.registry import FAMILIES
 
-import maniskill_dda  # noqa: F401  (registers the tasks)
 from maniskill_dda.control import KeyposeExecutor
 from maniskill_dda.heap import freeze_heap
 

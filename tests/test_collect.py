@@ -11,7 +11,7 @@ import sys
 import h5py
 import numpy as np
 import pytest
-from conftest import TASK_IDS
+from conftest import ALL_TASK_IDS, TASK_IDS
 
 from maniskill_dda.data.collect import CollectRequest, collect_task
 from maniskill_dda.data.observation_store import read_observation
@@ -42,7 +42,7 @@ def test_demo_files_and_annotations(task, demos):
         "annotations.json", "observations.h5", "summary.json", "trajectory.h5", "trajectory.json"]
     assert summary["succeeded"] == 1 and summary["attempted"] >= 1 and summary["seconds_per_demo"] > 0
     meta = json.loads((folder / "trajectory.json").read_text())
-    assert meta["env_info"]["env_id"] == f"maniskill_dda:{task}"
+    assert meta["env_info"]["env_id"] == f"maniskill_dda.tasks:{task}"  # gymnasium imports the module first
     ep = meta["episodes"][0]
     assert ep["episode_seed"] == ep["reset_kwargs"]["seed"] and ep["control_mode"] == "pd_joint_pos"
     ann = json.loads((folder / "annotations.json").read_text())["episodes"][0]
@@ -84,14 +84,14 @@ def _mdda(*args, cwd=None):
 
 
 def test_unknown_task_is_a_clear_error(tmp_path):
-    proc = _mdda("collect", "--task", "RLB-NoSuchTask-v1", "--episodes", "1", "--out", str(tmp_path / "o"))
+    proc = _mdda("collect", "--task", "RLB-NoSuchTask-v1", "--demos", "1", "--out", str(tmp_path / "o"))
     assert proc.returncode != 0
     assert "unknown task 'RLB-NoSuchTask-v1'" in proc.stderr and "mdda tasks" in proc.stderr
     assert not (tmp_path / "o").exists()
 
 
 def test_unknown_camera_is_a_clear_error(tmp_path):
-    proc = _mdda("collect", "--task", TASK_IDS[0], "--episodes", "1", "--out", str(tmp_path / "o"),
+    proc = _mdda("collect", "--task", TASK_IDS[0], "--demos", "1", "--out", str(tmp_path / "o"),
                  "--cameras", "front", "ceiling")
     assert proc.returncode != 0 and "unknown camera" in proc.stderr and "left_shoulder" in proc.stderr
     assert not (tmp_path / "o").exists()
@@ -101,14 +101,14 @@ def test_unknown_camera_is_a_clear_error(tmp_path):
 def test_unwritable_output_directory(tmp_path):
     locked = tmp_path / "locked"
     locked.mkdir(mode=0o500)
-    proc = _mdda("collect", "--task", TASK_IDS[0], "--episodes", "1", "--out", str(locked / "o"))
+    proc = _mdda("collect", "--task", TASK_IDS[0], "--demos", "1", "--out", str(locked / "o"))
     assert proc.returncode != 0 and "cannot be written" in proc.stderr
 
 
 def test_output_path_that_is_a_file(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("not a directory")
-    proc = _mdda("collect", "--task", TASK_IDS[0], "--episodes", "1", "--out", str(blocker / "o"))
+    proc = _mdda("collect", "--task", TASK_IDS[0], "--demos", "1", "--out", str(blocker / "o"))
     assert proc.returncode != 0 and "cannot be written" in proc.stderr and "--out" in proc.stderr
     assert blocker.read_text() == "not a directory"
 
@@ -116,7 +116,7 @@ def test_output_path_that_is_a_file(tmp_path):
 def test_existing_output_is_not_overwritten(tmp_path):
     (tmp_path / TASK_IDS[0]).mkdir()
     (tmp_path / TASK_IDS[0] / "keep.txt").write_text("precious")
-    proc = _mdda("collect", "--task", TASK_IDS[0], "--episodes", "1", "--out", str(tmp_path))
+    proc = _mdda("collect", "--task", TASK_IDS[0], "--demos", "1", "--out", str(tmp_path))
     assert proc.returncode != 0 and "--overwrite" in proc.stderr
     assert (tmp_path / TASK_IDS[0] / "keep.txt").read_text() == "precious"
 
@@ -195,7 +195,7 @@ def test_a_killed_collections_temporary_folder_is_removed_on_the_next_run(tmp_pa
 
 
 def test_demo_seeds_stay_out_of_the_evaluation_range(tmp_path):
-    proc = _mdda("collect", "--task", TASK_IDS[0], "--episodes", "1", "--out", str(tmp_path / "o"),
+    proc = _mdda("collect", "--task", TASK_IDS[0], "--demos", "1", "--out", str(tmp_path / "o"),
                  "--seed", "999999")
     assert proc.returncode != 0 and "held out for evaluation" in proc.stderr
 
@@ -204,10 +204,10 @@ def test_tasks_command_lists_every_task_as_json():
     proc = _mdda("tasks", "--json")
     assert proc.returncode == 0, proc.stderr
     rows = json.loads(proc.stdout)
-    assert sorted(r["task"] for r in rows) == TASK_IDS
+    assert sorted(r["task"] for r in rows) == ALL_TASK_IDS  # every family's
     assert all(r["variations"] >= 1 and r["max_keyposes"] >= 1 for r in rows)
     table = _mdda("tasks")
-    assert all(t in table.stdout for t in TASK_IDS)
+    assert all(t in table.stdout for t in ALL_TASK_IDS)
 
 
 def test_the_peract18_listing_totals_our_variations_and_rlbenchs_249():
@@ -219,7 +219,7 @@ def test_the_peract18_listing_totals_our_variations_and_rlbenchs_249():
     lines = _mdda("tasks", "--suite", "peract18").stdout.splitlines()
     ours = sum(get_task(t).num_variations for t in get_suite("peract18").tasks)
     assert lines[-2].split()[-1] == str(ours)
-    assert lines[-1].startswith("benchmark count") and lines[-1].split()[2] == "249"
+    assert lines[-1].startswith("benchmark count") and lines[-1].split()[2:4] == ["rlbench", "249"]
     assert "PushButtons 7240 (theirs 50)" in lines[-1]
 
 

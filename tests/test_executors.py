@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import gymnasium as gym
+import maniskill_dda.tasks  # noqa: F401  (registers the tasks)
 import numpy as np
 import pytest
 
-import maniskill_dda  # noqa: F401  (registers the tasks)
 from maniskill_dda.actions import Keypose, Trajectory
 from maniskill_dda.control import KeyposeExecutor
 from maniskill_dda.control import trajectory_executor as te

@@ -1,4 +1,6 @@
-"""Extending without forking: out-of-tree tasks and policies, registry and input errors, help text.
+"""Extending without forking: out-of-tree tasks and policies, registry and input errors.
+
+The command line's help text is tested in test_cli_help.py.
 
 The tests that register tasks or policies from other modules run `mdda` in a fresh process, so
 that this process's registries (which the other test modules read) stay as the package made them.
@@ -6,10 +8,8 @@ that this process's registries (which the other test modules read) stay as the p
 
 from __future__ import annotations
 
-import inspect
 import json
 import os
-import re
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -17,10 +17,10 @@ from pathlib import Path
 
 import pytest
 from maniskill_dda.tasks import TASKS, get_task
-from maniskill_dda.tasks.common.registry import register_task
+from maniskill_dda.tasks.common.registry import FAMILIES, register_task
 from maniskill_dda.tasks.rlbench.slide_block import SlideBlockEnv
 
-from maniskill_dda.cli import GROUPS, main, subcommands
+from maniskill_dda.cli import main
 from maniskill_dda.evaluation import evaluate, make_policy
 from maniskill_dda.policies.base import POLICIES, Policy, PolicyConfig, register_policy
 
@@ -67,7 +67,14 @@ def _mdda(args: list[str], pythonpath: Path, code: str = "from maniskill_dda.cli
 
 
 def _listed(stdout: str) -> set[str]:
-    return {line.split()[0] for line in stdout.splitlines() if line.startswith(("RLB-", "CALVIN-"))}
+    """The task ids in the rows of `mdda tasks`'s table (between its first two rules of dashes)."""
+    lines = stdout.splitlines()
+    rules = [i for i, line in enumerate(lines) if line and set(line) == {"-"}]
+    return {line.split()[0] for line in lines[rules[0] + 1:rules[1]]}
+
+
+#: every task this repository registers, of every family
+ALL_TASKS = {uid for members in FAMILIES.values() for uid in members}
 
 
 # ---------------------------------------------------------------------------------------------- 1, 2: plugins
@@ -76,7 +83,7 @@ def test_import_option_registers_an_out_of_tree_task_and_a_broken_module_costs_o
     (tmp_path / "broken_tasks.py").write_text(BROKEN_MODULE)
     proc = _mdda(["tasks", "--import", "mymodule", "--import=broken_tasks"], tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert _listed(proc.stdout) == set(TASKS) | {COPY_TASK}  # the good tasks and the copy
+    assert _listed(proc.stdout) == ALL_TASKS | {COPY_TASK}  # the good tasks and the copy
     named = [line for line in proc.stderr.splitlines() if "broken_tasks" in line]
     assert len(named) == 1 and "Traceback" not in proc.stderr, proc.stderr
     assert str(tmp_path / "broken_tasks.py") in named[0] and "NameError" in named[0] and "line 3" in named[0]
@@ -109,6 +116,22 @@ def test_entry_points_bring_tasks_and_policies_and_a_broken_one_costs_one_line(t
     named = [line for line in proc.stderr.splitlines() if "broken_tasks" in line]
     assert len(named) == 1 and str(tmp_path / "broken_tasks.py") in named[0], proc.stderr
     assert "entry point 'broken = broken_tasks' of group maniskill_dda.tasks" in named[0]
+
+
+def test_mdda_import_modules_come_with_either_registry_and_not_with_the_package(tmp_path):
+    """Worker processes of `--jobs N` find `--import` modules through MDDA_IMPORT: importing the policy
+    registry (a training worker) imports them as importing the task registry does; the package alone does not."""
+    (tmp_path / "mymodule.py").write_text(COPY_MODULE)
+    (tmp_path / "plugin_policy.py").write_text(PLUGIN_POLICY)
+    code = ("import sys, maniskill_dda"
+            "\nprint('package alone:', sorted({'mymodule', 'plugin_policy'} & set(sys.modules)))"
+            "\nfrom maniskill_dda.policies.base import POLICIES; print('policy:', 'plugin-probe' in POLICIES)"
+            f"\nfrom maniskill_dda.tasks import TASKS; print('task:', '{COPY_TASK}' in TASKS)")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")]),
+           "OMP_NUM_THREADS": "1", "MDDA_IMPORT": "plugin_policy,mymodule"}
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.splitlines() == ["package alone: []", "policy: True", "task: True"], proc.stdout
 
 
 def test_a_module_that_fails_to_import_is_one_line_naming_its_file(tmp_path, monkeypatch, capsys):
@@ -309,106 +332,3 @@ def test_a_verdict_on_fewer_than_20_episodes_per_arm_is_too_small_to_decide(tmp_
     assert "is better" not in small
     (enough,) = verdicts(20)
     assert "**0.0** is better" in enough and "too small" not in enough
-
-
-# ---------------------------------------------------------------------------------------------- 5: help text
-def _help(capsys, args: list[str]) -> str:
-    with pytest.raises(SystemExit) as e:
-        main([*args, "--help"])
-    assert e.value.code == 0
-    return capsys.readouterr().out
-
-
-def _sections(text: str) -> list[list[str]]:
-    """The argument sections of a tyro --help text, each a list of its non-blank lines, in either of
-    tyro's formats: plain (a title, a line of dashes, indented entries, a blank line) or boxed
-    (from a ╭─ title ─╮ line to a ╰──╯ line, each line between │ and │)."""
-    sections: list[list[str]] = []
-    current: list[str] | None = None
-    for line in text.splitlines():
-        if line.startswith("╭") or re.fullmatch(r"\s*-{3,}\s*", line):
-            current = []
-            sections.append(current)
-        elif line.startswith("╰"):
-            current = None
-        elif current is not None:
-            boxed = line.startswith("│")
-            body = line.rstrip().removeprefix("│").removesuffix("│").rstrip() if boxed else line.rstrip()
-            if body.strip():
-                current.append(body)
-            elif not boxed:  # a blank line ends a plain section
-                current = None
-    return sections
-
-
-def _entries(section: list[str]) -> list[list[str]]:
-    """A section's entries: a line at the section's smallest indent, then its more indented continuation lines."""
-    indent = min(len(r) - len(r.lstrip()) for r in section)
-    entries: list[list[str]] = []
-    for row in section:
-        if len(row) - len(row.lstrip()) == indent:
-            entries.append([row.strip()])
-        else:
-            entries[-1].append(row.strip())
-    return entries
-
-
-def _description(entry: list[str]) -> str:
-    """An entry's help text: what follows its flags (after two or more spaces, or on the next lines),
-    without tyro's own "(default: ...)" or "(required)" at its end."""
-    text = " ".join(re.split(r"\s{2,}", entry[0], maxsplit=1)[1:] + entry[1:])
-    cut = max(text.rfind("(default: "), text.rfind("(required)"))
-    return (text[:cut] if cut >= 0 else text).strip()
-
-
-def _commands() -> list[tuple[list[str], object]]:
-    out: list[tuple[list[str], object]] = []
-    for name, fn in subcommands().items():
-        if name in GROUPS:
-            out += [([name, sub], f) for sub, f in GROUPS[name][0].items()]
-        else:
-            out.append(([name], fn))
-    return out
-
-
-@pytest.mark.parametrize("args,fn", _commands(), ids=[" ".join(a) for a, _ in _commands()])
-def test_every_flag_of_every_subcommand_has_help(args, fn, capsys, monkeypatch):
-    monkeypatch.setenv("COLUMNS", "200")
-    params = list(inspect.signature(fn).parameters)
-    entries = [e for s in _sections(_help(capsys, args)) if not any("•" in r for r in s) for e in _entries(s)
-               if not e[0].startswith("-h, --help")]
-    assert len(entries) == len(params), (entries, params)  # every parameter was found in the output
-    # a positional argument without help shows its name where the help would be
-    missing = [e[0] for e in entries if _description(e).rstrip(".") in ("", *params)]
-    assert not missing, f"`mdda {' '.join(args)} --help`: no description for {missing}"
-
-
-@pytest.mark.parametrize("group", [[], *[[g] for g in GROUPS]], ids=["mdda", *GROUPS])
-def test_the_top_level_help_lists_every_subcommand_with_a_description(group, capsys, monkeypatch):
-    monkeypatch.setenv("COLUMNS", "200")
-    text = _help(capsys, group)
-    names = list(GROUPS[group[0]][0] if group else subcommands())
-    assert "sweep" in names or group
-    for name in names:
-        assert re.search(rf"• {re.escape(name)}\s{{2,}}\S", text), f"{name} is not listed with a description"
-    if not group:
-        assert "--import MODULE" in text
-
-
-def test_help_checks_catch_a_flag_without_help(capsys, monkeypatch):
-    """The checks above find what they look for: a function with an undocumented flag fails them."""
-    import tyro
-
-    def probe(out: Path, documented: int = 1, bare: int = 2) -> None:
-        """Probe.
-
-        Args:
-            out: where.
-            documented: a documented flag.
-        """
-
-    monkeypatch.setenv("COLUMNS", "200")
-    with pytest.raises(SystemExit):
-        tyro.extras.subcommand_cli_from_dict({"probe": probe}, args=["probe", "--help"])
-    entries = [e for s in _sections(capsys.readouterr().out) for e in _entries(s) if not e[0].startswith("-h")]
-    assert [e[0].split()[0] for e in entries if not _description(e)] == ["--bare"] and len(entries) == 3

@@ -26,6 +26,7 @@ def test_wheel_has_no_top_level_tasks_or_baselines(tmp_path):
 
 def test_import_registers_tasks_with_gymnasium():
     import gymnasium as gym
+    import maniskill_dda.tasks  # registers every task
     from maniskill_dda.tasks import TASKS
 
     import maniskill_dda

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import gymnasium as gym
+import maniskill_dda.tasks  # noqa: F401  (registers the tasks)
 import numpy as np
 import pytest
 from maniskill_dda.tasks.common.builders import sample_separated_xy_one_by_one
 from maniskill_dda.tasks.common.poses import yaw_of
 from maniskill_dda.tasks.rlbench import place_cups, place_shape_in_shape_sorter
-
-import maniskill_dda  # noqa: F401  (registers the tasks)
 
 
 def test_one_by_one_layouts_meet_every_constraint_and_repeat_per_seed():

@@ -5,7 +5,9 @@ Each policy lives in a module or subpackage that registers itself with
 (``3dda``) and ``oracle``, and every subpackage of :mod:`maniskill_dda.baselines`. Both are
 discovered with the same loop (public names only; a leading ``_`` marks work in progress),
 so adding a policy is adding its folder: no list to edit, no per-policy branch anywhere.
-Policies of other packages come in through entry points or ``mdda --import`` (:mod:`maniskill_dda.plugins`).
+Policies of other packages come in next, when this package is imported: the entry points of the
+group ``maniskill_dda.policies`` and the modules named by ``MDDA_IMPORT`` (``mdda --import``; see
+:mod:`maniskill_dda.plugins`). ``import maniskill_dda`` alone registers no policy.
 """
 
 import importlib
@@ -34,8 +36,11 @@ def discover(package: ModuleType, skip: frozenset[str] = frozenset()) -> list[st
 def _register_all() -> None:
     import sys
 
+    from maniskill_dda.plugins import POLICY_GROUP, load_plugins
+
     discover(sys.modules[__name__], frozenset(_INFRASTRUCTURE))
     discover(importlib.import_module("maniskill_dda.baselines"))
+    load_plugins(POLICY_GROUP)
 
 
 _register_all()

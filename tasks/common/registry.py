@@ -1,4 +1,8 @@
-"""Task registration: one decorator registers with ManiSkill/gymnasium and lists the task for `mdda tasks`."""
+"""Task registration: one decorator registers with ManiSkill/gymnasium and lists the task for `mdda tasks`.
+
+Trajectory files name their env id with the module prefix `GYM_MODULE_PREFIX` (``maniskill_dda.tasks:``):
+ManiSkill's replay tool needs it, since ``import maniskill_dda`` alone registers no task.
+"""
 
 from __future__ import annotations
 
@@ -10,10 +14,14 @@ TASKS: dict[str, type] = {}
 #: their own protocol (CALVIN: chains of instructions) and are kept out of `TASKS`
 FAMILIES: dict[str, dict[str, type]] = {}
 
-# Module prefix for env ids written into trajectory files, so that
-# `python -m mani_skill.trajectory.replay_trajectory` imports this package (and so
-# registers the tasks) before `gym.make`.
-GYM_MODULE_PREFIX = "maniskill_dda:"
+#: Module prefix of the env ids written into trajectory files (``maniskill_dda.tasks:RLB-OpenDrawer-v1``):
+#: gymnasium imports the module before it looks the id up, so ManiSkill's replay tool
+#: (``python -m mani_skill.trajectory.replay_trajectory``) finds the tasks. Files written with the older
+#: prefix ``maniskill_dda:`` still load in this project (it reads the task from ``annotations.json``); to
+#: replay one with ManiSkill's tool, import the tasks first (``python -c "import maniskill_dda.tasks, runpy;
+#: runpy.run_module('mani_skill.trajectory.replay_trajectory', run_name='__main__')" --traj-path ...``) or
+#: change ``env_info.env_id`` in its ``trajectory.json``.
+GYM_MODULE_PREFIX = "maniskill_dda.tasks:"
 
 
 def _qualified(cls: type) -> str:

@@ -330,13 +330,16 @@ def eval_(
     sampler_steps: int | None = None,
     env_kwargs: tuple[str, ...] = (),
     add_tasks: bool = False,
+    threads: int = 1,
 ) -> None:
     """Evaluate --checkpoint RUN (or a registered --policy such as `oracle`) in closed loop on --task T...
 
     Episode seeds are held out from every demo (1 000 000 + SEED + i). The result JSON at
     --out is rewritten after every episode; rerunning with the same --out resumes, skipping
     finished episodes (with more --episodes it adds episodes). A CALVIN task's episodes are
-    chains of 5 instructions.
+    chains of 5 instructions. The policy runs on one torch thread by default, as the committed
+    results were made: the thread count changes outcomes (it is recorded in the result's platform),
+    and on a 2-core machine two torch threads wait on the renderer's and each other.
 
     Args:
         task: the tasks to evaluate on (see `mdda tasks`).
@@ -352,8 +355,16 @@ def eval_(
         sampler_steps: a diffusion policy's number of denoising steps.
         env_kwargs: KEY=VALUE items for every task's constructor (values parsed as JSON), e.g. env_variant=D.
         add_tasks: resume an --out that holds other tasks, adding these tasks to it.
+        threads: torch threads for the policy (0: torch's default).
     """
+    import torch
+
     from maniskill_dda.evaluation import evaluate, make_policy
+
+    if threads < 0:
+        raise ValueError(f"--threads must be >= 0 (0: torch's default), got {threads}")
+    if threads:
+        torch.set_num_threads(threads)
     from maniskill_dda.report import chain_table, markdown_table, table_rows
 
     if checkpoint is None and policy is None:

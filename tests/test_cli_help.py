@@ -254,6 +254,33 @@ def test_eval_still_counts_episodes(monkeypatch, tmp_path):
     assert seen["args"][2] == 6
 
 
+def test_eval_runs_the_policy_on_one_torch_thread_unless_asked(monkeypatch, tmp_path, capsys):
+    import torch
+
+    import maniskill_dda.evaluation as evaluation
+
+    threads: list[int] = []
+
+    def record(*args, **kwargs):
+        threads.append(torch.get_num_threads())
+        raise SystemExit(0)
+
+    monkeypatch.setattr(evaluation, "evaluate", record)
+    before = torch.get_num_threads()
+    try:
+        for flags in ([], ["--threads", "2"]):
+            with pytest.raises(SystemExit):
+                main(["eval", "--policy", "oracle", "--task", "RLB-SlideBlock-v1", *flags,
+                      "--out", str(tmp_path / "r.json")])
+        assert threads == [1, 2]
+        with pytest.raises(SystemExit):
+            main(["eval", "--policy", "oracle", "--task", "RLB-SlideBlock-v1", "--threads", "-1",
+                  "--out", str(tmp_path / "r.json")])
+        assert "--threads must be >= 0" in capsys.readouterr().err
+    finally:
+        torch.set_num_threads(before)
+
+
 # ---------------------------------------------------------------------------------------------- mdda config
 def _config_rows(text: str) -> dict[str, dict[str, list[str]]]:
     """`mdda config`'s table as {config kind: {field: [type, value, doc]}}."""

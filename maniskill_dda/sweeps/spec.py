@@ -10,13 +10,14 @@ A sweep file is TOML::
     preset = "cpu"
     data = ["~/mdda-runs/data/foundation50.h5"]   # training sets or demo folders; or:
     # suite = "gnfactor10"; demos_per_task = 20   # collected (resumably) into OUT/data
+    # suite = "suites/mine.toml"                  # a suite file, relative to this file
     steps = 5000                 # the training budget of every point
     seeds = [0, 1, 2]            # training seeds
     set = { token_colour = true }                 # overrides shared by every point
     grid = { attention = ["relative", "absolute"] }  # any config key of the policy
 
     [eval]
-    tasks = ["RLB-OpenDrawer-v1", "RLB-TurnTap-v1"]   # or suite = "gnfactor10"
+    tasks = ["RLB-OpenDrawer-v1", "RLB-TurnTap-v1"]   # or suite = "gnfactor10" (or a suite file)
     episodes = 25                # held-out episodes per task
     seed = 0                     # evaluation seed offset (episode seeds 1 000 000 + seed + i)
     # checkpoint = "leaderboard/checkpoints/3dda_cpu_foundation"   # evaluation-only sweeps
@@ -28,6 +29,11 @@ run folder); every combination of a trained point with the ``eval.grid`` values 
 :class:`EvalPoint` (one result JSON). An evaluation-only axis therefore reuses the
 checkpoint of its training point. Sampler values are ``"default"`` (the checkpoint's own),
 ``"ddpm"``, ``"ddpm-N"`` or ``"ddim-N"``.
+
+A ``suite`` is a registered suite's name or the path of a suite file
+(:func:`maniskill_dda.tasks.suites.load_suite_file`), relative to the sweep file's folder; a
+suite file is registered under its name for the sweep's run (its demos go to
+``OUT/data/NAME-N``), so the :class:`SweepSpec` names it by that name.
 """
 
 from __future__ import annotations
@@ -210,8 +216,21 @@ def _check_grid(grid: Any, where: str) -> None:
             raise ValueError(f"{where}.{key} repeats a value: {values}")
 
 
-def validate_spec(raw: dict[str, Any], where: str = "sweep") -> SweepSpec:
-    """Check a loaded sweep file and return its :class:`SweepSpec`; every problem is a ValueError naming it."""
+def _named_suite(value: Any, folder: str | os.PathLike, where: str) -> str:
+    """The name of the suite `value` names (a registered name, or a suite file relative to `folder`, which is
+    registered under its name for the sweep's run)."""
+    from maniskill_dda.tasks.suites import register_suite, resolve_suite
+
+    suite, reference = resolve_suite(value, folder, where)
+    if reference != suite.name:
+        register_suite(suite)
+    return suite.name
+
+
+def validate_spec(raw: dict[str, Any], where: str = "sweep", folder: str | os.PathLike = ".") -> SweepSpec:
+    """Check a loaded sweep file and return its :class:`SweepSpec`; every problem is a ValueError naming it.
+
+    A suite file the sweep names is read relative to `folder` (the sweep file's own)."""
     from maniskill_dda.policies.base import get_policy_entry, make_configs
 
     _check_keys(raw, _TOP_KEYS, where)
@@ -224,6 +243,8 @@ def validate_spec(raw: dict[str, Any], where: str = "sweep") -> SweepSpec:
     _check_keys(ev, _EVAL_KEYS, f"{where}.eval")
     if ("tasks" in ev) == ("suite" in ev):
         raise ValueError(f"{where}.eval: give exactly one of 'tasks' or 'suite'")
+    if "suite" in ev:
+        ev = {**ev, "suite": _named_suite(ev["suite"], folder, f"{where}.eval.suite")}
     grid = ev.get("grid", {})
     _check_grid(grid, f"{where}.eval.grid")
     bad_axes = sorted(set(grid) - set(EVAL_AXES))
@@ -257,6 +278,8 @@ def validate_spec(raw: dict[str, Any], where: str = "sweep") -> SweepSpec:
             raise ValueError(f"{where}.train: give exactly one of 'data' (training sets or demo folders) or 'suite'")
         if "suite" in tr and int(tr.get("demos_per_task", 1)) < 1:
             raise ValueError(f"{where}.train.demos_per_task must be at least 1")
+        if "suite" in tr:
+            tr = {**tr, "suite": _named_suite(tr["suite"], folder, f"{where}.train.suite")}
         if int(tr["steps"]) < 1:
             raise ValueError(f"{where}.train.steps must be at least 1")
         seeds = tr.get("seeds", [0])
@@ -283,4 +306,4 @@ def load_sweep(path: str | os.PathLike) -> SweepSpec:
     """Read and validate a sweep file."""
     path = Path(path)
     raw = read_toml(path, "sweep file")
-    return validate_spec(raw, str(path))
+    return validate_spec(raw, str(path), path.parent)

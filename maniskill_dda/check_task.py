@@ -462,12 +462,12 @@ def check_replay(task: str, seed: int = 0, camera: str | None = None, image_size
 
 
 # ------------------------------------------------------------------------------------------------ one task
-def check_task(task: str, seeds: int = 5, min_success: float = 0.8, seed: int = 0, image_size: int = 64,
+def check_task(task: str, seeds: int = 5, min_success: float | None = None, seed: int = 0, image_size: int = 64,
                replay: bool = True, on_result: Callable[[CheckResult], None] | None = None) -> TaskReport:
     """Run every check of :data:`CHECKS` on `task`; the report holds one result per check.
 
     The expert runs on `seeds` episode seeds from `seed` on and must solve at least `min_success`
-    of them; every camera the task has renders at `image_size`. `replay` False skips collecting
+    of them (default: the task's ``expert_success_floor``, 0.9 unless the task states its own); every camera the task has renders at `image_size`. `replay` False skips collecting
     and replaying a demo (the slowest check). `on_result` is called with each result as it comes.
     A check that raises fails with the error, and the others still run. A task id that is not
     registered is a ValueError listing the known ones.
@@ -476,6 +476,8 @@ def check_task(task: str, seeds: int = 5, min_success: float = 0.8, seed: int = 
     from maniskill_dda.tasks import get_task
 
     cls = get_task(task)
+    if min_success is None:
+        min_success = float(getattr(cls, "expert_success_floor", 0.9))
     if seeds < 1:
         raise ValueError(f"--seeds must be at least 1, got {seeds}")
     if not 0.0 <= min_success <= 1.0:
@@ -516,7 +518,7 @@ def check_task(task: str, seeds: int = 5, min_success: float = 0.8, seed: int = 
 def check_task_cli(
     task: tyro.conf.Positional[str],
     seeds: int = 5,
-    min_success: float = 0.8,
+    min_success: float | None = None,
     seed: int = 0,
     image_size: int = 64,
     replay: bool = True,
@@ -531,7 +533,8 @@ def check_task_cli(
         task: the task id to check (see `mdda tasks`; another package's task needs its package installed, or
             `mdda --import MODULE`).
         seeds: episode seeds the scripted expert is run on (SEED, SEED + 1, ...).
-        min_success: the lowest expert success rate that passes, in [0, 1].
+        min_success: the lowest expert success rate that passes, in [0, 1] (default: the task's
+            expert_success_floor, 0.9 for this repository's own experts).
         seed: the first episode seed of every check (a demo seed, below 1 000 000).
         image_size: square resolution of every camera for the camera check.
         replay: collect one demo and replay it with ManiSkill's replay tool (the slowest check).

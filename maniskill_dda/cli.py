@@ -317,8 +317,9 @@ def parse_env_kwargs(items: tuple[str, ...]) -> dict[str, Any]:
 
 
 def eval_(
-    task: tuple[str, ...],
     out: Path,
+    task: tuple[str, ...] = (),
+    suite: str | None = None,
     checkpoint: Path | None = None,
     policy: str | None = None,
     preset: str | None = None,
@@ -342,8 +343,10 @@ def eval_(
     and on a 2-core machine two torch threads wait on the renderer's and each other.
 
     Args:
-        task: the tasks to evaluate on (see `mdda tasks`).
         out: the result .json file; an existing one is resumed.
+        task: the tasks to evaluate on (see `mdda tasks`); give them or --suite.
+        suite: evaluate on every task of this suite (a registered name or a suite .toml file), with its
+            constructor settings (e.g. CALVIN's held-out environment).
         checkpoint: a run folder written by `mdda train` (give it or --policy).
         policy: a registered policy to evaluate, e.g. oracle; next to --checkpoint it must be the checkpoint's own.
         preset: the --policy's preset (not with --checkpoint, which carries its own config).
@@ -369,6 +372,15 @@ def eval_(
 
     if checkpoint is None and policy is None:
         raise ValueError("give --checkpoint RUN (a trained policy) or --policy NAME (e.g. --policy oracle)")
+    if bool(task) == (suite is not None):
+        raise ValueError("give the tasks to evaluate on as --task T... or --suite NAME (not both)")
+    kwargs = parse_env_kwargs(env_kwargs)
+    if suite is not None:
+        from maniskill_dda.tasks import get_suite
+
+        chosen = get_suite(suite)
+        chosen.check_registered()
+        task, kwargs = tuple(chosen.tasks), {**chosen.env_kwargs, **kwargs}
     if checkpoint is not None:
         if preset is not None:
             raise ValueError("--preset applies to --policy alone (a checkpoint carries its own config)")
@@ -377,7 +389,7 @@ def eval_(
     target = checkpoint if checkpoint is not None else make_policy(policy, preset)
     result = evaluate(target, list(task), episodes, seed, out, video_dir=video, depth_noise=depth_noise,
                       sampler=sampler, sampler_steps=sampler_steps, progress=True,
-                      env_kwargs=parse_env_kwargs(env_kwargs), add_tasks=add_tasks)
+                      env_kwargs=kwargs or None, add_tasks=add_tasks)
     rows = table_rows([result])
     print((markdown_table(rows) if rows else "") + chain_table([result]), end="")
     print(f"results: {out}")

@@ -254,6 +254,22 @@ def test_eval_still_counts_episodes(monkeypatch, tmp_path):
     assert seen["args"][2] == 6
 
 
+def test_eval_takes_a_suite_with_its_settings(monkeypatch, tmp_path, capsys):
+    import maniskill_dda.evaluation as evaluation
+    from maniskill_dda.tasks import get_suite
+
+    seen: dict = {}
+    monkeypatch.setattr(evaluation, "evaluate", _stop(seen))
+    with pytest.raises(SystemExit):
+        main(["eval", "--policy", "oracle", "--suite", "calvin_d", "--out", str(tmp_path / "r.json")])
+    assert list(seen["args"][1]) == list(get_suite("calvin_d").tasks)
+    assert seen["kwargs"]["env_kwargs"] == {"env_variant": "D"}
+    with pytest.raises(SystemExit):
+        main(["eval", "--policy", "oracle", "--suite", "foundation5", "--task", "RLB-SlideBlock-v1",
+              "--out", str(tmp_path / "r.json")])
+    assert "--task T... or --suite NAME (not both)" in capsys.readouterr().err
+
+
 def test_eval_runs_the_policy_on_one_torch_thread_unless_asked(monkeypatch, tmp_path, capsys):
     import torch
 

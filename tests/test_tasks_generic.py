@@ -65,7 +65,7 @@ def test_unknown_camera_is_a_clear_error(task):
 @pytest.mark.parametrize("task", TASK_IDS)
 def test_expert_succeeds_on_fixed_seeds(task, env_cache):
     env, executor = env_cache(task)
-    result = check_expert(env, executor, EXPERT_SEEDS, min_rate=0.9)
+    result = check_expert(env, executor, EXPERT_SEEDS, min_rate=get_task(task).expert_success_floor)
     assert result.passed, result.line()
 
 

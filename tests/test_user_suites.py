@@ -224,6 +224,24 @@ def test_a_sweep_names_suite_files_relative_to_it(tmp_path, monkeypatch):
     assert calls == [((TASK_A, TASK_B), 2), [TASK_A, TASK_B]]
 
 
+def test_the_sweep_folder_keeps_its_suite_files_so_the_report_reads_them(tmp_path):
+    from maniskill_dda.sweeps import runner
+    from maniskill_dda.sweeps.spec import load_sweep
+
+    sweep_dir = tmp_path / "sweep"
+    _suite_file(sweep_dir)
+    _suite_file(sweep_dir / "more", SUITE_TEXT.replace('"mine2"', '"eval3"'), "eval.toml")
+    path = _sweep(sweep_dir, "mine.toml", "more/eval.toml")
+    out = tmp_path / "out"
+    out.mkdir()
+    runner._check_same_sweep(path, out)
+    assert (out / "more" / "eval.toml").read_text() == (sweep_dir / "more" / "eval.toml").read_text()
+    assert load_sweep(out / "sweep.toml").train["suite"] == "mine2"  # what `mdda sweep report OUT` reads
+    outside = _sweep(tmp_path / "other", "../sweep/mine.toml", "foundation5")
+    with pytest.raises(ValueError, match="leaves the sweep file's folder"):
+        runner._check_same_sweep(outside, tmp_path / "out2")
+
+
 def test_a_sweep_suite_file_that_is_missing_or_clashes_is_a_clear_error(tmp_path):
     from maniskill_dda.sweeps.spec import load_sweep
 

@@ -41,6 +41,9 @@ LR_SCHEDULES: tuple[str, ...] = ("constant", "cosine")
 class PolicyConfig:
     """Base of every policy config: a flat dataclass of JSON-serialisable fields.
 
+    ``preset`` (the name of the preset the values came from, ``"custom"`` when none; set by
+    :func:`make_configs`, recorded in runs and results and shown in report labels).
+
     Observation fields: ``cameras`` (in batch order), ``image_size`` (square side in pixels)
     and ``nhist`` (proprioception history length). ``mode`` picks keypose or trajectory
     targets, ``traj_len`` the poses per trajectory (1 in keypose mode).

@@ -41,7 +41,7 @@ class OracleConfig(PolicyConfig):
     cameras: tuple[str, ...] = ("front",)
     image_size: int = 64
     nhist: int = 1
-    action_mode: str = "keypose"
+    action_mode: str = "keypose"  # "keypose": each expert keypose as is; "trajectory": a straight TCP line to it
     trajectory_step: float = 0.02  # metres between trajectory waypoints (action_mode="trajectory")
 
     def validate(self) -> None:

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from maniskill_dda.io import exclusive_folder_lock, read_json, write_json_atomic, write_text_atomic
+from maniskill_dda.io import exclusive_folder_lock, read_json, read_toml, write_json_atomic, write_text_atomic
 from maniskill_dda.sweeps.executors import BACKENDS, describe, run_local, run_ray
 from maniskill_dda.sweeps.spec import EvalPoint, SweepSpec, TrainPoint, load_sweep, parse_sampler
 
@@ -108,6 +108,24 @@ def _check_same_sweep(spec_path: Path, out: Path) -> None:
         raise ValueError(f"{out} holds another sweep file (see {copy}); run it into a new --out, "
                          "or copy the changed file over it if the change is meant")
     write_text_atomic(copy, text)
+    _copy_suite_files(spec_path, out)
+
+
+def _copy_suite_files(spec_path: Path, out: Path) -> None:
+    """Copy the suite files the sweep names by a relative path next to ``OUT/sweep.toml``, at the same relative
+    paths, so that `mdda sweep report OUT` (which reads the copy) finds them; a relative path that leaves the
+    sweep file's folder is a ValueError (use an absolute path or a file below the sweep file)."""
+    raw = read_toml(spec_path, "sweep file")
+    for section in ("train", "eval"):
+        value = (raw.get(section) or {}).get("suite")
+        if not isinstance(value, str) or not value.endswith(".toml") or Path(value).is_absolute():
+            continue
+        destination = (out / value).resolve()
+        if not destination.is_relative_to(out.resolve()):
+            raise ValueError(f"{spec_path}: [{section}] suite = {value!r} leaves the sweep file's folder; give an "
+                             "absolute path or put the suite file below the sweep file")
+        destination.parent.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(destination, (spec_path.parent / value).read_text())
 
 
 def run_sweep(spec_path: str | os.PathLike, out: str | os.PathLike, jobs: int = 1, backend: str = "local",

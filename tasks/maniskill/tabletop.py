@@ -186,6 +186,8 @@ class StackPyramid(ManiSkillTabletopTask, StackPyramidEnv, RLBenchMirrorEnv):
     """
 
     env_class, maniskill_id, solution = StackPyramidEnv, "StackPyramid-v1", "stack_pyramid"
+    # the shipped solution solved 47 of 50 held-out seeds; its misses are grasps that close on nothing
+    expert_success_floor = 0.8
     _instructions = ("put the red cube next to the green cube and stack the blue cube on top of both",
                      "build a pyramid: the red cube beside the green one, the blue cube on top",
                      "place the red block by the green block, then the blue block on both")
@@ -253,6 +255,9 @@ class PlugCharger(ManiSkillTabletopTask, PlugChargerEnv, RLBenchMirrorEnv):
     """
 
     env_class, maniskill_id, solution = PlugChargerEnv, "PlugCharger-v1", "plug_charger"
+    # the shipped solution solved 39 of 50 held-out seeds (leaderboard/results/oracle_maniskill.json): the push
+    # stops 1.3-1.6 cm short where the prongs jam at the receptacle's mouth (tasks/maniskill/README.md)
+    expert_success_floor = 0.7
     _instructions = ("plug the charger into the receptacle",
                      "pick up the charger and insert it into the socket",
                      "put the charger's prongs into the receptacle")

@@ -31,14 +31,38 @@ _BACKBONES = ("efficientnet_lite0", "resnet", "clip_rn50")
 class Act3DConfig(PolicyConfig):
     """Act3D's fields (see the module docstring); observation fields and the optimiser from PolicyConfig.
 
-    Scene: ``backbone`` (as 3D Diffuser Actor's), ``coarse_stride`` / ``fine_stride`` (FPN
-    levels of the coarse and fine scene tokens), ``workspace_mask``, ``token_colour``,
-    ``num_lang_layers`` (scene -> language cross-attention). Ghost points:
-    ``ghost_points_train`` / ``ghost_points_test`` (totals over the levels), ``ghost_radii``
-    (metres; one finer level per radius), ``fine_context_tokens``, ``ghost_temperature``
-    (metres), ``num_ghost_layers`` (relative cross-attention layers). ``embedding_dim`` /
-    ``num_heads``: the width and heads (the head width must be divisible by 6 for the 3D
-    rotary encoding).
+    Scene: ``backbone`` (the image trunk, as 3D Diffuser Actor's: ``"efficientnet_lite0"``,
+    ``"resnet"`` or ``"clip_rn50"``), ``backbone_width`` (channels of the from-scratch
+    ``"resnet"`` trunk's stem and first stage; its later stages take 2x, 4x and 8x; unused by the
+    pretrained trunks), ``backbone_blocks`` (residual blocks in each of the 4 stages of the
+    from-scratch ``"resnet"`` trunk; unused by the pretrained trunks), ``clip_weights`` (local
+    path of the CLIP ResNet-50 weights, required for ``backbone="clip_rn50"``: nothing is
+    downloaded), ``coarse_stride`` / ``fine_stride`` (strides in pixels of the FPN levels lifted
+    to the coarse and the fine scene tokens), ``workspace_mask`` (treat pixels outside the
+    workspace box, pixels without depth included, as invalid: tokens with no valid pixel are
+    kept out of the attention and the fine context), ``token_colour`` (add a Linear of each
+    token's mean patch colour to its features; not in the paper), ``text_max_length`` (padded
+    and truncated instruction length in tokens, CLS and SEP included), ``num_lang_layers``
+    (scene -> language cross-attention layers).
+
+    Ghost points: ``ghost_points_train`` / ``ghost_points_test`` (ghost points scored per sample
+    while training / at test, totals over the levels, split evenly), ``ghost_radii`` (metres,
+    decreasing; one finer level per radius), ``fine_context_tokens`` (how many fine scene tokens,
+    the nearest to a finer level's ball centre, its ghost points attend to),
+    ``ghost_temperature`` (metres: the distance scale of the soft targets
+    ``softmax(-distance / ghost_temperature)``), ``num_ghost_layers`` (ghost -> scene relative
+    cross-attention layers).
+
+    Attention: ``embedding_dim`` / ``num_heads``: the width and heads (the head width must be
+    divisible by 6 for the 3D rotary encoding). ``position_scale`` (multiplier on the
+    [-1, 1]-normalised coordinates before the 3D rotary angles are taken; the default 100 gives
+    the fastest pair a wavelength of about 3 cm in a 1 m workspace, see
+    :mod:`maniskill_dda.nn.rotary`).
+
+    Loss, the weighted sum of three terms: ``loss_weight_position`` (weight of the ghost-point
+    soft cross-entropy, summed over the levels), ``loss_weight_rotation`` (weight of the
+    sign-invariant quaternion MSE), ``loss_weight_gripper`` (weight of the
+    gripper-open BCE).
     """
 
     name: ClassVar[str] = "act3d"

@@ -25,7 +25,19 @@ SAMPLERS = ("ddim", "ddpm")
 class DP3Config(PolicyConfig):
     """DP3's fields (see the module docstring); observation fields and the optimiser from PolicyConfig.
 
+    ``state_dim``: width of the state MLP that encodes the proprioception history
+    (``nhist`` x 8 -> ``state_dim`` -> ``state_dim``), concatenated to the pooled point feature as
+    the U-Net's conditioning.
+    ``num_heads``: attention heads of the point feature -> language cross-attention (must divide
+    ``encoder_dim``).
+    ``text_max_length``: padded and truncated instruction length in tokens, CLS and SEP included.
     ``down_dims``: U-Net widths (DP3 512, 1024, 2048; "simple DP3" 128, 256, 384).
+    ``diffusion_steps``: timesteps of the training noise schedule (squared-cosine); DDPM sampling
+    denoises through every one of them.
+    ``sampler``: ``"ddim"`` (DP3's, ``ddim_steps`` denoising steps) or ``"ddpm"`` (all
+    ``diffusion_steps`` steps); ``mdda eval --sampler`` overrides it.
+    ``ddim_steps``: denoising steps of the DDIM sampler, 1 to ``diffusion_steps``;
+    ``mdda eval --sampler-steps`` overrides it.
     ``loss_weight_gripper``: weight of the gripper BCE next to the action MSE.
     Training default: ``augment`` is off (``train_defaults``), as DP3 trains without 3D
     augmentation; ``--set augment=true`` turns on the dataset's random rescale-and-crop that

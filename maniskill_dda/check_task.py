@@ -466,11 +466,11 @@ def check_task(task: str, seeds: int = 5, min_success: float | None = None, seed
                replay: bool = True, on_result: Callable[[CheckResult], None] | None = None) -> TaskReport:
     """Run every check of :data:`CHECKS` on `task`; the report holds one result per check.
 
-    The expert runs on `seeds` episode seeds from `seed` on and must solve at least `min_success`
-    of them (default: the task's ``expert_success_floor``, 0.9 unless the task states its own);
-    every camera the task has renders at `image_size`. `replay` False skips collecting and replaying a demo (the slowest check). `on_result` is called with each result as it comes.
-    A check that raises fails with the error, and the others still run. A task id that is not
-    registered is a ValueError listing the known ones.
+    The expert runs on `seeds` episode seeds from `seed` on and must solve at least `min_success` of them
+    (default: the task's ``expert_success_floor``, 0.9 unless the task states its own); every camera the task
+    has renders at `image_size`. `replay` False skips collecting and replaying a demo (the slowest check).
+    `on_result` is called with each result as it comes. A check that raises fails with the error, and the
+    others still run. A task id that is not registered is a ValueError listing the known ones.
     """
     from maniskill_dda.seeds import check_demo_seeds
     from maniskill_dda.tasks import get_task

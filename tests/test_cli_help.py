@@ -255,8 +255,9 @@ def test_eval_still_counts_episodes(monkeypatch, tmp_path):
 
 
 def test_eval_takes_a_suite_with_its_settings(monkeypatch, tmp_path, capsys):
-    import maniskill_dda.evaluation as evaluation
     from maniskill_dda.tasks import get_suite
+
+    import maniskill_dda.evaluation as evaluation
 
     seen: dict = {}
     monkeypatch.setattr(evaluation, "evaluate", _stop(seen))

@@ -973,10 +973,12 @@ SUBCOMMANDS: dict[str, Subcommand | Group] = {
                          {"run": Subcommand(leaderboard_run)}),
 }
 
-#: flags that were renamed, by subcommand: old spelling -> (new spelling, what it counts)
-RENAMED: dict[str, dict[str, tuple[str, str]]] = {
-    "collect": {"--episodes": ("--demos", "successful demos per task")},
-    "collect-play": {"--length": ("--subtasks-per-sequence", "subtasks chained in each play sequence")},
+#: flags that were renamed, by subcommand: old spelling -> (new spelling, what it takes, its value's metavar)
+RENAMED: dict[str, dict[str, tuple[str, str, str]]] = {
+    "collect": {"--episodes": ("--demos", "successful demos per task", "N")},
+    "collect-play": {"--length": ("--subtasks-per-sequence", "subtasks chained in each play sequence", "N")},
+    "build-dataset": {"--demos": ("--demo-folders", "demo folders: task folders or `mdda collect` OUT folders",
+                                  "FOLDER [FOLDER ...]")},
 }
 
 DESCRIPTION = "3D Diffuser Actor and baselines on RLBench/CALVIN-mirror ManiSkill tasks."
@@ -991,8 +993,8 @@ def check_renamed(command: str, args: list[str]) -> None:
             return
         old = arg.split("=", 1)[0]
         if old in RENAMED.get(command, {}):
-            new, what = RENAMED[command][old]
-            raise ValueError(f"`mdda {command} {old}` is now `{new}` ({what}); write {new} N")
+            new, what, metavar = RENAMED[command][old]
+            raise ValueError(f"`mdda {command} {old}` is now `{new}` ({what}); write {new} {metavar}")
 
 
 def _parser(prog: str, description: str, members: dict[str, Subcommand | Group],

@@ -278,14 +278,15 @@ def _demo_folder(root: Path, annotations: bytes, h5: bytes = b"not hdf5") -> Pat
 @pytest.mark.parametrize("garbage", [b"\xf0\x28\x8c\x28 not utf-8", b"{ not json"], ids=["not-utf8", "not-json"])
 def test_a_garbage_demo_file_names_the_file_and_the_fix(tmp_path, capsys, garbage):
     folder = _demo_folder(tmp_path, garbage)
-    err = _one_line_error(capsys, ["build-dataset", "--demos", str(folder.parent), "--out", str(tmp_path / "d.h5")])
+    err = _one_line_error(capsys, ["build-dataset", "--demo-folders", str(folder.parent),
+                                   "--out", str(tmp_path / "d.h5")])
     assert str(folder / "annotations.json") in err and "remove it, or re-collect" in err and "mdda collect" in err
 
 
 def test_a_garbage_demo_hdf5_file_names_the_file(tmp_path, capsys):
     ann = {"task": CHEAP_TASK, "cameras": ["front"], "image_size": 32, "episodes": [{"episode_id": 0}]}
     folder = _demo_folder(tmp_path, json.dumps(ann).encode())
-    err = _one_line_error(capsys, ["build-dataset", "--demos", str(folder), "--out", str(tmp_path / "d.h5")])
+    err = _one_line_error(capsys, ["build-dataset", "--demo-folders", str(folder), "--out", str(tmp_path / "d.h5")])
     assert str(folder / "observations.h5") in err and "not a valid HDF5 file" in err and "re-collect" in err
 
 

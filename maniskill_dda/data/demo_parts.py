@@ -7,7 +7,9 @@ seed it tried. A part is renamed into place only once it is finished, so an inte
 collection keeps every finished part and resumes at the next seed. :func:`merge_parts` joins
 the parts into the folder one uninterrupted pass writes: episodes renumbered 0..N-1 in seed
 order, in the trajectory (ManiSkill's own `merge_trajectories`), the observations and the
-annotations alike.
+annotations alike. The merged trajectory's env id always carries the current module prefix
+(`GYM_MODULE_PREFIX`), even when a part was written before the prefix changed:
+`merge_trajectories` keeps the first part's `env_info` as it is.
 """
 
 from __future__ import annotations
@@ -22,8 +24,10 @@ import h5py
 from mani_skill.trajectory.merge_trajectory import merge_trajectories
 
 from maniskill_dda.io import write_json_atomic
+from maniskill_dda.tasks.common.registry import GYM_MODULE_PREFIX
 
-__all__ = ["PART_SUMMARY", "finished_parts", "part_folder", "merge_parts", "merged_summary", "exclusive"]
+__all__ = ["PART_SUMMARY", "finished_parts", "part_folder", "merge_parts", "merged_summary", "exclusive",
+           "current_env_id"]
 
 PART_SUMMARY = "summary.json"
 
@@ -83,6 +87,7 @@ def merge_parts(parts: list[Path], dest: Path) -> None:
     # a part that kept no demo has nothing to merge, but one is needed for the trajectory file's env_info
     with_demos = [p for p, a in zip(parts, annotations, strict=True) if a["episodes"]] or parts[:1]
     merge_trajectories(str(dest / "trajectory.h5"), [str(p / "trajectory.h5") for p in with_demos])
+    _use_current_env_id(dest / "trajectory.json")
     episodes = []
     with h5py.File(dest / "observations.h5", "w") as out:
         for part, ann in zip(parts, annotations, strict=True):
@@ -92,6 +97,23 @@ def merge_parts(parts: list[Path], dest: Path) -> None:
                     episodes.append({**ep, "episode_id": len(episodes)})
     write_json_atomic(dest / "annotations.json", {**annotations[0], "episodes": episodes})
     _check_merged(dest, episodes)
+
+
+def current_env_id(env_id: str) -> str:
+    """`env_id` with the current module prefix: ``GYM_MODULE_PREFIX + TASK``.
+
+    `env_id` is ``TASK`` or ``MODULE:TASK`` with any module, e.g. the older prefix ``maniskill_dda:``.
+    """
+    return GYM_MODULE_PREFIX + env_id.rpartition(":")[2]
+
+
+def _use_current_env_id(meta_path: Path) -> None:
+    """Rewrite the env id of the trajectory metadata at `meta_path` with the current prefix, atomically."""
+    meta = json.loads(meta_path.read_text())
+    env_id = meta["env_info"]["env_id"]
+    if env_id != current_env_id(env_id):
+        meta["env_info"]["env_id"] = current_env_id(env_id)
+        write_json_atomic(meta_path, meta)
 
 
 def _check_merged(dest: Path, episodes: list[dict]) -> None:

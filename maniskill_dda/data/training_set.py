@@ -537,7 +537,7 @@ def build_training_set(
 
 # ---------------------------------------------------------------------------------------------- CLI
 def build_dataset_cli(
-    demos: list[Path],
+    demo_folders: list[Path],
     out: Path,
     cameras: tuple[str, ...] | None = None,
     image_size: int | None = None,
@@ -553,7 +553,7 @@ def build_dataset_cli(
     are stored in the file.
 
     Args:
-        demos: demo folders: task folders, or the OUT folders of `mdda collect`.
+        demo_folders: demo folders: task folders, or the OUT folders of `mdda collect`.
         out: the training set file (.h5).
         cameras: cameras to keep (default: those every demo has).
         image_size: the image size the demos must have (default: theirs; images are never resized).
@@ -562,7 +562,7 @@ def build_dataset_cli(
         val_fraction: fraction of each task's episodes kept for validation.
         seed: seed of the train/validation split.
     """
-    summary = build_training_set(demos, out, cameras=cameras, image_size=image_size, nhist=nhist,
+    summary = build_training_set(demo_folders, out, cameras=cameras, image_size=image_size, nhist=nhist,
                                  traj_len=traj_len, val_fraction=val_fraction, seed=seed, progress=True)
     st = summary["stats"]
     print(f"wrote {summary['path']}: {summary['num_samples']} samples from {summary['num_episodes']} episodes of "

@@ -17,10 +17,15 @@ from maniskill_dda.tasks.common.registry import FAMILIES
 from maniskill_dda.control import KeyposeExecutor
 from maniskill_dda.heap import freeze_heap
 
-#: the single-instruction (RLBench-mirror) tasks
-TASK_IDS = sorted(TASKS)
-#: every registered task of every family (CALVIN's play table too): what the generic task tests cover
-ALL_TASK_IDS = sorted(t for tasks in FAMILIES.values() for t in tasks)
+#: families whose own test module runs the generic checks on one env per task (tests/test_maniskill_family.py
+#: for ManiSkill's tasks): the suite-wide parametrisations below leave them out, so each env is built once
+OWN_TEST_FAMILIES = frozenset({"maniskill"})
+#: the single-instruction tasks of this repository's own families (the RLBench mirror)
+TASK_IDS = sorted(t for t, cls in TASKS.items() if cls.task_family not in OWN_TEST_FAMILIES)
+#: every task of this repository's own families (CALVIN's play table too): what the generic task tests cover
+ALL_TASK_IDS = sorted(t for family, tasks in FAMILIES.items() if family not in OWN_TEST_FAMILIES for t in tasks)
+#: every registered task of every family
+EVERY_TASK_ID = sorted(t for tasks in FAMILIES.values() for t in tasks)
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ import sys
 import h5py
 import numpy as np
 import pytest
-from conftest import ALL_TASK_IDS, TASK_IDS
+from conftest import EVERY_TASK_ID, TASK_IDS
 
 from maniskill_dda.data.collect import CollectRequest, collect_task
 from maniskill_dda.data.observation_store import read_observation
@@ -204,10 +204,10 @@ def test_tasks_command_lists_every_task_as_json():
     proc = _mdda("tasks", "--json")
     assert proc.returncode == 0, proc.stderr
     rows = json.loads(proc.stdout)
-    assert sorted(r["task"] for r in rows) == ALL_TASK_IDS  # every family's
+    assert sorted(r["task"] for r in rows) == EVERY_TASK_ID  # every family's
     assert all(r["variations"] >= 1 and r["max_keyposes"] >= 1 for r in rows)
     table = _mdda("tasks")
-    assert all(t in table.stdout for t in ALL_TASK_IDS)
+    assert all(t in table.stdout for t in EVERY_TASK_ID)
 
 
 def test_the_peract18_listing_totals_our_variations_and_rlbenchs_249():

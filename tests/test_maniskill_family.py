@@ -15,7 +15,13 @@ from maniskill_dda.tasks.common.registry import FAMILIES
 from maniskill_dda.tasks.maniskill import MANISKILL_TABLETOP_TASKS
 from maniskill_dda.tasks.maniskill.pins import TASK_PINS, changed_pins
 
-import maniskill_dda  # noqa: F401  (registers the tasks)
+from maniskill_dda.check_task import (
+    check_docstring,
+    check_randomised,
+    check_unsolved_at_reset,
+    check_variations,
+    check_wrong_outcome,
+)
 from maniskill_dda.control import KeyposeExecutor
 from maniskill_dda.data.collect import CollectRequest, collect_task, make_env
 from maniskill_dda.data.expert import run_expert
@@ -153,6 +159,15 @@ def test_expert_solves_most_seeds(task, envs):
             assert 1 <= len(run.keyposes) <= env.unwrapped.max_keyposes
             assert all(abs(np.linalg.norm(k.quat) - 1) < 1e-6 for k in run.keyposes)
     assert sum(ok for _, ok, _ in results) >= 2, results
+
+
+@pytest.mark.parametrize("task", FAMILY_TASKS)
+def test_the_generic_task_checks_pass(task, envs):
+    # what tests/test_tasks_generic.py runs on this repository's own tasks, here on the family's one env per task
+    env, _ = envs(task)
+    results = [check_docstring(get_task_cls(task)), check_randomised(env, range(3)),
+               check_unsolved_at_reset(env, range(3)), check_variations(env, 5), check_wrong_outcome(env, range(3))]
+    assert all(r.passed for r in results), [r.line() for r in results if not r.passed]
 
 
 def test_an_expert_stopped_early_leaves_no_solution_running(envs):

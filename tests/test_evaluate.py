@@ -92,7 +92,10 @@ def test_report_table_from_results(oracle_result, tmp_path):
     out, _ = oracle_result
     table = report([out.parent], tmp_path / "table.md")
     assert (tmp_path / "table.md").read_text() == table
-    assert table.splitlines()[0].startswith("| policy | ") and "**mean** | worst task |" in table.splitlines()[0]
+    # the wide table is headed by the suite its tasks make up, then the policy rows with their mean and worst task
+    assert table.splitlines()[0] == f"Suite `peract18`, {len(TASK_IDS)} tasks:"
+    header = next(line for line in table.splitlines() if line.startswith("| policy | "))
+    assert "**mean** | worst task |" in header
     lines = table[table.index("| policy | task | success %"):].splitlines()  # the per-task table follows
     for task in TASK_IDS:
         row = next(line for line in lines if f"| {task} |" in line)

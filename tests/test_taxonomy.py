@@ -23,6 +23,7 @@ from maniskill_dda.evaluation.taxonomy import (
     NEAR,
     STEP_FIELDS,
     carried,
+    carries_taxonomy,
     classify,
     measure_prediction,
     referent_accuracy,
@@ -165,6 +166,7 @@ def test_results_from_before_the_taxonomy_are_classified_by_the_same_rules():
     from maniskill_dda.report import find_results
 
     results = [validate_result(f) for f in find_results([ROOT / "leaderboard" / "results"])]
+    results = [r for r in results if not any(carries_taxonomy(e) for e in r["episodes"])]  # made before it
     failed = [e for r in results for e in r["episodes"] if not e["success"] and "chain" not in e]
     if not failed:
         pytest.skip("no committed failed episodes")

@@ -58,6 +58,9 @@ class PandaTableEnv(BaseEnv):
     benchmark_variations: int | None = None
     #: predictions allowed per evaluation episode (and the expert's keypose budget)
     max_keyposes: int = 25
+    #: the share of seeds the scripted expert must solve (the generic tests, `mdda check-task`'s default): 0.9 for
+    #: the experts written here; a task whose expert comes from elsewhere states its measured rate
+    expert_success_floor: float = 0.9
     #: the cameras a task can render (what the evaluator checks a policy's cameras against)
     available_cameras: tuple[str, ...] = ()
     #: which evaluation episode runner plays this task (maniskill_dda.evaluation.episode.EPISODE_RUNNERS)

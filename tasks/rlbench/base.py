@@ -50,9 +50,6 @@ class RLBenchMirrorEnv(PandaTableEnv):
     #: predictions allowed per evaluation episode (and the expert's keypose budget): the
     #: RLBench protocol's 25 for every RLBench-mirror task
     max_keyposes: int = 25
-    #: the share of seeds the scripted expert must solve (the generic tests, `mdda check-task`'s default): 0.9 for
-    #: the experts written here; a task whose expert comes from elsewhere states its measured rate
-    expert_success_floor: float = 0.9
     available_cameras: tuple[str, ...] = RLBENCH_CAMERAS
 
     def __init__(

@@ -42,7 +42,7 @@ from maniskill_dda.evaluation.episode import TaskRunner, render_observation
 from maniskill_dda.evaluation.taxonomy import action_target
 from maniskill_dda.policies.base import Policy
 
-__all__ = ["DIFFER", "ReferentTrial", "referent_trials", "scored_keypose", "summarize_trials"]
+__all__ = ["DIFFER", "ReferentTrial", "choice_instructions", "referent_trials", "scored_keypose", "summarize_trials"]
 
 #: metres: expert targets closer than this are the same target
 DIFFER = 0.02
@@ -152,43 +152,51 @@ def _first_choice(text: str, names: Sequence[str]) -> str | None:
     return min(found)[1] if found else None
 
 
-def _swap_trials(runner: TaskRunner, task: str, seed: int, variation: int, positions: np.ndarray,
-                 max_search: int) -> list[ReferentTrial]:
-    """The instruction-swap protocol in the scene of (seed, variation), whose expert went to `positions`."""
-    base, cls = runner.base, type(runner.base)
-    runner.env.reset(seed=seed, options={"variation": variation, "reconfigure": True})
+def choice_instructions(base) -> tuple[dict[str, np.ndarray], dict[str, tuple[int, str]]]:
+    """The scene's choice objects (referent and distractors: name -> point) and, per choice that some variation's
+    instruction (in the scene's template) names first, that (variation, instruction); the referent's is the
+    scene's own."""
+    cls = type(base)
     objects = base.declare_objects() or {}
     choices = {n: o.points[0] for n, o in objects.items() if o.role in ("referent", "distractor")}
     referent = next((n for n, o in objects.items() if o.role == "referent"), None)
-    if referent is None or len(choices) < 2:
+    own = cls.instructions(base.variation)
+    template = own.index(base.instruction) if base.instruction in own else 0
+    asked = {referent: (int(base.variation), str(base.instruction))} if referent is not None else {}
+    for u in range(min(cls.num_variations, 500)):
+        texts = cls.instructions(u)
+        text = texts[template % len(texts)]
+        name = _first_choice(text, list(choices))
+        if name is not None and name not in asked:
+            asked[name] = (u, text)
+    return choices, asked
+
+
+def _swap_trials(runner: TaskRunner, task: str, seed: int, variation: int, positions: np.ndarray
+                 ) -> list[ReferentTrial]:
+    """The instruction-swap protocol in the scene of (seed, variation), whose expert went to `positions`."""
+    runner.env.reset(seed=seed, options={"variation": variation, "reconfigure": True})
+    choices, asked = choice_instructions(runner.base)
+    referent = next((n for n, (u, _) in asked.items() if u == variation), None)
+    if referent is None or len(asked) < 2:
         return []
     near = [i for i, p in enumerate(positions) if np.linalg.norm(p[:2] - choices[referent][:2]) <= DIFFER]
     if not near:
         return []
     k = near[0]
-    own = cls.instructions(variation)
-    template = own.index(base.instruction) if base.instruction in own else 0
-    asked = {variation: (None, referent)}
-    for u in range(min(cls.num_variations, max_search)):
-        texts = cls.instructions(u)
-        name = _first_choice(texts[template % len(texts)], list(choices))
-        if name is not None and name != referent and name not in {a[1] for a in asked.values()}:
-            asked[u] = (texts[template % len(texts)], name)
-    if len(asked) < 2:
-        return []
-    targets = {u: positions[k] + (choices[name] - choices[referent]) for u, (_, name) in asked.items()}
-    preds = _predict_at(runner, seed, variation, k, [text for text, _ in asked.values()])
+    targets = {u: positions[k] + (choices[name] - choices[referent]) for name, (u, _) in asked.items()}
+    texts = [None if u == variation else text for u, text in asked.values()]
+    preds = _predict_at(runner, seed, variation, k, texts)
     return [ReferentTrial(task, seed, u, "swap", k, *_score(pred, u, targets))
-            for u, pred in zip(asked, preds, strict=True)]
+            for (u, _), pred in zip(asked.values(), preds, strict=True)]
 
 
-def referent_trials(policy: Policy, task: str, seeds: Sequence[int], max_variations: int = 8,
-                    max_search: int = 500) -> list[dict]:
+def referent_trials(policy: Policy, task: str, seeds: Sequence[int], max_variations: int = 8) -> list[dict]:
     """Run the protocol on `task` for each seed; one :class:`ReferentTrial` (as a dict) per scored prediction.
 
     The reset protocol uses the first `max_variations` variations; the swap protocol looks for the other
-    choices' instructions among the first `max_search` variations. A seed whose expert fails, or where the
-    instruction changes nothing the protocol can score, gives no trials.
+    choices' instructions among the first 500 variations (:func:`choice_instructions`). A seed whose expert
+    fails, or where the instruction changes nothing the protocol can score, gives no trials.
     """
     runner = TaskRunner(task, policy, depth_noise=0.0, video_dir=None, reconfigure=True)
     try:
@@ -210,7 +218,7 @@ def referent_trials(policy: Policy, task: str, seeds: Sequence[int], max_variati
                     rows.append(ReferentTrial(task, seed, v, "reset", k, *_score(pred, v, targets)))
             else:
                 v, positions = next(iter(first.items()))
-                rows += _swap_trials(runner, task, seed, v, positions, max_search)
+                rows += _swap_trials(runner, task, seed, v, positions)
         return [asdict(r) for r in rows]
     finally:
         runner.close()

@@ -634,3 +634,20 @@ def test_lite0_checkpoint_leaves_out_the_pretrained_trunk(tmp_path) -> None:
     save_file(saved, str(tmp_path / "ckpt" / "model.safetensors"))
     with pytest.raises(ValueError, match=r"missing key.*backbone\.fpn\.output\.weight"):
         load_policy(tmp_path / "ckpt")
+
+
+def test_scene_token_norm_brings_the_lifted_tokens_to_unit_scale():
+    batch = make_batch()
+    rgb, xyz = torch.as_tensor(batch["rgb"]), torch.as_tensor(batch["xyz"])
+    plain, normed = build(), build(scene_token_norm=True)
+    normed.load_state_dict(plain.state_dict(), strict=False)  # the same trunk and FPN
+    with torch.no_grad():
+        raw, _, valid = plain.encode_images(rgb, xyz)
+        tokens, _, valid_n = normed.encode_images(rgb, xyz)
+    assert torch.equal(valid, valid_n)
+    assert not torch.allclose(raw[valid].mean(-1), torch.zeros(int(valid.sum())), atol=1e-3)  # unnormalised
+    per_token = tokens[valid]
+    assert torch.allclose(per_token.mean(-1), torch.zeros(len(per_token)), atol=1e-4)
+    assert torch.allclose(per_token.std(-1, unbiased=False), torch.ones(len(per_token)), atol=1e-2)
+    # the norm is part of the trained state and is saved with it
+    assert any(k.startswith("scene_norm.") for k in normed.state_dict())

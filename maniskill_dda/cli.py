@@ -471,6 +471,7 @@ def train(
     seed: int | None = None,
     set: tuple[str, ...] = (),  # noqa: A002  (the flag is --set)
     device: Literal["cpu", "cuda", "auto"] | None = None,
+    init: Path | None = None,
 ) -> None:
     """Train --policy on --data (training sets from `mdda build-dataset`, or demo folders) into --out RUN.
 
@@ -492,6 +493,8 @@ def train(
         set: KEY=VALUE overrides of any policy or training config field (batch_size, val_every, augment, ...;
             values parsed as JSON; `mdda config --policy P` lists every field; an unknown key is an error).
         device: where to train; auto takes cuda when available (default cpu).
+        init: start from this checkpoint's weights (a fine-tune, or a config that adds modules, which
+            start fresh); shorthand for --set init_from=PATH.
     """
     from maniskill_dda.train import resolve_configs, resolve_training_data
     from maniskill_dda.train import train as run_training
@@ -499,6 +502,10 @@ def train(
     overrides = _parse_overrides(set)
     if attention is not None:
         overrides["attention"] = attention
+    if init is not None:
+        from maniskill_dda.policies.checkpoint import resolve_checkpoint
+
+        overrides["init_from"] = str(resolve_checkpoint(init))
     # A bad policy, preset, key or value (--steps -1) fails here, before demo folders are built into a dataset.
     resolve_configs(policy, out, preset, steps=steps, resume=resume, seed=seed, overrides=overrides, device=device)
     paths = resolve_training_data(list(data), out)

@@ -33,6 +33,7 @@ from maniskill_dda.policies.checkpoint import (
     rng_state,
     save_checkpoint,
     set_rng_state,
+    warm_start,
 )
 from maniskill_dda.train_config import TrainConfig, split_values
 
@@ -319,6 +320,10 @@ def train(
         seconds_before = float(state.get("seconds", 0.0))
         history = list(state.get("validation", []))
         set_rng_state(state["rng"])
+    elif tcfg.init_from:
+        fresh = warm_start(model, tcfg.init_from, stats)
+        if ctx.is_main:
+            print(f"started from {tcfg.init_from}; {len(fresh)} fresh tensor(s): {fresh[:6]}")
     broadcast_parameters(model, ctx.world_size)
     if start >= total_steps:
         return TrainResult(start, losses, best, out, model)
@@ -373,6 +378,8 @@ def train(
             if improved:
                 best = selection_error(val)
                 save_checkpoint(out / "best", model, stats, train_config=tcfg)
+            if tcfg.keep_checkpoints:
+                save_checkpoint(out / "steps" / str(done), model, stats, train_config=tcfg)
             save_checkpoint(out / "last", model, stats, {
                 "optimizer": optimizer.state_dict(), "step": done, "losses": losses, "best": best,
                 "rng": rng_state(), "seconds": val["time/train_seconds"], "validation": history},

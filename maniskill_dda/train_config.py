@@ -46,6 +46,13 @@ class TrainConfig:
         device: ``"cpu"``, ``"cuda"`` or ``"auto"``.
         processes: data-parallel processes; more than 1 needs ``torchrun --nproc-per-node N``
             (the loop checks that the world size agrees).
+        init_from: a checkpoint (run folder or its best/ or last/) whose weights start the run
+            instead of a fresh initialisation: a fine-tune, or a model that adds modules to a
+            trained one (those start fresh). Every weight it holds must exist in the new model
+            with the same shape, and its workspace bounds must equal the data's. Only read when
+            the run starts; ``""``: none.
+        keep_checkpoints: also keep an inference checkpoint at every validation, in
+            ``RUN/steps/<step>``, for success-against-training-time curves.
     """
 
     train_steps: int = 1000
@@ -56,6 +63,8 @@ class TrainConfig:
     augment: bool = True
     device: str = "cpu"
     processes: int = 1
+    init_from: str = ""
+    keep_checkpoints: bool = False
 
     def __post_init__(self) -> None:
         self.validate()

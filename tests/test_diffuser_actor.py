@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 from types import SimpleNamespace
 
@@ -97,8 +98,11 @@ def make_obs(batch: dict, i: int = 0) -> PosedObservation:
 @pytest.mark.parametrize("variant", [dict(), dict(mode="trajectory", traj_len=3, action_space="relative"),
                                      dict(position_prediction="epsilon", position_values=False,
                                           num_traj_lang_layers=0, target_loss_weight=0.0),
-                                     dict(target_head="grounded", target_attention_bias=True)],
-                         ids=["keypose-absolute", "trajectory-relative", "keypose-epsilon-plain", "grounded-bias"])
+                                     dict(target_head="grounded", target_attention_bias=True),
+                                     dict(target_token=True),
+                                     dict(mode="trajectory", traj_len=3, action_space="relative", target_token=True)],
+                         ids=["keypose-absolute", "trajectory-relative", "keypose-epsilon-plain", "grounded-bias",
+                              "target-token", "target-token-relative"])
 def test_denoiser_translation_invariance(attention: str, variant: dict) -> None:
     model = build(attention=attention, **variant).double().eval()
     randomise_adaln(model)
@@ -139,8 +143,9 @@ def test_denoiser_translation_invariance(attention: str, variant: dict) -> None:
 
 
 @pytest.mark.parametrize("options", [dict(), dict(token_colour=True),
-                                     dict(target_head="grounded", target_attention_bias=True)],
-                         ids=["default", "token-colour", "grounded-target-bias"])
+                                     dict(target_head="grounded", target_attention_bias=True),
+                                     dict(target_head="grounded", target_token=True)],
+                         ids=["default", "token-colour", "grounded-target-bias", "grounded-target-token"])
 def test_loss_finite_and_gradients_reach_every_parameter(options: dict) -> None:
     model = build(**options)
     randomise_adaln(model)
@@ -651,3 +656,29 @@ def test_scene_token_norm_brings_the_lifted_tokens_to_unit_scale():
     assert torch.allclose(per_token.std(-1, unbiased=False), torch.ones(len(per_token)), atol=1e-2)
     # the norm is part of the trained state and is saved with it
     assert any(k.startswith("scene_norm.") for k in normed.state_dict())
+
+
+def test_target_token_sits_at_the_expected_position_of_the_scores_and_steers_the_denoiser():
+    model = build(target_token=True).double().eval()
+    randomise_adaln(model)
+    gen = torch.Generator().manual_seed(5)
+    b, n, c = 1, 12, model.config.embedding_dim
+    tokens = torch.randn(b, n, c, generator=gen, dtype=torch.float64)
+    positions = 0.5 * torch.randn(b, n, 3, generator=gen, dtype=torch.float64)
+    text, padding = torch.randn(b, TEXT_LEN, TEXT_DIM, generator=gen, dtype=torch.float64), None
+    proprio = 0.3 * torch.randn(b, 2, 3, generator=gen, dtype=torch.float64)
+    ctx = model.condition(tokens, positions, text, padding, proprio)
+    weights = ctx.target_logits.softmax(-1)
+    assert torch.allclose(ctx.target_position, (weights[..., None] * positions).sum(1))
+
+    def predict(target_logits: torch.Tensor) -> torch.Tensor:
+        weights = target_logits.softmax(-1)[..., None]
+        moved = dataclasses.replace(ctx, target_logits=target_logits, target_position=(weights * positions).sum(1),
+                                    target_feature=model.target_embedding + (weights * ctx.tokens).sum(1))
+        noisy = torch.zeros(b, 1, 3, dtype=torch.float64)
+        return model.denoise(noisy, torch.zeros(b, 1, 6, dtype=torch.float64), torch.tensor([5]), moved)[0]
+
+    # Scores peaked on two different tokens give two different predictions from the same scene.
+    peak_a, peak_b = torch.full((b, n), -30.0, dtype=torch.float64), torch.full((b, n), -30.0, dtype=torch.float64)
+    peak_a[0, 2], peak_b[0, 9] = 0.0, 0.0
+    assert float((predict(peak_a) - predict(peak_b)).abs().max()) > 1e-3

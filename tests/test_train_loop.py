@@ -251,3 +251,37 @@ def test_processes_must_match_the_world_size(tmp_path, synthetic):
     with pytest.raises(ValueError, match="does not split evenly"):
         _train(tmp_path / "b", steps=1, overrides={"cameras": ("front",), "image_size": 16, "processes": 3,
                                                    "batch_size": 4})
+
+
+def test_init_from_starts_from_a_checkpoint_and_refuses_one_that_does_not_fit(tmp_path, synthetic):
+    _train(tmp_path / "a", steps=6)
+    source = tmp_path / "a" / "run" / "last"
+    trained = load_policy(source).state_dict()
+    # lr 1e-12: the warm-started weights are the source's, not a fresh initialisation.
+    _train(tmp_path / "b", steps=1, overrides={"cameras": ("front",), "image_size": 16, "lr": 1e-12,
+                                               "init_from": str(source)})
+    warm = load_policy(tmp_path / "b" / "run", which="last").state_dict()
+    assert all(torch.allclose(warm[k], trained[k], atol=1e-9) for k in trained)
+    cold = _train(tmp_path / "c", steps=1, overrides={"cameras": ("front",), "image_size": 16, "lr": 1e-12})
+    assert not all(torch.allclose(cold.model.state_dict()[k], trained[k]) for k in trained)
+    record = json.loads((tmp_path / "b" / "run" / "run.json").read_text())
+    assert record["train"]["init_from"] == str(source)
+
+    with pytest.raises(ValueError, match="do not fit the new model"):
+        _train(tmp_path / "d", steps=1, overrides={"cameras": ("front",), "image_size": 16, "hidden": 5,
+                                                   "init_from": str(source)})
+    stats = json.loads((source / "stats.json").read_text())
+    (source / "stats.json").write_text(json.dumps({**stats, "workspace_max": [2, 2, 2]}))
+    with pytest.raises(ValueError, match="workspace bounds"):
+        _train(tmp_path / "e", steps=1, overrides={"cameras": ("front",), "image_size": 16,
+                                                   "init_from": str(source)})
+
+
+def test_keep_checkpoints_keeps_one_per_validation(tmp_path, synthetic):
+    _train(tmp_path, steps=6, overrides={"cameras": ("front",), "image_size": 16, "keep_checkpoints": True})
+    run = tmp_path / "run"
+    assert sorted(p.name for p in (run / "steps").iterdir()) == ["3", "6"]
+    at_6, last = load_policy(run / "steps" / "6").state_dict(), load_policy(run, which="last").state_dict()
+    assert all(torch.equal(at_6[k], last[k]) for k in last)
+    at_3 = load_policy(run / "steps" / "3").state_dict()
+    assert not all(torch.equal(at_3[k], last[k]) for k in last)

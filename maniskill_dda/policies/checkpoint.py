@@ -9,6 +9,7 @@ Layout of a run folder `RUN/`:
     RUN/last/   the latest checkpoint (with `train_state.safetensors` + `train_state.json`)
     RUN/best/   the checkpoint with the best validation position error
     RUN/tb/     TensorBoard scalars
+    RUN/steps/<step>/  an inference checkpoint per validation (``keep_checkpoints``)
 Nothing is pickled: tensors go to safetensors, everything else to JSON. Every folder is
 written under a temporary name and renamed into place, so a crash never leaves a
 half-written checkpoint.
@@ -132,6 +133,32 @@ def load_trained_state(policy: Policy, state: dict[str, torch.Tensor], source: s
         raise ValueError(f"checkpoint {source} does not match the model built from its config: "
                          f"{len(missing)} missing key(s) {missing[:5]}, {len(result.unexpected_keys)} unexpected "
                          f"key(s) {result.unexpected_keys[:5]}")
+
+
+def warm_start(policy: Policy, path: str | Path, stats: DatasetStats) -> list[str]:
+    """Load a checkpoint's weights into a new ``policy`` (``TrainConfig.init_from``); returns the fresh keys.
+
+    Every tensor of the checkpoint must exist in ``policy`` with the same shape, and its
+    workspace bounds must equal ``stats``' (positions are normalised with them). Keys of the
+    policy that the checkpoint lacks (modules the new config adds) keep their initialisation.
+    """
+    folder = resolve_checkpoint(path)
+    theirs = DatasetStats.from_dict(read_json(folder / STATS_FILE, "checkpoint dataset statistics"))
+    if not (np.allclose(theirs.workspace_min, stats.workspace_min) and
+            np.allclose(theirs.workspace_max, stats.workspace_max)):
+        raise ValueError(f"init_from {folder}: its workspace bounds {theirs.workspace_min}..{theirs.workspace_max} "
+                         f"differ from the data's {stats.workspace_min}..{stats.workspace_max}; train on the "
+                         f"same data (or data with the same bounds), or start from scratch")
+    state = _load_tensors(folder / MODEL_FILE)
+    own = policy.state_dict()
+    bad = [f"{k} {tuple(v.shape)} vs {tuple(own[k].shape) if k in own else 'absent'}"
+           for k, v in state.items() if k not in own or own[k].shape != v.shape]
+    if bad:
+        raise ValueError(f"init_from {folder}: {len(bad)} weight(s) do not fit the new model, e.g. {bad[:3]}; "
+                         f"the new config may change a size (embedding_dim, cameras, ...) but only add modules")
+    policy.load_state_dict(state, strict=False)
+    skip = policy.pretrained_prefixes()
+    return sorted(k for k in own if k not in state and not any(k.startswith(p) for p in skip))
 
 
 def resolve_checkpoint(path: str | Path, which: str = "best") -> Path:

@@ -134,6 +134,14 @@ class DiffuserActorConfig(PolicyConfig):
             trajectory -> scene cross-attention (every head), so the denoiser looks first where the
             scene tokens say the target is (needs ``target_loss_weight > 0``; translation
             invariant: the scores depend on token content only). Not in the paper.
+        target_token: give the denoiser the target scores' expected position ``p* = sum_k
+            softmax(scores)_k p_k`` as one more token of its self-attention over [trajectory; FPS
+            tokens] (a learned embedding plus the score-weighted scene feature, at rotary position
+            ``p*``), and add an MLP of its offset from the gripper to the conditioning of every
+            denoiser layer. The scores alone mark the referent without moving the prediction (the
+            denoiser reads them only through attention to N tokens); this is a direct path.
+            Translation invariant (positions enter relative to the trajectory tokens and the
+            gripper). Needs ``target_loss_weight > 0``. Not in the paper.
         noise_samples: noise draws and timesteps per encoded scene in one training step (the
             scene encoding is computed once and shared by them).
     Optimiser: the fields of :class:`~maniskill_dda.policies.base.PolicyConfig` (lr, a constant LR
@@ -187,6 +195,7 @@ class DiffuserActorConfig(PolicyConfig):
     target_head: str = "linear"
     target_point: str = "keypose"
     target_attention_bias: bool = False
+    target_token: bool = False
     noise_samples: int = 1
     train_defaults: ClassVar[dict[str, Any]] = {"train_steps": 100_000, "val_every": 1000}
 
@@ -248,6 +257,8 @@ class DiffuserActorConfig(PolicyConfig):
             raise ValueError("config.target_point='referent' trains the auxiliary scores: set target_loss_weight > 0")
         if self.target_attention_bias and self.target_loss_weight <= 0:
             raise ValueError("config.target_attention_bias needs the target scores: set target_loss_weight > 0")
+        if self.target_token and self.target_loss_weight <= 0:
+            raise ValueError("config.target_token needs the target scores: set target_loss_weight > 0")
         if self.noise_samples < 1:
             raise ValueError(f"config.noise_samples must be >= 1, got {self.noise_samples}")
         if not 0.0 <= self.dropout < 1.0:
@@ -361,6 +372,7 @@ CPU_PRESET: dict[str, Any] = {
     "target_loss_weight": 1.0,
     "target_loss_temperature": 0.02,
     "target_attention_bias": False,
+    "target_token": False,
     "noise_samples": 4,
     "lr": 3e-4,
     "lr_schedule": "cosine",

@@ -29,6 +29,8 @@ Pipeline (B samples, V cameras, T poses, C = ``embedding_dim``):
    and an instruction token, through two Linear maps),
    trained towards the tokens nearest the next keypose (soft cross-entropy, as Act3D's
    ghost-point loss), so that the scene tokens mark the target the denoiser has to find.
+   With ``target_token`` the scores' expected position becomes one more token of the
+   denoiser's self-attention, and its offset from the gripper joins the AdaLN conditioning.
 
 Steps 1-4 (and 6) depend on the observation only: :meth:`DiffuserActor.encode` runs them once
 per observation (and once per training sample for ``noise_samples`` noise draws) and
@@ -111,6 +113,8 @@ class SceneContext:
         language: (B, L, C) projected instruction tokens.
         language_padding: (B, L) True at padding.
         target_logits: (B, N) the auxiliary per-token target scores (None when the loss is off).
+        target_position: (B, 3) normalised expected position of those scores (``target_token``).
+        target_feature: (B, C) the target token's features (``target_token``).
     """
 
     tokens: torch.Tensor
@@ -124,6 +128,8 @@ class SceneContext:
     language: torch.Tensor
     language_padding: torch.Tensor | None
     target_logits: torch.Tensor | None = None
+    target_position: torch.Tensor | None = None
+    target_feature: torch.Tensor | None = None
 
     def repeat(self, k: int) -> SceneContext:
         """Each batch item repeated ``k`` times in a row (B*k items), to share one encoding among k noise draws."""
@@ -182,6 +188,9 @@ class DiffuserActor(Policy):
         grounded = config.target_loss_weight > 0 and config.target_head == "grounded"
         self.ground_visual = nn.Linear(c, c) if grounded else None
         self.ground_language = nn.Linear(c, c) if grounded else None
+        self.target_embedding = nn.Parameter(torch.randn(c) * 0.02) if config.target_token else None
+        self.target_offset_mlp = (nn.Sequential(nn.Linear(3, c), nn.ReLU(), nn.Linear(c, c))
+                                  if config.target_token else None)
         self.proprio_queries = nn.Parameter(torch.randn(config.nhist, c) * 0.02)
         self.proprio_scene = AttentionStack(config.num_proprio_layers, c, heads, kind="cross", **layer)
         self.proprio_mlp = nn.Sequential(nn.Linear(config.nhist * c, c), nn.ReLU(), nn.Linear(c, c))
@@ -301,10 +310,16 @@ class DiffuserActor(Policy):
             if self.ground_visual is not None:
                 target_logits = target_logits + self.grounding_scores(scene_tokens, lang, text_padding)
             target_logits = target_logits.masked_fill(~valid, float("-inf"))
+        target_position = target_feature = None
+        if self.target_embedding is not None:
+            weights = target_logits.softmax(-1)[..., None]
+            target_position = (weights * scene_positions).sum(1)
+            target_feature = self.target_embedding.to(tokens.dtype) + (weights * tokens).sum(1)
         return SceneContext(tokens=tokens, positions=scene_positions, fps_tokens=fps_tokens,
                             fps_positions=fps_positions, proprio=self.proprio_mlp(proprio.flatten(1)),
                             anchor=proprio_positions[:, -1], valid=valid, fps_valid=gather_tokens(valid, idx),
-                            language=lang, language_padding=text_padding, target_logits=target_logits)
+                            language=lang, language_padding=text_padding, target_logits=target_logits,
+                            target_position=target_position, target_feature=target_feature)
 
     def grounding_scores(
         self, visual: torch.Tensor, language: torch.Tensor, padding: torch.Tensor | None
@@ -348,6 +363,8 @@ class DiffuserActor(Policy):
         x = self.traj_in(torch.cat([xyz_in, noisy_rotation], -1)) + self.traj_index.to(noisy_position.dtype)
         step = sinusoidal_embedding(timesteps, self.config.embedding_dim).to(noisy_position.dtype)
         cond = self.time_mlp(step) + context.proprio
+        if context.target_position is not None:
+            cond = cond + self.target_offset_mlp(context.target_position - context.anchor)
 
         scene_mask = ~context.valid
         if self.config.target_attention_bias and context.target_logits is not None:
@@ -359,6 +376,10 @@ class DiffuserActor(Policy):
         joint = torch.cat([x, context.fps_tokens], 1)
         joint_pos = torch.cat([pos, context.fps_positions], 1)
         joint_pad = torch.cat([torch.zeros(x.shape[:2], dtype=torch.bool, device=x.device), ~context.fps_valid], 1)
+        if context.target_feature is not None:
+            joint = torch.cat([joint, context.target_feature[:, None]], 1)
+            joint_pos = torch.cat([joint_pos, context.target_position[:, None]], 1)
+            joint_pad = torch.cat([joint_pad, joint_pad.new_zeros(joint_pad.shape[0], 1)], 1)
         joint = self.joint(joint, pos=joint_pos, cond=cond, padding_mask=joint_pad)
         pos_feats = self.position_branch(joint, pos=joint_pos, cond=cond, padding_mask=joint_pad)[:, :t_len]
         rot_feats = self.rotation_branch(joint, pos=joint_pos, cond=cond, padding_mask=joint_pad)[:, :t_len]

@@ -99,10 +99,10 @@ def make_obs(batch: dict, i: int = 0) -> PosedObservation:
                                      dict(position_prediction="epsilon", position_values=False,
                                           num_traj_lang_layers=0, target_loss_weight=0.0),
                                      dict(target_head="grounded", target_attention_bias=True),
-                                     dict(target_token=True),
+                                     dict(target_token=True, target_token_pool="peak"),
                                      dict(mode="trajectory", traj_len=3, action_space="relative", target_token=True)],
                          ids=["keypose-absolute", "trajectory-relative", "keypose-epsilon-plain", "grounded-bias",
-                              "target-token", "target-token-relative"])
+                              "target-token-peak", "target-token-relative"])
 def test_denoiser_translation_invariance(attention: str, variant: dict) -> None:
     model = build(attention=attention, **variant).double().eval()
     randomise_adaln(model)
@@ -682,3 +682,17 @@ def test_target_token_sits_at_the_expected_position_of_the_scores_and_steers_the
     peak_a, peak_b = torch.full((b, n), -30.0, dtype=torch.float64), torch.full((b, n), -30.0, dtype=torch.float64)
     peak_a[0, 2], peak_b[0, 9] = 0.0, 0.0
     assert float((predict(peak_a) - predict(peak_b)).abs().max()) > 1e-3
+
+
+def test_peak_pooling_keeps_the_target_token_on_the_best_object():
+    model = build(target_token=True, target_token_pool="peak").double().eval()
+    positions = torch.zeros(1, 6, 3, dtype=torch.float64)
+    world = torch.tensor([[0.10, 0.0, 0.0], [0.11, 0.0, 0.0], [0.10, 0.01, 0.0],  # the best object
+                          [-0.20, 0.0, 0.0], [-0.21, 0.0, 0.0], [-0.20, 0.01, 0.0]], dtype=torch.float64)
+    positions[0] = model.normalizer.normalize(world)
+    logits = torch.tensor([[2.0, 1.5, 1.5, 1.9, 1.9, 1.9]], dtype=torch.float64)  # most mass on the other one
+    peak = model.normalizer.denormalize((model.target_weights(logits, positions)[..., None] * positions).sum(1))
+    assert float((peak[0] - world[:3].mean(0)).norm()) < 0.01
+    assert float(model.target_weights(logits, positions)[0, 3:].sum()) == 0.0
+    spread = model.normalizer.denormalize((logits.softmax(-1)[..., None] * positions).sum(1))
+    assert float((spread[0] - world[:3].mean(0)).norm()) > 0.1  # plain softmax pooling lands between them

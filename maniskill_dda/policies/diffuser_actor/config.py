@@ -40,6 +40,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "sampler": ("ddpm", "ddim"),
     "target_head": ("linear", "grounded"),
     "target_point": ("keypose", "referent"),
+    "target_token_pool": ("softmax", "peak"),
 }
 
 
@@ -142,6 +143,10 @@ class DiffuserActorConfig(PolicyConfig):
             denoiser reads them only through attention to N tokens); this is a direct path.
             Translation invariant (positions enter relative to the trajectory tokens and the
             gripper). Needs ``target_loss_weight > 0``. Not in the paper.
+        target_token_pool: how the target token's position and feature pool the scores:
+            ``"softmax"`` over every token, or ``"peak"``: the softmax restricted to the tokens
+            within ``2 * target_loss_temperature`` metres of the best-scoring one, so that score
+            mass on other objects (a second colour, the table) does not pull ``p*`` off the peak.
         noise_samples: noise draws and timesteps per encoded scene in one training step (the
             scene encoding is computed once and shared by them).
     Optimiser: the fields of :class:`~maniskill_dda.policies.base.PolicyConfig` (lr, a constant LR
@@ -196,6 +201,7 @@ class DiffuserActorConfig(PolicyConfig):
     target_point: str = "keypose"
     target_attention_bias: bool = False
     target_token: bool = False
+    target_token_pool: str = "softmax"
     noise_samples: int = 1
     train_defaults: ClassVar[dict[str, Any]] = {"train_steps": 100_000, "val_every": 1000}
 
@@ -373,6 +379,7 @@ CPU_PRESET: dict[str, Any] = {
     "target_loss_temperature": 0.02,
     "target_attention_bias": False,
     "target_token": False,
+    "target_token_pool": "softmax",
     "noise_samples": 4,
     "lr": 3e-4,
     "lr_schedule": "cosine",

@@ -312,7 +312,7 @@ class DiffuserActor(Policy):
             target_logits = target_logits.masked_fill(~valid, float("-inf"))
         target_position = target_feature = None
         if self.target_embedding is not None:
-            weights = target_logits.softmax(-1)[..., None]
+            weights = self.target_weights(target_logits, scene_positions)[..., None]
             target_position = (weights * scene_positions).sum(1)
             target_feature = self.target_embedding.to(tokens.dtype) + (weights * tokens).sum(1)
         return SceneContext(tokens=tokens, positions=scene_positions, fps_tokens=fps_tokens,
@@ -320,6 +320,15 @@ class DiffuserActor(Policy):
                             anchor=proprio_positions[:, -1], valid=valid, fps_valid=gather_tokens(valid, idx),
                             language=lang, language_padding=text_padding, target_logits=target_logits,
                             target_position=target_position, target_feature=target_feature)
+
+    def target_weights(self, target_logits: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
+        """Pooling weights (B, N) of the target token over the scene tokens (``config.target_token_pool``)."""
+        if self.config.target_token_pool == "peak":
+            world = self.normalizer.denormalize(positions)
+            peak = world.gather(1, target_logits.argmax(-1)[:, None, None].expand(-1, 1, 3))
+            near = (world - peak).norm(dim=-1) <= 2 * self.config.target_loss_temperature
+            target_logits = target_logits.masked_fill(~near, float("-inf"))
+        return target_logits.softmax(-1)
 
     def grounding_scores(
         self, visual: torch.Tensor, language: torch.Tensor, padding: torch.Tensor | None

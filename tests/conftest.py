@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 from collections import Counter
+from pathlib import Path
 
 import gymnasium as gym
 import maniskill_dda.tasks  # noqa: F401  (registers the tasks)
@@ -148,3 +149,10 @@ def pytest_pyfunc_call(pyfuncitem):
         pytest.fail(f"failed under {forced} ({want}), run in a subprocess:\n{proc.stdout[-6000:]}{proc.stderr[-2000:]}",
                     pytrace=False)
     return True
+
+
+def oracle_board(runs: Path, extra_entries: str = "", suite: str = "tiny1") -> str:
+    """A one-episode leaderboard TOML whose runs go to ``runs``: an oracle entry ``o`` on ``suite``,
+    then ``extra_entries`` (TOML text)."""
+    return (f'[protocol]\nepisodes = 1\nruns = "{runs}"\n'
+            f'[entries.o]\npolicy = "oracle"\neval_suite = "{suite}"\n{extra_entries}')

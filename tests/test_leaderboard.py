@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
+from conftest import oracle_board
 
 from maniskill_dda.evaluation import RESULT_KIND, evaluate, make_policy, resolve_checkpoint, validate_result
 from maniskill_dda.report import (
@@ -87,8 +88,6 @@ def test_report_fills_every_block_a_readme_has(tmp_path):
 
 
 def test_leaderboard_run_regenerates_its_own_readme_and_the_landing_one(tmp_path, monkeypatch):
-    import textwrap
-
     from maniskill_dda.tasks import suites
 
     from maniskill_dda.sweeps import leaderboard as lb
@@ -96,14 +95,7 @@ def test_leaderboard_run_regenerates_its_own_readme_and_the_landing_one(tmp_path
     monkeypatch.setitem(suites.SUITES, "tiny1", suites.Suite("tiny1", ("RLB-SlideBlock-v1",), ("front",), 1, "one"))
     board = tmp_path / "board"
     (board / "lb.toml").parent.mkdir()
-    (board / "lb.toml").write_text(textwrap.dedent(f"""\
-        [protocol]
-        episodes = 1
-        runs = "{tmp_path / 'runs'}"
-        [entries.o]
-        policy = "oracle"
-        eval_suite = "tiny1"
-        """))
+    (board / "lb.toml").write_text(oracle_board(tmp_path / "runs"))
     evaluate(make_policy("oracle"), ["RLB-SlideBlock-v1"], episodes=1, seed=0, out_json=board / "results" / "o.json")
     (board / "README.md").write_text(f"# board\n{README_START}\n{README_END}\n")
     landing = tmp_path / "README.md"

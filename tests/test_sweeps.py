@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import test_train_loop as toy  # registers the toy policy
+from conftest import oracle_board
 
 from maniskill_dda.io import FolderInUseError
 from maniskill_dda.report import readme_table
@@ -439,10 +440,7 @@ def test_an_oversized_checkpoint_fails_its_entry_and_the_others_still_run(tmp_pa
 
     monkeypatch.setitem(suites.SUITES, "tiny1", suites.Suite("tiny1", (CHEAP_TASK,), ("front",), 1, "one cheap task"))
     (tmp_path / "results").mkdir()
-    (tmp_path / "lb.toml").write_text(textwrap.dedent(f"""\
-        [protocol]
-        episodes = 1
-        runs = "{tmp_path / 'runs'}"
+    (tmp_path / "lb.toml").write_text(oracle_board(tmp_path / "runs", textwrap.dedent("""\
         [entries.big]
         policy = "3dda"
         preset = "cpu"
@@ -450,10 +448,7 @@ def test_an_oversized_checkpoint_fails_its_entry_and_the_others_still_run(tmp_pa
         demos_per_task = 1
         steps = 1
         eval_suite = "tiny1"
-        [entries.o]
-        policy = "oracle"
-        eval_suite = "tiny1"
-        """))
+        """)))
     real_run_local = executors.run_local
 
     def train_huge(batch, workers=1):  # a "training" that leaves weights too large for git
@@ -481,14 +476,7 @@ def test_reevaluating_an_entry_replaces_its_result_or_gives_the_old_one_back(tmp
 
     monkeypatch.setitem(suites.SUITES, "tiny1", suites.Suite("tiny1", (CHEAP_TASK,), ("front",), 1, "one cheap task"))
     (tmp_path / "results").mkdir()
-    (tmp_path / "lb.toml").write_text(textwrap.dedent(f"""\
-        [protocol]
-        episodes = 1
-        runs = "{tmp_path / 'runs'}"
-        [entries.o]
-        policy = "oracle"
-        eval_suite = "tiny1"
-        """))
+    (tmp_path / "lb.toml").write_text(oracle_board(tmp_path / "runs"))
     result = tmp_path / "results" / "o.json"
     assert lb.run_leaderboard(tmp_path / "lb.toml", readme=None)["eval"] == 1
     old = json.loads(result.read_text())

@@ -673,8 +673,10 @@ def test_target_token_sits_at_the_expected_position_of_the_scores_and_steers_the
 
     def predict(target_logits: torch.Tensor) -> torch.Tensor:
         weights = target_logits.softmax(-1)[..., None]
-        moved = dataclasses.replace(ctx, target_logits=target_logits, target_position=(weights * positions).sum(1),
-                                    target_feature=model.target_embedding + (weights * ctx.tokens).sum(1))
+        position = (weights * positions).sum(1)
+        moved = dataclasses.replace(ctx, target_logits=target_logits, target_position=position,
+                                    target_feature=model.target_embedding + (weights * ctx.tokens).sum(1),
+                                    target_offset=model.target_offset_mlp(position - ctx.anchor))
         noisy = torch.zeros(b, 1, 3, dtype=torch.float64)
         return model.denoise(noisy, torch.zeros(b, 1, 6, dtype=torch.float64), torch.tensor([5]), moved)[0]
 

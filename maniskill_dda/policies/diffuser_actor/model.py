@@ -115,6 +115,8 @@ class SceneContext:
         target_logits: (B, N) the auxiliary per-token target scores (None when the loss is off).
         target_position: (B, 3) normalised expected position of those scores (``target_token``).
         target_feature: (B, C) the target token's features (``target_token``).
+        target_offset: (B, C) the embedded offset of ``target_position`` from the gripper, added to
+            the denoiser's conditioning (``target_token``; computed once per observation).
     """
 
     tokens: torch.Tensor
@@ -130,6 +132,7 @@ class SceneContext:
     target_logits: torch.Tensor | None = None
     target_position: torch.Tensor | None = None
     target_feature: torch.Tensor | None = None
+    target_offset: torch.Tensor | None = None
 
     def repeat(self, k: int) -> SceneContext:
         """Each batch item repeated ``k`` times in a row (B*k items), to share one encoding among k noise draws."""
@@ -310,16 +313,18 @@ class DiffuserActor(Policy):
             if self.ground_visual is not None:
                 target_logits = target_logits + self.grounding_scores(scene_tokens, lang, text_padding)
             target_logits = target_logits.masked_fill(~valid, float("-inf"))
-        target_position = target_feature = None
+        target_position = target_feature = target_offset = None
         if self.target_embedding is not None:
             weights = self.target_weights(target_logits, scene_positions)[..., None]
             target_position = (weights * scene_positions).sum(1)
             target_feature = self.target_embedding.to(tokens.dtype) + (weights * tokens).sum(1)
+            target_offset = self.target_offset_mlp(target_position - proprio_positions[:, -1])
         return SceneContext(tokens=tokens, positions=scene_positions, fps_tokens=fps_tokens,
                             fps_positions=fps_positions, proprio=self.proprio_mlp(proprio.flatten(1)),
                             anchor=proprio_positions[:, -1], valid=valid, fps_valid=gather_tokens(valid, idx),
                             language=lang, language_padding=text_padding, target_logits=target_logits,
-                            target_position=target_position, target_feature=target_feature)
+                            target_position=target_position, target_feature=target_feature,
+                            target_offset=target_offset)
 
     def target_weights(self, target_logits: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
         """Pooling weights (B, N) of the target token over the scene tokens (``config.target_token_pool``)."""
@@ -372,8 +377,8 @@ class DiffuserActor(Policy):
         x = self.traj_in(torch.cat([xyz_in, noisy_rotation], -1)) + self.traj_index.to(noisy_position.dtype)
         step = sinusoidal_embedding(timesteps, self.config.embedding_dim).to(noisy_position.dtype)
         cond = self.time_mlp(step) + context.proprio
-        if context.target_position is not None:
-            cond = cond + self.target_offset_mlp(context.target_position - context.anchor)
+        if context.target_offset is not None:
+            cond = cond + context.target_offset
 
         scene_mask = ~context.valid
         if self.config.target_attention_bias and context.target_logits is not None:

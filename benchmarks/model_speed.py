@@ -82,8 +82,9 @@ def synthetic_batch(config, batch_size: int, seed: int = 0) -> dict:
         return torch.cat([lo + torch.rand(b, n, 3, generator=gen) * (hi - lo), q / q.norm(dim=-1, keepdim=True),
                           torch.ones(b, n, 1)], -1)
 
-    return {"rgb": torch.rand(b, v, 3, s, s, generator=gen), "xyz": xyz, "proprio": poses(h), "action": poses(t),
-            "instruction": [INSTRUCTION] * b}
+    action = poses(t)
+    return {"rgb": torch.rand(b, v, 3, s, s, generator=gen), "xyz": xyz, "proprio": poses(h), "action": action,
+            "referent_position": action[:, -1, :3].clone(), "instruction": [INSTRUCTION] * b}
 
 
 def observation(batch: dict, cameras):
@@ -103,6 +104,7 @@ def run_one(args: SimpleNamespace, num_cameras: int) -> dict:
     from maniskill_dda.data.stats import DatasetStats
     from maniskill_dda.nn.text import TextEncoder
     from maniskill_dda.policies.base import get_policy_entry, make_configs
+    from maniskill_dda.train import autocast, forward_precision
 
     threads = args.threads if args.threads is not None else (1 if args.device == "cpu" else 0)
     if threads > 0:
@@ -155,11 +157,21 @@ def run_one(args: SimpleNamespace, num_cameras: int) -> dict:
 
     model.train()
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    precision = forward_precision(train_config.autocast, dev)
+    result["forward_precision"] = precision
+    if train_config.cache_image_features:  # what the training loop does: the features once, outside the steps
+        feats = model.image_features(batch["rgb"])
+        if feats is None:
+            raise SystemExit(f"{args.policy} has no frozen image features to cache; drop cache_image_features")
+        batch = {**batch, "image_features": feats}
+    result["cache_image_features"] = bool(train_config.cache_image_features)
+    compute_loss = torch.compile(model.compute_loss) if args.compile else model.compute_loss
     times = []
-    for i in range(1 + args.iters):  # one warm-up step (also allocates the AdamW state)
+    for i in range(1 + args.iters):  # one warm-up step (also allocates the AdamW state; compiles with --compile)
         sync()
         t0 = time.perf_counter()
-        loss, _ = model.compute_loss(batch)
+        with autocast(precision, dev):
+            loss, _ = compute_loss(batch)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -180,7 +192,9 @@ def worker_flags(settings: SimpleNamespace) -> list[str]:
     flags = []
     for key, value in vars(settings).items():
         for item in value if isinstance(value, tuple) else (value,):
-            if item is not None:  # None: the flag's default
+            if item is True:  # a switch
+                flags.append(f"--{key.replace('_', '-')}")
+            elif item is not None:  # None: the flag's default
                 flags += [f"--{key.replace('_', '-')}", str(item)]
     return flags
 
@@ -201,6 +215,7 @@ def main(
     device: str = "cpu",
     threads: int | None = None,
     set: Annotated[tuple[str, ...], tyro.conf.UseAppendAction] = (),  # noqa: A002  (the flag is --set)
+    compile: bool = False,  # noqa: A002  (the flag is --compile)
     worker: int | None = None,
 ) -> None:
     """Time each camera count of --cameras in its own process and print one JSON row each, then the table.
@@ -215,11 +230,15 @@ def main(
         batch_size: training batch size; none given: the preset's.
         device: the torch device, e.g. cpu or cuda.
         threads: torch threads; none given: 1 on the CPU, torch's default elsewhere; 0: torch's default.
-        set: KEY=VALUE config override, JSON value (repeat the flag for several).
+        set: KEY=VALUE config override, JSON value (repeat the flag for several); training keys apply
+            as in `mdda train` (``autocast``, ``cache_image_features``).
+        compile: time the training step with ``torch.compile`` of the policy's ``compute_loss`` (the
+            warm-up step compiles; its time is left out).
         worker: internal: time this camera count in this process and print its JSON row.
     """
     settings = SimpleNamespace(policy=policy, preset=preset, image_size=image_size, iters=iters, act_iters=act_iters,
-                               batch_size=batch_size, device=device, threads=threads, set=tuple(set))
+                               batch_size=batch_size, device=device, threads=threads, set=tuple(set),
+                               compile=compile or None)
     if worker is not None:
         print(json.dumps(run_one(settings, worker)), flush=True)
         return
@@ -258,7 +277,9 @@ def main(
               f"{r.get('act_ms_ddpm', float('nan')):>11.1f} {r.get('act_ms_ddim10', r.get('act_ms_act')):>14.1f} "
               f"{r['rss_base_mb']:>11.1f} "
               f"{r['peak_rss_act_mb']:>11.1f} {r['peak_rss_train_mb']:>13.1f}")
-    print(f"(DDPM = {rows[0].get('act_calls_ddpm')} denoiser calls, DDIM-10 = {rows[0].get('act_calls_ddim10')}; "
+    print(f"(training forward in {rows[0]['forward_precision']}; cached image features: "
+          f"{rows[0]['cache_image_features']}; torch.compile: {bool(compile)}; "
+          f"DDPM = {rows[0].get('act_calls_ddpm')} denoiser calls, DDIM-10 = {rows[0].get('act_calls_ddim10')}; "
           "a policy without a sampler has its one act() timing in the DDIM-10 column; "
           f"batch {rows[0]['batch_size']}; {rows[0]['threads']} torch thread(s); device {rows[0]['device']})")
 

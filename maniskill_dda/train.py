@@ -8,6 +8,7 @@ uninterrupted run. The model, the optimiser and the step are restored from `RUN/
 
 from __future__ import annotations
 
+import contextlib
 import math
 import shutil
 import time
@@ -87,9 +88,11 @@ def merge_stats(stats: list[DatasetStats]) -> DatasetStats:
     )
 
 
-def load_datasets(paths: list[Path], split: str, config: Any, augment: bool
+def load_datasets(paths: list[Path], split: str, config: Any, augment: bool, augment_space: str = "image",
+                  max_yaw: float = 0.1, max_shift: float = 0.03
                   ) -> tuple[ConcatDataset, DatasetStats, Callable[[list[dict]], dict]]:
-    """A concatenated KeyposeDataset over `paths` for `split`, the merged statistics and the batch collate."""
+    """A concatenated KeyposeDataset over `paths` for `split`, the merged statistics and the batch collate
+    (`augment_space`, `max_yaw` and `max_shift`: see :class:`~maniskill_dda.data.keypose_dataset.KeyposeDataset`)."""
     from torch.utils.data import ConcatDataset
 
     from maniskill_dda.data.keypose_dataset import KeyposeDataset, collate
@@ -98,7 +101,8 @@ def load_datasets(paths: list[Path], split: str, config: Any, augment: bool
         raise ValueError("no training data given: pass --data DIR (a dataset built from demos)")
     parts = [KeyposeDataset(p, split, cameras=tuple(config.cameras), augment=augment,
                             traj_mode=config.mode == "trajectory", nhist=config.nhist,
-                            traj_len=config.traj_len) for p in paths]
+                            traj_len=config.traj_len, augment_space=augment_space, max_yaw=max_yaw,
+                            max_shift=max_shift) for p in paths]
     stats = merge_stats([p.stats for p in parts])
     missing = [c for c in config.cameras if c not in stats.cameras]
     if missing:
@@ -108,6 +112,34 @@ def load_datasets(paths: list[Path], split: str, config: Any, augment: bool
     if len(dataset) == 0:
         raise ValueError(f"the {split} split of {[str(p) for p in paths]} is empty; collect more demos")
     return dataset, stats, collate
+
+
+def bf16_supported(device: torch.device) -> bool:
+    """Whether `device` runs bfloat16 natively: a CUDA GPU that reports it, or a CPU whose oneDNN has
+    native bf16 kernels (AVX512-BF16 or AMX); elsewhere bf16 is emulated and slower than float32."""
+    if device.type == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    if device.type == "cpu":
+        try:
+            return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+        except (AttributeError, RuntimeError):
+            return False
+    return False
+
+
+def forward_precision(autocast_kind: str, device: torch.device) -> str:
+    """The precision the training forward pass runs in: `autocast_kind` (``"none"`` or ``"bf16"``), or
+    ``"none"`` where `device` lacks native bf16 (:func:`bf16_supported`)."""
+    if autocast_kind == "bf16" and not bf16_supported(device):
+        return "none"
+    return autocast_kind
+
+
+def autocast(precision: str, device: torch.device) -> Any:
+    """The context the forward pass runs in: bfloat16 autocast for ``"bf16"``, a no-op for ``"none"``."""
+    if precision == "bf16":
+        return torch.autocast(device.type, dtype=torch.bfloat16)
+    return contextlib.nullcontext()
 
 
 def predict_sample(policy: Policy, sample: dict[str, Any]) -> Keypose | Trajectory:
@@ -300,7 +332,9 @@ def train(
     tcfg.processes = ctx.world_size
     tcfg.validate()
     total_steps, base_lr, lr_schedule = tcfg.train_steps, config.lr, config.lr_schedule
-    train_set, stats, collate = load_datasets(list(data), "train", config, augment=tcfg.augment)
+    train_set, stats, collate = load_datasets(list(data), "train", config, augment=tcfg.augment,
+                                              augment_space=tcfg.augment_space, max_yaw=tcfg.augment_max_yaw,
+                                              max_shift=tcfg.augment_max_shift)
     val_set, _, _ = load_datasets(list(data), "val", config, augment=False)
 
     seed = tcfg.seed
@@ -327,6 +361,15 @@ def train(
     broadcast_parameters(model, ctx.world_size)
     if start >= total_steps:
         return TrainResult(start, losses, best, out, model)
+    if tcfg.cache_image_features:
+        from maniskill_dda.data.feature_cache import CachedImageFeatures
+
+        train_set = CachedImageFeatures(train_set, model.image_features, progress=progress and ctx.is_main)
+        if ctx.is_main and progress:
+            print(f"cached the image features of {len(train_set)} samples ({train_set.nbytes / 2**20:.0f} MiB)")
+    precision = forward_precision(tcfg.autocast, ctx.device)
+    if ctx.is_main and precision != tcfg.autocast:
+        print(f"autocast={tcfg.autocast!r} is not supported on {ctx.device} here; training in float32")
 
     from tensorboardX import SummaryWriter
 
@@ -336,7 +379,7 @@ def train(
     run_record = {"policy": policy, "preset": config.preset, "data": [str(d) for d in data], "seed": seed,
                   "steps": total_steps, "processes": ctx.world_size, "device": str(ctx.device),
                   "steps_done": start, "train_seconds": seconds_before, "config": config.to_dict(),
-                  "train": tcfg.to_dict()}
+                  "train": tcfg.to_dict(), "forward_precision": precision}
     if ctx.is_main:
         write_json_atomic(out / "run.json", run_record)
     model.train()
@@ -350,7 +393,8 @@ def train(
         idx = shard_indices(idx, ctx.rank, ctx.world_size)
         torch.manual_seed(_step_seed(seed, step) + ctx.rank)  # + 0 in one process: the same draws as ever
         batch = _to_device(collate([train_set[int(i)] for i in idx]), ctx.device)
-        loss, metrics = model.compute_loss(batch)
+        with autocast(precision, ctx.device):
+            loss, metrics = model.compute_loss(batch)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"non-finite loss {loss.item()} at step {step}; lower lr or check the data")
         lr = learning_rate(base_lr, lr_schedule, step, total_steps)

@@ -24,10 +24,15 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["TrainConfig", "TRAIN_KEYS", "DEVICES", "split_values"]
+from maniskill_dda.data.augmentation import AUGMENT_SPACES
+
+__all__ = ["TrainConfig", "TRAIN_KEYS", "DEVICES", "AUTOCAST_KINDS", "split_values"]
 
 #: Devices the loop accepts (``auto``: cuda when available, else cpu).
 DEVICES: tuple[str, ...] = ("cpu", "cuda", "auto")
+
+#: Mixed-precision modes of the training forward pass.
+AUTOCAST_KINDS: tuple[str, ...] = ("none", "bf16")
 
 
 @dataclass
@@ -42,7 +47,22 @@ class TrainConfig:
         seed: seeds the batch draws, the diffusion noise and the initial weights.
         first_keypose_weight: how much likelier an episode's first keypose is than any other
             sample when batches are drawn (1 = uniform).
-        augment: the dataset's random rescale-and-crop of rgb and xyz together.
+        augment: augment the training samples, in ``augment_space``.
+        augment_space: ``"image"``: the dataset's random rescale-and-crop of rgb and xyz together
+            (as 3D Diffuser Actor trains); ``"scene"``: a random rigid motion of the scene in 3D
+            (a yaw of up to ``augment_max_yaw`` radians about the vertical axis through the
+            workspace centre, a shift of up to ``augment_max_shift`` metres per axis) applied to
+            the xyz maps and every pose of the sample, with the images untouched.
+        augment_max_yaw, augment_max_shift: the bounds of the ``"scene"`` motion.
+        cache_image_features: compute the frozen image trunk's features of every training
+            sample once, before the first step, and reuse them (the trainable layers above the
+            trunk still run every step). Needs a policy with a frozen trunk and no image-space
+            augmentation (``augment=false`` or ``augment_space="scene"``); costs about 90 KB of
+            memory per camera image at 128 px with the Lite0 trunk.
+        autocast: ``"bf16"`` runs the training forward pass under bfloat16 autocast (weights,
+            optimiser and loss stay float32); ``"none"``: float32 throughout. On a CPU without
+            native bf16 (AVX512-BF16 or AMX) or a device without it the loop falls back to
+            float32 and says so; ``run.json`` records what ran.
         device: ``"cpu"``, ``"cuda"`` or ``"auto"``.
         processes: data-parallel processes; more than 1 needs ``torchrun --nproc-per-node N``
             (the loop checks that the world size agrees).
@@ -61,6 +81,11 @@ class TrainConfig:
     seed: int = 0
     first_keypose_weight: float = 1.0
     augment: bool = True
+    augment_space: str = "image"
+    augment_max_yaw: float = 0.1
+    augment_max_shift: float = 0.03
+    cache_image_features: bool = False
+    autocast: str = "none"
     device: str = "cpu"
     processes: int = 1
     init_from: str = ""
@@ -80,6 +105,18 @@ class TrainConfig:
             raise ValueError(f"train config: first_keypose_weight must be > 0, got {self.first_keypose_weight}")
         if self.device not in DEVICES:
             raise ValueError(f"train config: device must be one of {list(DEVICES)}, got {self.device!r}")
+        if self.augment_space not in AUGMENT_SPACES:
+            raise ValueError(f"train config: augment_space must be one of {list(AUGMENT_SPACES)}, "
+                             f"got {self.augment_space!r}")
+        if self.augment_max_yaw < 0 or self.augment_max_shift < 0:
+            raise ValueError(f"train config: augment_max_yaw and augment_max_shift must be >= 0, got "
+                             f"{self.augment_max_yaw} and {self.augment_max_shift}")
+        if self.cache_image_features and self.augment and self.augment_space == "image":
+            raise ValueError("train config: cache_image_features needs images that do not change between draws, "
+                             "but augment_space='image' rescales and crops them; set augment_space=\"scene\" "
+                             "(3D augmentation) or augment=false")
+        if self.autocast not in AUTOCAST_KINDS:
+            raise ValueError(f"train config: autocast must be one of {list(AUTOCAST_KINDS)}, got {self.autocast!r}")
         if self.batch_size % self.processes:
             raise ValueError(f"train config: batch_size {self.batch_size} does not split evenly over "
                              f"{self.processes} processes; choose a multiple of {self.processes}")

@@ -91,7 +91,7 @@ def test_model_speed_workers_get_the_parents_settings_back(monkeypatch):
     got = []
     monkeypatch.setattr(ms, "run_one", lambda settings, n: got.append((settings, n)) or {"cameras": n})
     sent = SimpleNamespace(policy="dp3", preset="cpu", image_size=96, iters=2, act_iters=1, batch_size=None,
-                           device="cpu", threads=0, set=('backbone="resnet"', "noise_samples=2"))
+                           device="cpu", threads=0, set=('backbone="resnet"', "noise_samples=2"), compile=True)
     tyro.cli(ms.main, args=[*ms.worker_flags(sent), "--worker", "3"])
     assert got == [(sent, 3)]  # every setting, both --set overrides (the flag repeats) and the unset default
 

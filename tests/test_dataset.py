@@ -287,6 +287,87 @@ def test_augmented_samples_pair_rgb_and_xyz_from_the_same_pixel(built):
         assert all(tuple(r) in known for r in out.tolist())
 
 
+def test_scene_motion_is_one_rigid_motion_of_points_and_poses():
+    from maniskill_dda.data.augmentation import SceneMotion, random_scene_motion
+    from maniskill_dda.nn.rotations import quat_to_matrix
+
+    gen = torch.Generator().manual_seed(3)
+    motion = random_scene_motion(0.3, 0.05, torch.tensor([0.1, -0.2, 0.4]), generator=gen)
+    assert abs(motion.yaw) <= 0.3 and float(motion.shift.abs().max()) <= 0.05
+    pts = torch.rand(50, 3, generator=gen, dtype=torch.float64)
+    moved = motion.points(pts)
+    # distances are kept, heights only shift, and the pivot moves by the shift alone
+    def distances(p):
+        return (p[:, None] - p[None]).norm(dim=-1)
+
+    assert torch.allclose(distances(moved), distances(pts), atol=1e-12)
+    assert torch.allclose(moved[:, 2] - pts[:, 2], motion.shift[2].expand(50), atol=1e-12)
+    assert torch.allclose(motion.points(motion.pivot), motion.pivot + motion.shift, atol=1e-12)
+    # a pose's orientation turns with the world: R_world @ R_pose, and a point held in the gripper frame
+    # moves with the scene
+    q = torch.randn(6, 4, generator=gen, dtype=torch.float64)
+    poses = torch.cat([torch.rand(6, 3, generator=gen, dtype=torch.float64), q / q.norm(dim=-1, keepdim=True),
+                       torch.ones(6, 1, dtype=torch.float64)], -1)
+    out = motion.poses(poses)
+    assert torch.allclose(quat_to_matrix(out[:, 3:7]), motion.rotation @ quat_to_matrix(poses[:, 3:7]), atol=1e-12)
+    local = torch.tensor([0.0, 0.0, 0.1], dtype=torch.float64)
+    tip = poses[:, :3] + quat_to_matrix(poses[:, 3:7]) @ local
+    assert torch.allclose(out[:, :3] + quat_to_matrix(out[:, 3:7]) @ local, motion.points(tip), atol=1e-12)
+    assert torch.equal(out[:, 7], poses[:, 7])
+    assert torch.isnan(motion.points(torch.full((3,), float("nan")))).all()
+    identity = SceneMotion(0.0, torch.zeros(3), torch.zeros(3))
+    assert torch.allclose(identity.poses(poses), poses, atol=1e-12)
+
+
+def test_scene_augmentation_moves_the_scene_and_its_labels_together_and_keeps_the_images(built):
+    path, _ = built
+    plain = KeyposeDataset(path, "train")
+    aug = KeyposeDataset(path, "train", augment=True, augment_space="scene", max_yaw=0.2, max_shift=0.05)
+    torch.manual_seed(2)
+    for i in range(3):
+        a, b = plain[i], aug[i]
+        assert torch.equal(a["rgb"], b["rgb"])
+        assert not torch.allclose(a["xyz"], b["xyz"])
+        # the distance from every pixel's point to the target keypose is kept
+        pa, pb = a["xyz"].movedim(1, -1).reshape(-1, 3), b["xyz"].movedim(1, -1).reshape(-1, 3)
+        da = (pa - a["action"][-1, :3]).norm(dim=-1)
+        db = (pb - b["action"][-1, :3]).norm(dim=-1)
+        assert torch.allclose(da, db, atol=1e-4)
+        assert torch.allclose((a["proprio"][:, :3] - a["action"][-1, :3]).norm(dim=-1),
+                              (b["proprio"][:, :3] - b["action"][-1, :3]).norm(dim=-1), atol=1e-5)
+        ra, rb = (s["referent_position"] - s["action"][-1, :3] for s in (a, b))
+        assert torch.equal(ra.isnan(), rb.isnan())
+        if not ra.isnan().any():
+            assert torch.allclose(ra.norm(), rb.norm(), atol=1e-5)
+    with pytest.raises(ValueError, match="augment_space"):
+        KeyposeDataset(path, "train", augment=True, augment_space="colour")
+
+
+def test_cached_image_features_give_the_samples_plus_the_precomputed_features(built):
+    from maniskill_dda.data.feature_cache import CachedImageFeatures
+
+    path, _ = built
+    plain = KeyposeDataset(path, "train")
+    calls = []
+
+    def compute(rgb):
+        calls.append(len(rgb))
+        return (rgb.mean(dim=(2, 3, 4)), rgb[:, :, :, ::4, ::4] * 2)
+
+    cached = CachedImageFeatures(plain, compute, chunk=3, progress=False)
+    assert sum(calls) == len(plain) and max(calls) <= 3 and len(cached) == len(plain)
+    assert np.array_equal(cached.keypose_index, plain.keypose_index)
+    for i in (0, len(plain) - 1):
+        s = cached[i]
+        assert torch.equal(s["rgb"], plain[i]["rgb"])
+        assert torch.allclose(s["image_features"][0], plain[i]["rgb"].mean(dim=(1, 2, 3)))
+        assert torch.allclose(s["image_features"][1], plain[i]["rgb"][:, :, ::4, ::4] * 2)
+    batch = collate([cached[0], cached[1]])
+    assert batch["image_features"][1].shape[0] == 2
+    with pytest.raises(ValueError, match="cache_image_features=false"):
+        CachedImageFeatures(plain, lambda rgb: None, progress=False)
+
+
 # ------------------------------------------------------------------------------------------ errors
 def test_bad_inputs_are_clear_errors(built, demos, tmp_path):
     path, _ = built
@@ -382,3 +463,23 @@ def test_each_sample_knows_where_the_named_object_is(built, demos):
         assert np.linalg.norm(keypose[rows] - referent[rows], axis=1).min() < 0.05, task_of[e]
     item = ds[0]
     torch.testing.assert_close(item["referent_position"], torch.from_numpy(referent[int(ds.indices[0])]))
+
+
+def test_training_on_cached_image_features_repeats_the_uncached_run(built, tmp_path):
+    """With 3D augmentation the images never change, so caching the frozen trunk changes nothing but speed."""
+    from maniskill_dda import train as train_mod
+
+    path, _ = built
+    common = {"cameras": ("front",), "image_size": 32, "embedding_dim": 24, "num_heads": 2, "batch_size": 2,
+              "val_every": 3, "augment_space": "scene"}
+    runs = {}
+    for cache in (False, True):
+        result = train_mod.train("3dda", [path], tmp_path / f"cache{cache}", preset="cpu", steps=3, progress=False,
+                                 overrides={**common, "cache_image_features": cache})
+        runs[cache] = result.losses
+        record = json.loads((tmp_path / f"cache{cache}" / "run.json").read_text())
+        assert record["train"]["cache_image_features"] is cache and record["forward_precision"] == "none"
+    np.testing.assert_allclose(runs[True], runs[False], rtol=1e-4)
+    with pytest.raises(ValueError, match="augment_space"):
+        train_mod.train("3dda", [path], tmp_path / "bad", preset="cpu", steps=1, progress=False,
+                        overrides={**common, "augment_space": "image", "cache_image_features": True})

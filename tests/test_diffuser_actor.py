@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
+import sys
 from types import SimpleNamespace
 
 import numpy as np
@@ -698,3 +699,43 @@ def test_peak_pooling_keeps_the_target_token_on_the_best_object():
     assert float(model.target_weights(logits, positions)[0, 3:].sum()) == 0.0
     spread = model.normalizer.denormalize((logits.softmax(-1)[..., None] * positions).sum(1))
     assert float((spread[0] - world[:3].mean(0)).norm()) > 0.1  # plain softmax pooling lands between them
+
+
+@pytest.mark.parametrize("policy", ["3dda", "2dda"])
+def test_cached_image_features_give_the_same_loss_and_gradients_as_the_images(policy: str) -> None:
+    from maniskill_dda.policies.base import get_policy_entry
+
+    entry = get_policy_entry(policy)
+    values = {f.name: getattr(tiny(), f.name) for f in dataclasses.fields(DiffuserActorConfig)
+              if f.name in {g.name for g in dataclasses.fields(entry.config_cls)}}
+    fixed = getattr(sys.modules[entry.config_cls.__module__], "FIXED", {})  # 2D Diffuser Actor's fixed fields
+    config = entry.config_cls(**{**values, **fixed, "backbone": "efficientnet_lite0", "feature_stride": 8})
+    torch.manual_seed(0)
+    model = entry.policy_cls(config, STATS, text_encoder=HashText())
+    batch = make_batch(b=3)
+    feats = model.image_features(batch["rgb"])
+    assert feats is not None and all(f.shape[:2] == (3, 2) for f in feats)
+
+    def loss_and_grads(b: dict) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        model.zero_grad(set_to_none=True)
+        torch.manual_seed(5)
+        loss, _ = model.compute_loss(b)
+        loss.backward()
+        return loss.detach(), [p.grad.clone() for p in model.parameters() if p.grad is not None]
+
+    plain, plain_grads = loss_and_grads(batch)
+    cached, cached_grads = loss_and_grads({**batch, "image_features": feats})
+    assert torch.allclose(plain, cached, rtol=1e-5, atol=1e-6)
+    assert len(plain_grads) == len(cached_grads)
+    assert all(torch.allclose(a, b, rtol=1e-4, atol=1e-6) for a, b in zip(plain_grads, cached_grads, strict=True))
+    # features of other images give another loss: the cache is read, not ignored
+    other = model.image_features(torch.rand_like(batch["rgb"]))
+    wrong, _ = loss_and_grads({**batch, "image_features": other})
+    assert not torch.allclose(plain, wrong)
+
+
+def test_a_trained_trunk_has_no_image_features_to_cache() -> None:
+    model = build()  # the from-scratch resnet trunk
+    assert model.image_features(make_batch()["rgb"]) is None
+    with pytest.raises(ValueError, match="cannot be cached"):
+        model.backbone.cacheable_features(torch.rand(1, 3, 32, 32))

@@ -80,7 +80,7 @@ def _train_worker(rank: int, port: int, out: str) -> None:
 
     from maniskill_dda import train as train_mod
 
-    def load(paths, split, config, augment):
+    def load(paths, split, config, augment, **augment_settings):
         return toy.SyntheticDataset(32 if split == "train" else 8, 0 if split == "train" else 1), toy.STATS, \
             toy.SyntheticDataset.collate
 

@@ -287,7 +287,7 @@ def test_configurations_pool_seeds():
 def toy_data(monkeypatch):
     from maniskill_dda import train as train_mod
 
-    def load(paths, split, config, augment):
+    def load(paths, split, config, augment, **augment_settings):
         return toy.SyntheticDataset(32 if split == "train" else 8, 0 if split == "train" else 1), toy.STATS, \
             toy.SyntheticDataset.collate
 

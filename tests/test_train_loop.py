@@ -90,7 +90,7 @@ STATS = DatasetStats(workspace_min=[-1, -1, -1], workspace_max=[1, 1, 1], camera
 
 @pytest.fixture
 def synthetic(monkeypatch):
-    def fake(paths, split, config, augment):
+    def fake(paths, split, config, augment, **augment_settings):
         if not paths:
             raise ValueError("no training data given")
         return SyntheticDataset(32 if split == "train" else 8, 0 if split == "train" else 1), STATS, \
@@ -285,3 +285,39 @@ def test_keep_checkpoints_keeps_one_per_validation(tmp_path, synthetic):
     assert all(torch.equal(at_6[k], last[k]) for k in last)
     at_3 = load_policy(run / "steps" / "3").state_dict()
     assert not all(torch.equal(at_3[k], last[k]) for k in last)
+
+
+def test_bf16_autocast_runs_the_forward_pass_in_bf16_or_falls_back_and_says_so(tmp_path, synthetic, monkeypatch,
+                                                                              capsys):
+    seen = []
+    original = ToyPolicy.compute_loss
+
+    def recording(self, batch):
+        seen.append(torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16)
+        return original(self, batch)
+
+    monkeypatch.setattr(ToyPolicy, "compute_loss", recording)
+    overrides = {"cameras": ("front",), "image_size": 16, "autocast": "bf16"}
+    monkeypatch.setattr(train_mod, "bf16_supported", lambda device: True)
+    result = _train(tmp_path / "a", steps=3, overrides=overrides)
+    assert seen == [True] * 3 and all(np.isfinite(result.losses))
+    assert json.loads((tmp_path / "a" / "run" / "run.json").read_text())["forward_precision"] == "bf16"
+    seen.clear()
+    monkeypatch.setattr(train_mod, "bf16_supported", lambda device: False)
+    _train(tmp_path / "b", steps=3, overrides=overrides)
+    assert seen == [False] * 3
+    assert "not supported" in capsys.readouterr().out
+    assert json.loads((tmp_path / "b" / "run" / "run.json").read_text())["forward_precision"] == "none"
+    with pytest.raises(ValueError, match="autocast must be one of"):
+        _train(tmp_path / "c", steps=1, overrides={**overrides, "autocast": "fp8"})
+
+
+def test_caching_image_features_is_refused_where_nothing_can_be_cached(tmp_path, synthetic):
+    # the toy policy has no frozen trunk
+    with pytest.raises(ValueError, match="no frozen image features"):
+        _train(tmp_path, steps=1, overrides={"cameras": ("front",), "image_size": 16, "augment": False,
+                                             "cache_image_features": True})
+    # image-space augmentation changes the images at every draw
+    with pytest.raises(ValueError, match="augment_space"):
+        _train(tmp_path / "b", steps=1, overrides={"cameras": ("front",), "image_size": 16,
+                                                   "cache_image_features": True})

@@ -9,6 +9,8 @@ cross-attention, proprioception, denoiser and losses are inherited unchanged.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 from maniskill_dda.baselines.diffuser_actor_2d.config import PRESETS, DiffuserActor2DConfig
 from torch import nn
@@ -30,10 +32,13 @@ class DiffuserActor2D(DiffuserActor):
         super().__init__(config, stats, text_encoder=text_encoder)
         self.view_embedding = nn.Parameter(torch.randn(len(config.cameras), config.embedding_dim) * 0.02)
 
-    def encode_images(self, rgb: torch.Tensor, xyz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def encode_images(self, rgb: torch.Tensor, xyz: torch.Tensor,
+                      image_features: Sequence[torch.Tensor] | None = None
+                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """One token per view (B, V, C): pooled features + view embedding; positions all zero; all valid.
 
-        ``xyz`` is accepted for the shared batch layout and not read.
+        ``xyz`` is accepted for the shared batch layout and not read; ``image_features``: the
+        images' cached trunk outputs (:meth:`image_features`), if any.
         """
         if rgb.dim() != 5 or rgb.shape[2] != 3:
             raise ValueError(f"rgb must be (B, V, 3, H, W); got {tuple(rgb.shape)}")
@@ -41,7 +46,7 @@ class DiffuserActor2D(DiffuserActor):
         if v != len(self.config.cameras):
             raise ValueError(f"got {v} camera views; the policy uses {len(self.config.cameras)}: "
                              f"{list(self.config.cameras)}")
-        features = self.backbone(self._resize(rgb.flatten(0, 1)))  # (B*V, C, h, w)
+        features = self.backbone_features(self._resize(rgb.flatten(0, 1)), image_features)  # (B*V, C, h, w)
         tokens = features.mean(dim=(2, 3)).reshape(b, v, -1) + self.view_embedding.to(features.dtype)
         positions = torch.zeros(b, v, 3, dtype=tokens.dtype, device=tokens.device)
         return tokens, positions, torch.ones(b, v, dtype=torch.bool, device=tokens.device)

@@ -1,6 +1,9 @@
-"""Image augmentation for training samples: a random rescale-and-crop that keeps rgb and xyz paired."""
+"""Augmentation for training samples: a random rescale-and-crop that keeps rgb and xyz paired
+(:func:`rescale_crop`), or a random rigid motion of the whole scene in 3D (:func:`random_scene_motion`)."""
 
 from __future__ import annotations
+
+import math
 
 import torch
 
@@ -37,3 +40,55 @@ def _sample_index(n: int, s: float, r: float) -> torch.Tensor:
     offset = min(0.0, extra) + r * abs(extra)
     idx = torch.floor((torch.arange(n, dtype=torch.float64) + 0.5 + offset) / s).long()
     return idx.clamp_(0, n - 1)
+
+
+#: Where a training sample is augmented: ``"image"`` (:func:`rescale_crop` of rgb and xyz) or
+#: ``"scene"`` (:func:`random_scene_motion`: the images are untouched, so a frozen trunk's features
+#: of them can be cached).
+AUGMENT_SPACES: tuple[str, ...] = ("image", "scene")
+
+
+class SceneMotion:
+    """One rigid motion of the world: a rotation by ``yaw`` radians about the vertical axis through
+    ``pivot``, then a translation by ``shift`` (metres).
+
+    Applied alike to everything a sample holds in world coordinates (the xyz maps, the
+    proprioception, the target poses, the referent position), it moves the whole scene and
+    its labels together, so the sample stays consistent.
+    """
+
+    def __init__(self, yaw: float, shift: torch.Tensor, pivot: torch.Tensor) -> None:
+        c, s = math.cos(yaw), math.sin(yaw)
+        self.yaw = float(yaw)
+        self.rotation = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+        self.quat = torch.tensor([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)], dtype=torch.float64)  # wxyz
+        self.pivot = pivot.to(torch.float64)
+        self.shift = shift.to(torch.float64)
+
+    def points(self, p: torch.Tensor) -> torch.Tensor:
+        """Moved positions of ``p`` (..., 3); NaN entries (an unknown referent) stay NaN."""
+        q = (p.to(torch.float64) - self.pivot) @ self.rotation.T + self.pivot + self.shift
+        return q.to(p.dtype)
+
+    def xyz_maps(self, xyz: torch.Tensor) -> torch.Tensor:
+        """Moved xyz maps (V, 3, H, W)."""
+        return self.points(xyz.movedim(1, -1)).movedim(-1, 1).contiguous()
+
+    def poses(self, poses: torch.Tensor) -> torch.Tensor:
+        """Moved gripper poses (..., 8): position, wxyz quaternion (rotated in the world frame), openness."""
+        out = poses.clone()
+        out[..., :3] = self.points(poses[..., :3])
+        q = poses[..., 3:7].to(torch.float64)
+        w, x, y, z = q.unbind(-1)
+        aw, _, _, az = self.quat.tolist()
+        rotated = torch.stack([aw * w - az * z, aw * x - az * y, aw * y + az * x, aw * z + az * w], -1)
+        out[..., 3:7] = rotated.to(poses.dtype)
+        return out
+
+
+def random_scene_motion(max_yaw: float, max_shift: float, pivot: torch.Tensor,
+                        generator: torch.Generator | None = None) -> SceneMotion:
+    """A :class:`SceneMotion` with yaw uniform in [-max_yaw, max_yaw] radians and each shift axis
+    uniform in [-max_shift, max_shift] metres (vertical included), about ``pivot`` (3,)."""
+    r = torch.rand(4, generator=generator, dtype=torch.float64) * 2 - 1
+    return SceneMotion(float(r[0]) * max_yaw, r[1:] * max_shift, pivot)

@@ -4,7 +4,9 @@
 layout of `maniskill_dda.policies.base`; `collate` stacks its samples into batches.
 World xyz is rebuilt on read from the stored millimetre depth and camera model with the
 same unprojection as the live observation (`geometry.unproject_depth`).
-Augmentation (`KeyposeDataset(augment=True)`): see `maniskill_dda.data.augmentation.rescale_crop`.
+Augmentation (`KeyposeDataset(augment=True)`): `augment_space="image"` applies
+`maniskill_dda.data.augmentation.rescale_crop`, `"scene"` a random rigid motion of the scene
+(`maniskill_dda.data.augmentation.random_scene_motion`) that leaves the images as they are.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from maniskill_dda.data.augmentation import rescale_crop
+from maniskill_dda.data.augmentation import AUGMENT_SPACES, random_scene_motion, rescale_crop
 from maniskill_dda.data.stats import DatasetStats
 from maniskill_dda.data.training_set import FORMAT, SPLITS, VERSION
 
@@ -65,7 +67,10 @@ class KeyposeDataset(Dataset):
     Images are read lazily (the HDF5 file is opened once per process, so DataLoader workers
     each get their own handle); the small per-sample arrays are loaded at construction.
     `traj_mode` returns the resampled path as the action (T = traj_len) instead of the next
-    keypose (T = 1); `augment` applies `rescale_crop`. `nhist` keeps the most recent `nhist` of
+    keypose (T = 1). `augment` applies `rescale_crop` (``augment_space="image"``) or, with
+    ``augment_space="scene"``, a random yaw of up to `max_yaw` radians about the vertical axis
+    through the workspace centre and a shift of up to `max_shift` metres per axis, to the xyz
+    maps, the proprioception, the target poses and the referent alike. `nhist` keeps the most recent `nhist` of
     the stored proprio steps, and `traj_len` resamples the stored paths to that many points
     (`resample_trajectories`), so one training set serves policies that read fewer steps or
     predict shorter trajectories than it was built with.
@@ -74,7 +79,13 @@ class KeyposeDataset(Dataset):
     def __init__(self, path: str | os.PathLike, split: str = "train", cameras: Sequence[str] | None = None,
                  augment: bool = False, traj_mode: bool = False,
                  scale_range: tuple[float, float] = (0.75, 1.25), nhist: int | None = None,
-                 traj_len: int | None = None) -> None:
+                 traj_len: int | None = None, augment_space: str = "image", max_yaw: float = 0.1,
+                 max_shift: float = 0.03) -> None:
+        if augment_space not in AUGMENT_SPACES:
+            raise ValueError(f"unknown augment_space {augment_space!r}; choose from {list(AUGMENT_SPACES)}")
+        if max_yaw < 0 or max_shift < 0:
+            raise ValueError(f"max_yaw and max_shift must be >= 0, got {max_yaw} and {max_shift}")
+        self.augment_space, self.max_yaw, self.max_shift = augment_space, float(max_yaw), float(max_shift)
         self.path = Path(path)
         if not self.path.is_file():
             raise ValueError(f"training set not found: {self.path} (build it with build_training_set)")
@@ -173,14 +184,21 @@ class KeyposeDataset(Dataset):
             rgbs.append(rgb_ds[row])
         rgb = torch.from_numpy(np.stack(rgbs)).permute(0, 3, 1, 2).float().div_(255.0)
         xyz = torch.from_numpy(np.stack(xyzs)).permute(0, 3, 1, 2).contiguous()
-        if self.augment:
+        proprio, action, referent = self._proprio[i], self._action[i], self._referent[i]
+        if self.augment and self.augment_space == "image":
             rgb, xyz = rescale_crop(rgb, xyz, self.scale_range)
+        elif self.augment:
+            lo = torch.tensor(self._stats.workspace_min, dtype=torch.float64)
+            hi = torch.tensor(self._stats.workspace_max, dtype=torch.float64)
+            motion = random_scene_motion(self.max_yaw, self.max_shift, (lo + hi) / 2)
+            xyz, proprio, action = motion.xyz_maps(xyz), motion.poses(proprio), motion.poses(action)
+            referent = motion.points(referent)
         return {
             "rgb": rgb.contiguous(),
             "xyz": xyz.contiguous(),
-            "proprio": self._proprio[i],
-            "action": self._action[i],
-            "referent_position": self._referent[i],
+            "proprio": proprio,
+            "action": action,
+            "referent_position": referent,
             "instruction": self._instruction[i],
             "task_id": self._task_id[i],
             "variation": self._variation[i],
@@ -189,7 +207,8 @@ class KeyposeDataset(Dataset):
 
 
 def collate(samples: list[dict[str, Any]]) -> dict[str, Any]:
-    """Stack samples into a batch: tensors along a new dim 0, instructions into a list."""
+    """Stack samples into a batch: tensors along a new dim 0 (a tuple of tensors element-wise), instructions
+    into a list."""
     if not samples:
         raise ValueError("cannot collate an empty list of samples")
     batch: dict[str, Any] = {}
@@ -198,6 +217,8 @@ def collate(samples: list[dict[str, Any]]) -> dict[str, Any]:
             batch[k] = [s[k] for s in samples]
         elif k == "keypose_index":
             batch[k] = torch.tensor([s[k] for s in samples], dtype=torch.long)
+        elif isinstance(samples[0][k], tuple):  # e.g. cached image features: one tensor per stage
+            batch[k] = tuple(torch.stack(parts) for parts in zip(*(s[k] for s in samples), strict=True))
         else:
             batch[k] = torch.stack([s[k] for s in samples])
     return batch

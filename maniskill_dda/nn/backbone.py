@@ -390,6 +390,19 @@ class ImageBackbone(nn.Module):
         """The FPN level at ``feature_stride`` (N, out_dim, h, w) from trunk stage outputs ``feats``."""
         return self.fpn(feats)
 
+    def cacheable_features(self, rgb: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The trunk stage outputs that the FPN reads (from ``feature_stride`` on, finest first) of
+        images ``rgb`` (N, 3, H, W), to be cached and fed to :meth:`from_cached`. Only a frozen trunk's
+        outputs are fixed functions of the image (ValueError otherwise)."""
+        if not self.frozen_trunk:
+            raise ValueError(f"the {self.kind!r} trunk is trained, so its features change with every step and "
+                             "cannot be cached; use a frozen trunk (efficientnet_lite0 or clip_rn50)")
+        return tuple(self.trunk_features(rgb)[self.fpn.output_level:])
+
+    def from_cached(self, feats: Sequence[torch.Tensor]) -> torch.Tensor:
+        """``forward(rgb)`` from ``cacheable_features(rgb)``: the FPN level at ``feature_stride``."""
+        return self.fpn([None] * self.fpn.output_level + list(feats))
+
     def forward(self, rgb: torch.Tensor) -> torch.Tensor:
         """Feature map (N, out_dim, ~H / stride, ~W / stride) of images ``rgb`` (N, 3, H, W) in [0, 1]."""
         return self.pyramid(self.trunk_features(rgb))

@@ -14,6 +14,8 @@ V cameras in the config's order, T target poses:
 - `instruction` list[str] of length B
 - `task_id`, `variation` (B,) int64
 - `keypose_index` (B,) int64: the target keypose's index in its episode (0 = the first)
+- `referent_position` (B, 3) float32: where the object the instruction names is (NaN: not recorded)
+- `image_features` (optional) tuple of (B, ...) tensors: the images' cached `Policy.image_features`
 """
 
 from __future__ import annotations
@@ -155,6 +157,14 @@ class Policy(nn.Module):
     def compute_loss(self, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
         """Training loss on a batch (layout in this module's docstring) and scalar metrics to log."""
         raise NotImplementedError(f"policy '{self.config.name}' is not trainable")
+
+    def image_features(self, rgb: torch.Tensor) -> tuple[torch.Tensor, ...] | None:
+        """The part of the image encoding that no training step changes (a frozen trunk's outputs), per
+        sample, for the training loop to cache (``cache_image_features``): a tuple of tensors whose
+        dim 0 is the batch of ``rgb`` (B, V, 3, H, W). ``compute_loss`` then finds them as
+        ``batch["image_features"]`` and must give the same loss as from the images. None (this
+        default): the policy has no such part, and caching is refused."""
+        return None
 
     @torch.no_grad()
     def predict(self, batch: dict[str, Any]) -> list[Keypose | Trajectory]:

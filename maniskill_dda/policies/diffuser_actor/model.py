@@ -65,6 +65,7 @@ The random rescale augmentation is the dataset's job (``config.augment``), not t
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -262,10 +263,38 @@ class DiffuserActor(Policy):
         tokens = self.text_encoder.encode_batch(list(instructions))
         return tokens.features.to(self._device, self._dtype), (~tokens.mask.bool()).to(self._device)
 
-    def encode_images(self, rgb: torch.Tensor, xyz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def image_features(self, rgb: torch.Tensor) -> tuple[torch.Tensor, ...] | None:
+        """The frozen trunk's outputs that the FPN reads, per sample: a tuple of (B, V, C_s, h_s, w_s),
+        one per stage, of images ``rgb`` (B, V, 3, H, W); None when the trunk is trained.
+
+        Passed back as ``image_features`` (to :meth:`encode_images`, or in a training batch) they
+        give the same scene tokens as the images do.
+        """
+        if not self.backbone.frozen_trunk:
+            return None
+        b, v = rgb.shape[:2]
+        flat = self._resize(torch.as_tensor(rgb).to(self._device, self._dtype).flatten(0, 1))
+        with torch.no_grad():
+            feats = self.backbone.cacheable_features(flat)
+        return tuple(f.reshape(b, v, *f.shape[1:]) for f in feats)
+
+    def backbone_features(self, rgb: torch.Tensor, image_features: Sequence[torch.Tensor] | None = None
+                          ) -> torch.Tensor:
+        """FPN features (B*V, C, h, w) of resized images ``rgb`` (B*V, 3, S, S), or of their cached
+        ``image_features`` (from :meth:`image_features`) when given."""
+        if image_features is None:
+            return self.backbone(rgb)
+        return self.backbone.from_cached([torch.as_tensor(f).to(self._device, rgb.dtype).flatten(0, 1)
+                                          for f in image_features])
+
+    def encode_images(self, rgb: torch.Tensor, xyz: torch.Tensor,
+                      image_features: Sequence[torch.Tensor] | None = None
+                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Scene tokens (B, V*h*w, C), normalised positions (B, V*h*w, 3) and validity (B, V*h*w) from rgb/xyz.
 
-        ``rgb`` and ``xyz`` are (B, V, 3, H, W). Without ``config.workspace_mask`` every token is valid.
+        ``rgb`` and ``xyz`` are (B, V, 3, H, W); ``image_features``: the images' cached
+        :meth:`image_features`, which replace the trunk pass. Without ``config.workspace_mask``
+        every token is valid.
         """
         if rgb.dim() != 5 or xyz.shape != rgb.shape or rgb.shape[2] != 3:
             raise ValueError(f"rgb and xyz must both be (B, V, 3, H, W); got {tuple(rgb.shape)} and {tuple(xyz.shape)}")
@@ -275,7 +304,7 @@ class DiffuserActor(Policy):
                              f"{list(self.config.cameras)}")
         rgb = self._resize(rgb.flatten(0, 1))
         xyz = self._resize(xyz.flatten(0, 1))
-        tokens, positions, valid = lift_scene(self.backbone(rgb), rgb, xyz, v, self.normalizer,
+        tokens, positions, valid = lift_scene(self.backbone_features(rgb, image_features), rgb, xyz, v, self.normalizer,
                                               self.config.workspace_mask, self.colour_proj)
         if self.scene_norm is not None:
             tokens = self.scene_norm(tokens)
@@ -345,10 +374,12 @@ class DiffuserActor(Policy):
         return sim.max(-1).values / self.config.embedding_dim ** 0.5
 
     def encode(
-        self, rgb: torch.Tensor, xyz: torch.Tensor, proprio: torch.Tensor, instructions: list[str]
+        self, rgb: torch.Tensor, xyz: torch.Tensor, proprio: torch.Tensor, instructions: list[str],
+        image_features: Sequence[torch.Tensor] | None = None,
     ) -> SceneContext:
-        """The full observation encoding from batch tensors (rgb/xyz (B, V, 3, H, W), proprio (B, nhist, 8))."""
-        tokens, positions, valid = self.encode_images(rgb, xyz)
+        """The full observation encoding from batch tensors (rgb/xyz (B, V, 3, H, W), proprio (B, nhist, 8));
+        ``image_features``: the images' cached :meth:`image_features`, if any."""
+        tokens, positions, valid = self.encode_images(rgb, xyz, image_features)
         text, padding = self.encode_text(instructions)
         return self.condition(tokens, positions, text, padding, self.normalizer.normalize(proprio[..., :3]), valid)
 
@@ -443,7 +474,7 @@ class DiffuserActor(Policy):
         """
         rgb, xyz, proprio, action = self._batch_tensors(batch)
         cfg = self.config
-        context = self.encode(rgb, xyz, proprio, list(batch["instruction"]))
+        context = self.encode(rgb, xyz, proprio, list(batch["instruction"]), batch.get("image_features"))
         k = cfg.noise_samples
         gripper = proprio[:, -1, :3].repeat_interleave(k, 0)
         action_k = action.repeat_interleave(k, 0)

@@ -328,7 +328,8 @@ def results_text(results: Sequence[dict], per_task: bool = True) -> str:
 def summary_rows(results: Sequence[dict]) -> list[dict]:
     """One row per (suite, policy) of validated results: ``suite``, ``policy``, ``tasks`` (their count),
     ``mean`` (the per-task success averaged, with ``ci95`` over all episodes pooled) and the ``worst``
-    task with its ``worst_success`` (ties: the first alphabetically). Chained (CALVIN) results give rows
+    task with its ``worst_success`` (ties: the first alphabetically) and ``worst_failure``, its main
+    failure class (None when its episodes carry no failure classes, or none failed). Chained (CALVIN) results give rows
     with ``chains`` and ``length`` instead of ``tasks``: ``mean`` is then the average number of
     instructions completed per chain, ``worst`` the subtask done least often (``worst_done`` of
     ``worst_given``). Suites come in order of task count, chained ones last; within a suite the
@@ -336,6 +337,7 @@ def summary_rows(results: Sequence[dict]) -> list[dict]:
     from maniskill_dda.evaluation.statistics import chain_metrics
 
     kept = [r for r in results if r["episodes"]]
+    failure_of = {(f["policy"], f["task"]): f["main_failure"] for f in failure_rows(kept)}
     by_key: dict[tuple[str, str], dict[str, dict]] = {}
     for r in table_rows(kept):
         by_key.setdefault((r["policy"], r["suite"]), {})[r["task"]] = r
@@ -344,7 +346,8 @@ def summary_rows(results: Sequence[dict]) -> list[dict]:
         mean = cells.pop("mean")
         worst = min((cells[t] for t in sorted(cells)), key=lambda t: t["success"])
         out.append({"suite": suite, "policy": label, "tasks": len(cells), "mean": mean["success"],
-                    "ci95": mean["ci95"], "worst": worst["task"], "worst_success": worst["success"]})
+                    "ci95": mean["ci95"], "worst": worst["task"], "worst_success": worst["success"],
+                    "worst_failure": failure_of.get((label, worst["task"]))})
     out.sort(key=lambda r: (r["tasks"], r["suite"], -r["mean"], r["policy"]))
     chained: dict[tuple[str, str], list[dict]] = {}
     for res, _, eps in _chained_episodes(kept):
@@ -363,7 +366,8 @@ def summary_rows(results: Sequence[dict]) -> list[dict]:
 
 def summary_table(results: Sequence[dict]) -> str:
     """The landing README's table (:func:`summary_rows`): per suite and policy, the mean success
-    (95% Wilson interval) and the worst task with its success; for chained suites the average
+    (95% Wilson interval) and the worst task with its success and, where recorded, its main failure
+    class in brackets; for chained suites the average
     chain length and the worst subtask. Empty without results."""
     rows = summary_rows(results)
     if not rows:
@@ -378,7 +382,8 @@ def summary_table(results: Sequence[dict]) -> str:
         else:
             lines.append(f"| `{r['suite']}` | {r['policy']} | {r['tasks']} | **{100 * r['mean']:.1f}** "
                          f"({100 * r['ci95'][0]:.1f}-{100 * r['ci95'][1]:.1f}) "
-                         f"| {short_task(r['worst'])} {100 * r['worst_success']:.1f} |")
+                         f"| {short_task(r['worst'])} {100 * r['worst_success']:.1f}"
+                         + (f" ({r['worst_failure']})" if r.get("worst_failure") else "") + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -364,3 +364,20 @@ def test_committed_chain_figures_sum_to_their_average_length():
 
     setting = load_paper_figures(ROOT / "leaderboard" / "paper_figures.toml")["calvin_abc_d"]
     assert setting["methods"]["3dda"]["avg_len"] == 3.35 and setting["methods"]["dp3"]["avg_len"] == 0.31
+
+
+def test_summary_names_the_worst_tasks_main_failure_class_where_it_is_recorded():
+    a = _result("a", {"RLB-OpenDrawer-v1": [True, False], "RLB-CloseJar-v1": [False] * 4}, suite="s2")
+    for ep, cls in zip([e for e in a["episodes"] if not e["success"]],
+                       ["missed_grasp", "wrong_object", "wrong_object", "missed_grasp", "wrong_object"], strict=True):
+        ep.update(failure_class=cls, steps=[])
+    for ep in a["episodes"]:
+        ep.setdefault("failure_class", None)
+        ep.setdefault("steps", [])
+    (row,) = summary_rows([a])
+    assert (row["worst"], row["worst_failure"]) == ("RLB-CloseJar-v1", "wrong_object")  # 3 of CloseJar's 4
+    assert summary_table([a]).splitlines()[2].endswith("| CloseJar 0.0 (wrong_object) |")
+    # results from before the taxonomy: no class, no brackets
+    plain = _result("p", {"RLB-CloseJar-v1": [False] * 2}, suite="s1")
+    (row,) = summary_rows([plain])
+    assert row["worst_failure"] is None and summary_table([plain]).splitlines()[2].endswith("| CloseJar 0.0 |")

@@ -6,7 +6,11 @@ Usage:
     python benchmarks/eval_speed.py --ab [--tasks ...] [--episodes 2]
 Runs `maniskill_dda.evaluation.evaluate` on held-out seeds into a temporary result file and
 prints one row per task plus the mean (seconds per episode; planning = executor time outside
-`env.step`, physics = `env.step`). --json OUT keeps the rows.
+`env.step`, physics = `env.step`), then milliseconds per prediction of inference (`act` on the
+rendered observation: the observation path, the text encoder and the sampler) and of rendering,
+from the real observations of those episodes. The first render of a process warms up the
+renderer (about 13 s on a 2-core CPU machine, once per process, not per task); it is printed apart
+and left out of the per-prediction render figure. --json OUT keeps the rows.
 
 --ab instead plays the same episodes three ways in one process and prints s/episode and the
 ratio to the first: ManiSkill's defaults (success tested at every step, a full garbage
@@ -80,9 +84,26 @@ def main(
         print(f"{task:<26} {s['successes']:>4}/{s['episodes']:<3} " + " ".join(f"{t[c]:>9.3f}" for c in COLUMNS))
     mean = {c: float(np.mean([r[c] for r in rows])) for c in COLUMNS}
     print(f"{'mean':<26} {result['summary']['mean_success']:>8.2f} " + " ".join(f"{mean[c]:>9.3f}" for c in COLUMNS))
+    per_prediction = per_prediction_ms(result["episodes"])
+    print(f"per prediction ({per_prediction['predictions']} predictions): inference "
+          f"{per_prediction['inference_ms']:.1f} ms, render {per_prediction['render_ms']:.1f} ms "
+          f"(first episode's rendering, with the renderer's warm-up: {per_prediction['first_render_s']:.1f} s)")
     if json_out:
         write_json_atomic(json_out, {"policy": result["policy"], "settings": result["settings"], "rows": rows,
-                                      "mean": mean, "provenance": result["provenance"]})
+                                      "mean": mean, "per_prediction": per_prediction,
+                                      "provenance": result["provenance"]})
+
+
+def per_prediction_ms(episodes: list[dict]) -> dict:
+    """Inference and render milliseconds per prediction over `episodes` (result records, in run order), the
+    first episode's render seconds (which hold the renderer's one-time warm-up) left out of the render figure."""
+    n = sum(e["num_predictions"] for e in episodes)
+    later = episodes[1:]
+    n_later = sum(e["num_predictions"] for e in later)
+    return {"predictions": n,
+            "inference_ms": 1000 * sum(e["timings"]["inference_s"] for e in episodes) / max(n, 1),
+            "render_ms": 1000 * sum(e["timings"]["render_s"] for e in later) / max(n_later, 1),
+            "first_render_s": episodes[0]["timings"]["render_s"] if episodes else 0.0}
 
 
 def ab(tasks: list[str], episodes: int, seed: int) -> None:

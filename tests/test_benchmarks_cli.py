@@ -106,3 +106,14 @@ def test_a_bad_value_is_one_error_line_and_exit_2(capsys):
             tyro.cli(_load(name).main, args=argv)
         assert exit_info.value.code == 2, name
         assert needle in capsys.readouterr().err.strip().splitlines()[-1], name
+
+
+def test_eval_speed_per_prediction_figures_leave_the_renderer_warm_up_out():
+    es = _load("eval_speed")
+
+    def ep(preds, inference, render):
+        return {"num_predictions": preds, "timings": {"inference_s": inference, "render_s": render}}
+
+    got = es.per_prediction_ms([ep(2, 0.2, 13.0), ep(3, 0.3, 0.3), ep(5, 0.5, 0.5)])
+    assert got["predictions"] == 10 and abs(got["inference_ms"] - 100.0) < 1e-9
+    assert abs(got["render_ms"] - 100.0) < 1e-9 and got["first_render_s"] == 13.0

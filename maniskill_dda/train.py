@@ -205,15 +205,33 @@ def validate(policy: Policy, dataset, max_samples: int = 64, max_first: int = 64
     return out
 
 
-def sample_weights(dataset, first_keypose_weight: float) -> np.ndarray | None:
-    """Batch-drawing probabilities: first keyposes of episodes `first_keypose_weight` times as likely as others.
+def sample_tasks(dataset) -> np.ndarray:
+    """Per-sample task name (None: unknown) of a dataset or a ConcatDataset."""
+    parts = getattr(dataset, "datasets", [dataset])
+    return np.concatenate([np.asarray(getattr(p, "task_names", np.full(len(p), None)), dtype=object) for p in parts])
 
-    None (uniform draws, as ``randint``) for a weight of 1. The first keypose is the one that has
-    to find the object, and each episode has only one of them among 4-10 keyposes.
+
+def sample_weights(dataset, first_keypose_weight: float, task_weights: dict[str, float] | None = None
+                   ) -> np.ndarray | None:
+    """Batch-drawing probabilities: first keyposes of episodes `first_keypose_weight` times as likely as
+    others, and the samples of each task in `task_weights` that many times as likely as the rest.
+
+    None (uniform draws, as ``randint``) when every weight is 1. The first keypose is the one that
+    has to find the object, and each episode has only one of them among 4-10 keyposes. A task of
+    `task_weights` that the data does not hold is a ValueError naming the tasks it holds.
     """
-    if first_keypose_weight == 1.0:
+    task_weights = dict(task_weights or {})
+    if first_keypose_weight == 1.0 and all(v == 1.0 for v in task_weights.values()):
         return None
     w = np.where(keypose_indices(dataset) == 0, first_keypose_weight, 1.0)
+    if task_weights:
+        tasks = sample_tasks(dataset)
+        held = sorted({t for t in tasks if t is not None})
+        missing = sorted(set(task_weights) - set(held))
+        if missing:
+            raise ValueError(f"task_weights names task(s) {missing} that the training data does not hold; "
+                             f"it holds {held}")
+        w = w * np.array([task_weights.get(t, 1.0) for t in tasks])
     return w / w.sum()
 
 
@@ -375,7 +393,7 @@ def train(
 
     batch_size, val_every = tcfg.batch_size, tcfg.val_every
     writer = SummaryWriter(str(out / "tb")) if ctx.is_main else _NullWriter()
-    draw_p = sample_weights(train_set, tcfg.first_keypose_weight)
+    draw_p = sample_weights(train_set, tcfg.first_keypose_weight, tcfg.task_weights)
     run_record = {"policy": policy, "preset": config.preset, "data": [str(d) for d in data], "seed": seed,
                   "steps": total_steps, "processes": ctx.world_size, "device": str(ctx.device),
                   "steps_done": start, "train_seconds": seconds_before, "config": config.to_dict(),

@@ -47,6 +47,9 @@ class TrainConfig:
         seed: seeds the batch draws, the diffusion noise and the initial weights.
         first_keypose_weight: how much likelier an episode's first keypose is than any other
             sample when batches are drawn (1 = uniform).
+        task_weights: how much likelier each sample of a task is than a sample of a task not named
+            (task id -> weight > 0; ``{}``: every sample alike), e.g. ``{"RLB-SlideBlock-v1": 3}``;
+            multiplies ``first_keypose_weight``. A task the data does not hold is an error.
         augment: augment the training samples, in ``augment_space``.
         augment_space: ``"image"``: the dataset's random rescale-and-crop of rgb and xyz together
             (as 3D Diffuser Actor trains); ``"scene"``: a random rigid motion of the scene in 3D
@@ -80,6 +83,7 @@ class TrainConfig:
     val_every: int = 250
     seed: int = 0
     first_keypose_weight: float = 1.0
+    task_weights: dict[str, float] = dataclasses.field(default_factory=dict)
     augment: bool = True
     augment_space: str = "image"
     augment_max_yaw: float = 0.1
@@ -105,6 +109,10 @@ class TrainConfig:
             raise ValueError(f"train config: first_keypose_weight must be > 0, got {self.first_keypose_weight}")
         if self.device not in DEVICES:
             raise ValueError(f"train config: device must be one of {list(DEVICES)}, got {self.device!r}")
+        if not isinstance(self.task_weights, dict) or not all(
+                isinstance(k, str) and isinstance(v, int | float) and v > 0 for k, v in self.task_weights.items()):
+            raise ValueError(f"train config: task_weights must map task ids to weights > 0, e.g. "
+                             f"{{\"RLB-SlideBlock-v1\": 3}}; got {self.task_weights!r}")
         if self.augment_space not in AUGMENT_SPACES:
             raise ValueError(f"train config: augment_space must be one of {list(AUGMENT_SPACES)}, "
                              f"got {self.augment_space!r}")

@@ -432,6 +432,16 @@ def test_unknown_policy_fails_before_demos_are_built(demos, tmp_path, capsys):
     assert not (run / "dataset.h5").exists()
 
 
+def test_samples_know_their_task(built):
+    path, _ = built
+    ds = KeyposeDataset(path, "train")
+    assert set(ds.task_names) == set(TASKS)
+    for i in range(len(ds)):
+        sample = ds[i]
+        assert ds.task_names[i] == ds.stats.tasks[int(sample["task_id"])]
+        assert ("jar" in sample["instruction"]) == (ds.task_names[i] == "RLB-CloseJar-v1")
+
+
 def test_samples_carry_their_keypose_index(built):
     path, _ = built
     ds = KeyposeDataset(path, "train")

@@ -208,6 +208,28 @@ def test_first_keyposes_are_drawn_more_often_when_weighted():
     assert p[0] == pytest.approx(3 * p[1]) and p[4] == p[0] and p[1] == p[2] == p[3]
 
 
+def test_task_weights_multiply_the_draws_of_their_tasks_samples():
+    class Tasked(torch.utils.data.Dataset):
+        keypose_index = np.array([0, 1, 0, 1, 0, 1])
+        task_names = np.array(["A", "A", "B", "B", "C", "C"], dtype=object)
+
+        def __len__(self):
+            return 6
+
+    assert train_mod.sample_weights(Tasked(), 1.0, {"A": 1.0}) is None
+    p = train_mod.sample_weights(Tasked(), 2.0, {"B": 4.0})
+    assert p.sum() == pytest.approx(1.0)
+    assert p[2] == pytest.approx(4 * p[0]) and p[3] == pytest.approx(4 * p[1]) and p[0] == pytest.approx(2 * p[1])
+    assert p[4] == p[0] and p[5] == p[1]
+    draws = np.random.RandomState(0).choice(6, size=60_000, p=p)
+    share_b = np.isin(draws, [2, 3]).mean()
+    assert share_b == pytest.approx(4 / 6, abs=0.01)  # B's weight 4 against 1 + 1
+    with pytest.raises(ValueError, match=r"does not hold.*\['A', 'B', 'C'\]"):
+        train_mod.sample_weights(Tasked(), 1.0, {"RLB-SlideBlock-v1": 3.0})
+    with pytest.raises(ValueError, match="task_weights must map task ids to weights > 0"):
+        train_mod.TrainConfig(task_weights={"A": 0})
+
+
 def test_training_keys_live_in_the_train_config_and_resume_from_it(tmp_path, synthetic):
     """The checkpoint's config.json holds the policy only; a resumed run keeps its saved training settings."""
     from maniskill_dda.policies.checkpoint import read_configs

@@ -26,8 +26,8 @@ class CachedImageFeatures(Dataset):
 
     ``compute`` maps a batch of images (B, V, 3, H, W) to a tuple of (B, ...) tensors (a policy's
     ``image_features``); it is called once per chunk of ``chunk`` samples, at construction,
-    and the results are kept in memory as float32 on the CPU. ``keypose_index`` is the inner
-    dataset's, so batch-drawing weights read the same.
+    and the results are kept in memory as float32 on the CPU. ``keypose_index`` and ``task_names``
+    are the inner dataset's, so batch-drawing weights read the same.
     """
 
     def __init__(self, dataset: Any, compute: ImageFeatureFn, chunk: int = 16, progress: bool = True) -> None:
@@ -37,6 +37,8 @@ class CachedImageFeatures(Dataset):
         parts = getattr(dataset, "datasets", [dataset])
         self.keypose_index = np.concatenate(
             [np.asarray(getattr(p, "keypose_index", np.full(len(p), -1))) for p in parts])
+        self.task_names = np.concatenate(
+            [np.asarray(getattr(p, "task_names", np.full(len(p), None)), dtype=object) for p in parts])
         stages: list[list[torch.Tensor]] | None = None
         for start in tqdm(range(0, len(dataset), chunk), desc="cache image features", disable=not progress):
             rgb = torch.stack([dataset[i]["rgb"] for i in range(start, min(start + chunk, len(dataset)))])

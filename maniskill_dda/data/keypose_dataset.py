@@ -133,6 +133,8 @@ class KeyposeDataset(Dataset):
                 np.full((len(self.indices), 3), np.nan, dtype=np.float32)
             self._referent = torch.from_numpy(np.ascontiguousarray(referent))
             self._task_id = torch.from_numpy(s["task_id"][:][self.indices])
+            #: each sample's task name (``task_id`` indexes the set's sorted task list)
+            self.task_names = np.asarray(self._stats.tasks, dtype=object)[self._task_id.numpy()]
             self._variation = torch.from_numpy(s["variation"][:][self.indices])
             self.keypose_index = s["keypose_index"][:][self.indices]
             self._instruction = [str(x) for x in s["instruction"].asstr()[:][self.indices]]

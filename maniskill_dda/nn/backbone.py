@@ -301,7 +301,10 @@ class FeaturePyramid(nn.Module):
 
     def forward(self, feats: Sequence[torch.Tensor]) -> torch.Tensor:
         """The pyramid level ``output_level`` (N, out_dim, h, w) from the stage outputs ``feats``."""
-        used = feats[self.output_level:]
+        return self.from_used(feats[self.output_level:])
+
+    def from_used(self, used: Sequence[torch.Tensor]) -> torch.Tensor:
+        """The same from the stage outputs it reads alone: those from ``output_level`` on, finest first."""
         p = self.laterals[-1](used[-1])
         for lateral, f in zip(reversed(self.laterals[:-1]), reversed(used[:-1]), strict=True):
             p = lateral(f) + F.interpolate(p, size=f.shape[-2:], mode="nearest")
@@ -401,7 +404,7 @@ class ImageBackbone(nn.Module):
 
     def from_cached(self, feats: Sequence[torch.Tensor]) -> torch.Tensor:
         """``forward(rgb)`` from ``cacheable_features(rgb)``: the FPN level at ``feature_stride``."""
-        return self.fpn([None] * self.fpn.output_level + list(feats))
+        return self.fpn.from_used(list(feats))
 
     def forward(self, rgb: torch.Tensor) -> torch.Tensor:
         """Feature map (N, out_dim, ~H / stride, ~W / stride) of images ``rgb`` (N, 3, H, W) in [0, 1]."""

@@ -155,8 +155,9 @@ def final_position(action: Keypose | Trajectory) -> np.ndarray:
 
 def keypose_indices(dataset) -> np.ndarray:
     """Per-sample keypose index (0 = an episode's first prediction; -1 = unknown) of a dataset or a ConcatDataset."""
-    parts = getattr(dataset, "datasets", [dataset])
-    return np.concatenate([np.asarray(getattr(p, "keypose_index", np.full(len(p), -1))) for p in parts])
+    from maniskill_dda.data.keypose_dataset import sample_column
+
+    return sample_column(dataset, "keypose_index", -1)
 
 
 @torch.no_grad()
@@ -207,8 +208,9 @@ def validate(policy: Policy, dataset, max_samples: int = 64, max_first: int = 64
 
 def sample_tasks(dataset) -> np.ndarray:
     """Per-sample task name (None: unknown) of a dataset or a ConcatDataset."""
-    parts = getattr(dataset, "datasets", [dataset])
-    return np.concatenate([np.asarray(getattr(p, "task_names", np.full(len(p), None)), dtype=object) for p in parts])
+    from maniskill_dda.data.keypose_dataset import sample_column
+
+    return sample_column(dataset, "task_names", None)
 
 
 def sample_weights(dataset, first_keypose_weight: float, task_weights: dict[str, float] | None = None

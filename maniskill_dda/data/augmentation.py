@@ -7,6 +7,8 @@ import math
 
 import torch
 
+from maniskill_dda.geometry import quat_multiply
+
 
 def rescale_crop(rgb: torch.Tensor, xyz: torch.Tensor, scale_range: tuple[float, float] = (0.75, 1.25),
                  generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -78,11 +80,8 @@ class SceneMotion:
         """Moved gripper poses (..., 8): position, wxyz quaternion (rotated in the world frame), openness."""
         out = poses.clone()
         out[..., :3] = self.points(poses[..., :3])
-        q = poses[..., 3:7].to(torch.float64)
-        w, x, y, z = q.unbind(-1)
-        aw, _, _, az = self.quat.tolist()
-        rotated = torch.stack([aw * w - az * z, aw * x - az * y, aw * y + az * x, aw * z + az * w], -1)
-        out[..., 3:7] = rotated.to(poses.dtype)
+        rotated = quat_multiply(self.quat.numpy(), poses[..., 3:7].detach().cpu().numpy())
+        out[..., 3:7] = torch.from_numpy(rotated).to(poses.dtype)
         return out
 
 

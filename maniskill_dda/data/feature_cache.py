@@ -13,10 +13,11 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
 import torch
 from torch.utils.data import Dataset
 from tqdm import tqdm
+
+from maniskill_dda.data.keypose_dataset import sample_column
 
 ImageFeatureFn = Callable[[torch.Tensor], "tuple[torch.Tensor, ...] | None"]
 
@@ -34,11 +35,8 @@ class CachedImageFeatures(Dataset):
         if len(dataset) == 0:
             raise ValueError("cannot cache the image features of an empty dataset")
         self.dataset = dataset
-        parts = getattr(dataset, "datasets", [dataset])
-        self.keypose_index = np.concatenate(
-            [np.asarray(getattr(p, "keypose_index", np.full(len(p), -1))) for p in parts])
-        self.task_names = np.concatenate(
-            [np.asarray(getattr(p, "task_names", np.full(len(p), None)), dtype=object) for p in parts])
+        self.keypose_index = sample_column(dataset, "keypose_index", -1)
+        self.task_names = sample_column(dataset, "task_names", None)
         stages: list[list[torch.Tensor]] | None = None
         for start in tqdm(range(0, len(dataset), chunk), desc="cache image features", disable=not progress):
             rgb = torch.stack([dataset[i]["rgb"] for i in range(start, min(start + chunk, len(dataset)))])

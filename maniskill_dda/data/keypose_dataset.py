@@ -142,6 +142,9 @@ class KeyposeDataset(Dataset):
             self._intrinsic = np.stack([s[f"cameras/{c}/intrinsic"][:][self.indices] for c in self.cameras], 1)
             self._cam2world = np.stack([s[f"cameras/{c}/cam2world"][:][self.indices] for c in self.cameras], 1)
         self._rays = _RayCache()
+        # the scene augmentation turns the scene about the workspace centre
+        self._pivot = (torch.tensor(self._stats.workspace_min, dtype=torch.float64)
+                       + torch.tensor(self._stats.workspace_max, dtype=torch.float64)) / 2
         self._images: list = []
         self.split, self.augment, self.traj_mode, self.scale_range = split, augment, traj_mode, scale_range
         self._h5: h5py.File | None = None
@@ -190,9 +193,7 @@ class KeyposeDataset(Dataset):
         if self.augment and self.augment_space == "image":
             rgb, xyz = rescale_crop(rgb, xyz, self.scale_range)
         elif self.augment:
-            lo = torch.tensor(self._stats.workspace_min, dtype=torch.float64)
-            hi = torch.tensor(self._stats.workspace_max, dtype=torch.float64)
-            motion = random_scene_motion(self.max_yaw, self.max_shift, (lo + hi) / 2)
+            motion = random_scene_motion(self.max_yaw, self.max_shift, self._pivot)
             xyz, proprio, action = motion.xyz_maps(xyz), motion.poses(proprio), motion.poses(action)
             referent = motion.points(referent)
         return {
@@ -206,6 +207,18 @@ class KeyposeDataset(Dataset):
             "variation": self._variation[i],
             "keypose_index": int(self.keypose_index[i]),
         }
+
+
+def sample_column(dataset: Any, name: str, missing: Any) -> np.ndarray:
+    """A per-sample attribute (``keypose_index``, ``task_names``) of a dataset, a ConcatDataset of them or
+    a wrapper that forwards it; `missing` for each sample of a part that lacks it."""
+    columns = []
+    for part in getattr(dataset, "datasets", [dataset]):
+        if hasattr(part, name):
+            columns.append(np.asarray(getattr(part, name)))
+        else:
+            columns.append(np.full(len(part), missing, dtype=object if missing is None else None))
+    return np.concatenate(columns)
 
 
 def collate(samples: list[dict[str, Any]]) -> dict[str, Any]:

@@ -28,6 +28,7 @@ from maniskill_dda.io import write_json_atomic
 from maniskill_dda.policies.base import POLICIES, Policy, PolicyConfig, PolicyEntry, get_policy_entry, make_configs
 from maniskill_dda.policies.checkpoint import (
     CONFIG_FILE,
+    inherit_workspace,
     load_train_state,
     load_trained_state,
     read_configs,
@@ -72,15 +73,21 @@ def learning_rate(base_lr: float, schedule: str, step: int, total_steps: int) ->
 
 
 def merge_stats(stats: list[DatasetStats]) -> DatasetStats:
-    """Union of several datasets' statistics (bounds enclose all of them)."""
+    """Union of several datasets' statistics: bounds enclose all of them; the cameras are those every
+    dataset holds (in the first one's order). Different image sizes are a ValueError."""
     first = stats[0]
-    for s in stats[1:]:
-        if s.cameras != first.cameras or s.image_size != first.image_size:
-            raise ValueError("datasets disagree on cameras or image size; build them with the same settings")
+    sizes = sorted({s.image_size for s in stats})
+    if len(sizes) > 1:
+        raise ValueError(f"the datasets have different image sizes {sizes}; build them at one size "
+                         "(`mdda build-dataset --image-size`)")
+    cameras = [c for c in first.cameras if all(c in s.cameras for s in stats)]
+    if not cameras:
+        raise ValueError(f"the datasets share no camera ({[s.cameras for s in stats]}); build them with "
+                         "common cameras")
     return DatasetStats(
         workspace_min=np.min([s.workspace_min for s in stats], axis=0).tolist(),
         workspace_max=np.max([s.workspace_max for s in stats], axis=0).tolist(),
-        cameras=list(first.cameras),
+        cameras=cameras,
         image_size=first.image_size,
         tasks=sorted({t for s in stats for t in s.tasks}),
         instructions=sorted({i for s in stats for i in s.instructions}),
@@ -357,6 +364,10 @@ def train(
                                               max_shift=tcfg.augment_max_shift)
     val_set, _, _ = load_datasets(list(data), "val", config, augment=False)
 
+    if resume:  # positions stay normalised as in the run's first part
+        stats = inherit_workspace(stats, out / "last")
+    elif tcfg.init_from:
+        stats = inherit_workspace(stats, tcfg.init_from)
     seed = tcfg.seed
     torch.manual_seed(seed)
     model = entry.policy_cls(config, stats).to(ctx.device)

@@ -72,8 +72,9 @@ class TrainConfig:
         init_from: a checkpoint (run folder or its best/ or last/) whose weights start the run
             instead of a fresh initialisation: a fine-tune, or a model that adds modules to a
             trained one (those start fresh). Every weight it holds must exist in the new model
-            with the same shape, and its workspace bounds must equal the data's. Only read when
-            the run starts; ``""``: none.
+            with the same shape. The run keeps its workspace bounds (positions normalise as they
+            did), and the data may reach at most 2 cm beyond them (more demos of the same tasks).
+            Only read when the run starts; ``""``: none.
         keep_checkpoints: also keep an inference checkpoint at every validation, in
             ``RUN/steps/<step>``, for success-against-training-time curves.
     """

@@ -292,11 +292,46 @@ def test_init_from_starts_from_a_checkpoint_and_refuses_one_that_does_not_fit(tm
     with pytest.raises(ValueError, match="do not fit the new model"):
         _train(tmp_path / "d", steps=1, overrides={"cameras": ("front",), "image_size": 16, "hidden": 5,
                                                    "init_from": str(source)})
+
+
+def test_a_run_from_a_checkpoint_keeps_its_workspace_bounds_and_refuses_data_far_outside(tmp_path, synthetic):
+    # the synthetic data's bounds are [-1, 1] on every axis
+    _train(tmp_path / "a", steps=3)
+    source = tmp_path / "a" / "run" / "last"
     stats = json.loads((source / "stats.json").read_text())
-    (source / "stats.json").write_text(json.dumps({**stats, "workspace_max": [2, 2, 2]}))
-    with pytest.raises(ValueError, match="workspace bounds"):
-        _train(tmp_path / "e", steps=1, overrides={"cameras": ("front",), "image_size": 16,
-                                                   "init_from": str(source)})
+    over = {"cameras": ("front",), "image_size": 16, "init_from": str(source)}
+    for name, high in (("wider", [2.0, 2.0, 2.0]), ("1 cm short", [0.99, 1.0, 1.0])):
+        (source / "stats.json").write_text(json.dumps({**stats, "workspace_max": high}))
+        _train(tmp_path / name, steps=1, overrides=over)
+        kept = json.loads((tmp_path / name / "run" / "last" / "stats.json").read_text())
+        assert kept["workspace_max"] == high and kept["workspace_min"] == [-1, -1, -1]
+    (source / "stats.json").write_text(json.dumps({**stats, "workspace_max": [1.0, 0.9, 1.0]}))
+    with pytest.raises(ValueError, match=r"10\.0 cm beyond the checkpoint's .* on axis y"):
+        _train(tmp_path / "far", steps=1, overrides=over)
+
+
+def test_resuming_keeps_the_runs_own_workspace_bounds(tmp_path, synthetic):
+    _train(tmp_path, steps=2)
+    last = tmp_path / "run" / "last" / "stats.json"
+    stats = json.loads(last.read_text())
+    last.write_text(json.dumps({**stats, "workspace_min": [-1.5, -1.5, -1.5]}))
+    _train(tmp_path, steps=3, resume=True)
+    assert json.loads(last.read_text())["workspace_min"] == [-1.5, -1.5, -1.5]
+
+
+def test_merged_training_sets_use_their_common_cameras_and_refuse_other_image_sizes():
+    a = DatasetStats(workspace_min=[-1, -1, -1], workspace_max=[1, 1, 1], cameras=["front", "left", "wrist"],
+                     image_size=128, tasks=["A"], num_samples=3)
+    b = DatasetStats(workspace_min=[-2, -1, -1], workspace_max=[1, 1, 3], cameras=["wrist", "front"],
+                     image_size=128, tasks=["B"], num_samples=4)
+    merged = train_mod.merge_stats([a, b])
+    assert merged.cameras == ["front", "wrist"] and merged.tasks == ["A", "B"] and merged.num_samples == 7
+    assert merged.workspace_min == [-2, -1, -1] and merged.workspace_max == [1, 1, 3]
+    with pytest.raises(ValueError, match=r"different image sizes \[64, 128\]"):
+        train_mod.merge_stats([a, DatasetStats(workspace_min=[-1] * 3, workspace_max=[1] * 3, cameras=["front"],
+                                               image_size=64)])
+    with pytest.raises(ValueError, match="share no camera"):
+        train_mod.merge_stats([a, DatasetStats(workspace_min=[-1] * 3, workspace_max=[1] * 3, cameras=["top"])])
 
 
 def test_keep_checkpoints_keeps_one_per_validation(tmp_path, synthetic):

@@ -17,6 +17,7 @@ half-written checkpoint.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import random
 from pathlib import Path
@@ -135,11 +136,41 @@ def load_trained_state(policy: Policy, state: dict[str, torch.Tensor], source: s
                          f"key(s) {result.unexpected_keys[:5]}")
 
 
+#: how far (metres, per axis) new training data may reach beyond a checkpoint's workspace bounds when
+#: a run continues from it; the bounds already hold the data's extent plus a 5 cm margin
+#: (`mdda build-dataset`), so positions this far out still normalise to about [-1.1, 1.1]
+WORKSPACE_TOLERANCE = 0.02
+
+
+def inherit_workspace(stats: DatasetStats, path: str | Path, tolerance: float = WORKSPACE_TOLERANCE) -> DatasetStats:
+    """``stats`` with the workspace bounds of the checkpoint at ``path``: a run that continues from a
+    checkpoint (``init_from``, or ``--resume``) normalises positions as the checkpoint did.
+
+    More demos of the same tasks give bounds a few millimetres apart, so the data may reach up to
+    ``tolerance`` metres beyond the checkpoint's bounds; further is a ValueError that names the axis.
+    """
+    folder = resolve_checkpoint(path)
+    theirs = DatasetStats.from_dict(read_json(folder / STATS_FILE, "checkpoint dataset statistics"))
+    lo, hi = np.asarray(theirs.workspace_min), np.asarray(theirs.workspace_max)
+    below = lo - np.asarray(stats.workspace_min)
+    above = np.asarray(stats.workspace_max) - hi
+    worst = int(np.argmax(np.maximum(below, above)))
+    if max(below[worst], above[worst]) > tolerance:
+        raise ValueError(f"{folder}: the data's workspace {stats.workspace_min}..{stats.workspace_max} reaches "
+                         f"{max(below[worst], above[worst]) * 100:.1f} cm beyond the checkpoint's "
+                         f"{theirs.workspace_min}..{theirs.workspace_max} on axis {'xyz'[worst]} (at most "
+                         f"{tolerance * 100:.0f} cm is allowed); train on data from the same tasks and scenes, "
+                         "or start from scratch")
+    return dataclasses.replace(stats, workspace_min=list(theirs.workspace_min),
+                               workspace_max=list(theirs.workspace_max))
+
+
 def warm_start(policy: Policy, path: str | Path, stats: DatasetStats) -> list[str]:
     """Load a checkpoint's weights into a new ``policy`` (``TrainConfig.init_from``); returns the fresh keys.
 
     Every tensor of the checkpoint must exist in ``policy`` with the same shape, and its
-    workspace bounds must equal ``stats``' (positions are normalised with them). Keys of the
+    workspace bounds must equal ``stats``' (positions are normalised with them; the training loop
+    gives the new run the checkpoint's bounds with :func:`inherit_workspace`). Keys of the
     policy that the checkpoint lacks (modules the new config adds) keep their initialisation.
     """
     folder = resolve_checkpoint(path)

@@ -527,6 +527,7 @@ def sweep_run(
     dry_run: bool = False,
     data: tuple[Path, ...] | None = None,
     evaluate_only: bool = False,
+    reevaluate: bool = False,
 ) -> None:
     """Train and evaluate every point of the sweep file SWEEP that OUT does not hold yet.
 
@@ -542,11 +543,14 @@ def sweep_run(
         dry_run: list what would run and run nothing.
         data: training data instead of the file's (training sets or demo folders, e.g. one already built).
         evaluate_only: evaluate the points whose training has finished and train nothing.
+        reevaluate: evaluate every evaluation point again with today's code, from its trained weights,
+            and train nothing (the previous result comes back if the new evaluation fails).
     """
     from maniskill_dda.sweeps.runner import run_sweep
 
     status = run_sweep(sweep, out, jobs=jobs, backend=backend, address=address, gpus_per_job=gpus_per_job,
-                       dry_run=dry_run, data=tuple(map(str, data)) if data else None, evaluate_only=evaluate_only)
+                       dry_run=dry_run, data=tuple(map(str, data)) if data else None, evaluate_only=evaluate_only,
+                       reevaluate=reevaluate)
     if dry_run:
         return
     print(f"ran {status['jobs_run']} job(s) in {status['wall_seconds']:.0f} s; failed: {len(status['failed'])}"

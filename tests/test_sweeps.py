@@ -503,6 +503,41 @@ def test_reevaluating_an_entry_replaces_its_result_or_gives_the_old_one_back(tmp
     assert {p.name for p in (tmp_path / "results").iterdir()} == {"o.json"}  # the set-aside result is gone
 
 
+def test_reevaluating_a_sweep_replaces_its_results_or_gives_the_old_ones_back(tmp_path, monkeypatch):
+    from maniskill_dda.sweeps import runner
+
+    spec = _oracle_sweep(tmp_path)
+    out = tmp_path / "out"
+    assert run_sweep(spec, out)["jobs_run"] == 2
+    results = sorted((out / "results").glob("*.json"))
+    old = {}
+    for path in results:
+        data = json.loads(path.read_text())
+        data["created"] = data["updated"] = "2000-01-01T00:00:00+00:00"  # marks the results this test wrote
+        path.write_text(json.dumps(data))
+        old[path.name] = data
+    assert run_sweep(spec, out)["jobs_run"] == 0  # complete: nothing to do
+    assert run_sweep(spec, out, reevaluate=True, dry_run=True)["eval"] == 2
+
+    def broken(batch, workers=1, done=None):
+        return [{"name": j["name"], "kind": j["kind"], "ok": False, "error": "RuntimeError: boom", "seconds": 0.0}
+                for j in batch]
+
+    with monkeypatch.context() as m:
+        m.setattr(runner, "run_local", broken)
+        status = run_sweep(spec, out, reevaluate=True)
+    assert len(status["failed"]) == 2
+    assert {p.name: json.loads(p.read_text()) for p in results} == old  # nothing lost
+
+    assert run_sweep(spec, out, reevaluate=True)["jobs_run"] == 2
+    for path in results:
+        new = json.loads(path.read_text())
+        assert new["created"] != old[path.name]["created"] and new["sweep"] == old[path.name]["sweep"]
+        assert [(e["task"], e["seed"], e["success"]) for e in new["episodes"]] == \
+            [(e["task"], e["seed"], e["success"]) for e in old[path.name]["episodes"]]
+    assert sorted(p.name for p in (out / "results").iterdir()) == [p.name for p in results]  # no set-aside left
+
+
 def test_a_suite_sweep_collects_its_demos_with_the_sweeps_jobs_once(tmp_path, monkeypatch):
     from maniskill_dda.data import collect, training_set
     from maniskill_dda.sweeps import runner
@@ -656,6 +691,17 @@ def test_committed_sweep_weights_restore_as_trained_points_of_their_sweep(run, t
     assert not _trained(point, out)
     shutil.copytree(run, out / "runs" / run.name)
     assert _trained(point, out)  # what the PROTOCOL promises: copied into OUT/runs, the point needs no training
+
+
+def test_reevaluating_a_committed_sweep_plans_every_point_from_its_committed_runs(capsys):
+    # the runs were trained on a data file that is not on this machine; their evaluation needs none
+    sweep = Path(__file__).resolve().parents[1] / "leaderboard" / "sweeps" / "attention"
+    assert run_sweep(sweep / "sweep.toml", sweep, dry_run=True, evaluate_only=True)["eval"] == 0  # all complete
+    planned = run_sweep(sweep / "sweep.toml", sweep, dry_run=True, reevaluate=True)
+    assert planned["train"] == 0
+    assert planned["eval"] == len(list((sweep / "results").glob("*.json"))) == len(list((sweep / "runs").iterdir()))
+    listed = capsys.readouterr().out
+    assert all(f"eval  {p.stem}" in listed for p in (sweep / "results").glob("*.json"))
 
 
 def test_a_verdict_is_provisional_while_training_seeds_are_missing(tmp_path):

@@ -232,11 +232,6 @@ def _install(job: dict[str, Any]) -> None:
     tmp.rename(dest)
 
 
-def _previous(result: Path) -> Path:
-    """Where a result waits while its entry is evaluated again (not a ``*.json``: reports skip it)."""
-    return result.with_name(f".{result.name}.previous")
-
-
 def run_leaderboard(path: str | os.PathLike, policy: str | None = None, jobs: int = 1, backend: str = "local",
                     address: str | None = None, readme: str | os.PathLike | None = "README.md",
                     dry_run: bool = False, entries: tuple[str, ...] = (), reevaluate: bool = False) -> dict[str, Any]:
@@ -247,10 +242,12 @@ def run_leaderboard(path: str | os.PathLike, policy: str | None = None, jobs: in
     ``reevaluate`` evaluates the selected entries again with today's code, from their committed
     checkpoints: each result is set aside as ``results/.NAME.json.previous`` and removed once the
     new one is complete; if the evaluation fails, the previous result is put back. An
-    interrupted re-evaluation resumes its new result when run again the same way.
+    interrupted re-evaluation resumes its new result when run again the same way
+    (:mod:`maniskill_dda.sweeps.set_aside`).
     """
     from maniskill_dda.report import report
     from maniskill_dda.sweeps.executors import describe, run_local, run_ray
+    from maniskill_dda.sweeps.set_aside import set_aside, settle
 
     path = Path(path)
     root = path.parent
@@ -259,15 +256,8 @@ def run_leaderboard(path: str | os.PathLike, policy: str | None = None, jobs: in
         train_jobs, eval_jobs = leaderboard_jobs(board, root, policy, entries, reevaluate)
         print(describe([*train_jobs, *eval_jobs]) or "nothing to do")
         return {"train": len(train_jobs), "eval": len(eval_jobs), "failed": []}
-    set_aside = []
-    if reevaluate:
-        for name in selected_entries(board, policy, entries):
-            result = root / "results" / f"{name}.json"
-            if _previous(result).is_file():
-                set_aside.append(result)  # an interrupted re-evaluation: keep the first previous result
-            elif result.is_file():
-                os.replace(result, _previous(result))
-                set_aside.append(result)
+    waiting = set_aside(root / "results" / f"{name}.json"
+                        for name in selected_entries(board, policy, entries)) if reevaluate else []
     train_jobs, eval_jobs = leaderboard_jobs(board, root, policy, entries)
 
     def execute(batch: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -290,11 +280,7 @@ def run_leaderboard(path: str | os.PathLike, policy: str | None = None, jobs: in
     records += execute(runnable)
     ok = {r["name"] for r in records if r["ok"]}
     queued = {j["name"] for j in eval_jobs}
-    for result in set_aside:
-        if result.stem in ok or result.stem not in queued:  # not queued: complete before this run
-            _previous(result).unlink()
-        else:  # the new evaluation failed or could not run: nothing is lost
-            os.replace(_previous(result), result)
+    settle(waiting, ok, queued)
     if any((root / "results").glob("*.json")):
         paper = root / "paper_figures.toml"
         own = [root / "README.md"] if (root / "README.md").is_file() else []

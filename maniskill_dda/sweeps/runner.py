@@ -66,6 +66,14 @@ def _trained(p: TrainPoint, out: Path) -> bool:
     return marker.is_file() and read_json(marker, "sweep point").get("config") == p.config()
 
 
+def _recorded_data(out: Path) -> tuple[str, ...] | None:
+    """The training data the sweep's finished runs were trained on (None: no runs, or runs on different
+    data): a point's name depends on its data, so evaluating the runs again plans on the same paths,
+    whether or not those files are still on this machine."""
+    seen = {tuple(read_json(m, "sweep point")["config"]["data"]) for m in (out / "runs").glob("*/sweep_point.json")}
+    return seen.pop() if len(seen) == 1 else None
+
+
 def _eval_job(spec: SweepSpec, p: EvalPoint, out: Path) -> dict[str, Any]:
     sampler, steps = parse_sampler(p.sampler)
     checkpoint = str(out / "runs" / p.train.name / "best") if p.train is not None else \
@@ -86,8 +94,10 @@ def _evaluated(job: dict[str, Any]) -> bool:
         {t for t, _ in done} >= set(job["tasks"])
 
 
-def pending_jobs(spec: SweepSpec, out: Path, data: tuple[str, ...] | None = None) -> tuple[list, list, list]:
-    """(training jobs to run, evaluation jobs to run, evaluation jobs waiting on those trainings)."""
+def pending_jobs(spec: SweepSpec, out: Path, data: tuple[str, ...] | None = None,
+                 everything: bool = False) -> tuple[list, list, list]:
+    """(training jobs to run, evaluation jobs to run, evaluation jobs waiting on those trainings);
+    ``everything`` lists the evaluations that have a complete result too."""
     train_points = spec.train_points(data)
     tasks = spec.eval_tasks()
     train_jobs = [_train_job(p, out) for p in train_points if not _trained(p, out)]
@@ -95,7 +105,7 @@ def pending_jobs(spec: SweepSpec, out: Path, data: tuple[str, ...] | None = None
     ready, blocked = [], []
     for p in spec.eval_points(train_points, tasks):
         job = _eval_job(spec, p, out)
-        if _evaluated(job):
+        if not everything and _evaluated(job):
             continue
         (blocked if p.train is not None and p.train.name in waiting else ready).append(job)
     return train_jobs, ready, blocked
@@ -130,27 +140,49 @@ def _copy_suite_files(spec_path: Path, out: Path) -> None:
 
 def run_sweep(spec_path: str | os.PathLike, out: str | os.PathLike, jobs: int = 1, backend: str = "local",
               address: str | None = None, gpus_per_job: float = 0.0, dry_run: bool = False,
-              data: tuple[str, ...] | None = None, evaluate_only: bool = False) -> dict[str, Any]:
+              data: tuple[str, ...] | None = None, evaluate_only: bool = False,
+              reevaluate: bool = False) -> dict[str, Any]:
     """Run what is missing of the sweep at ``spec_path`` into ``out``; returns this invocation's status.
 
     ``data`` replaces the file's training data (e.g. a training set already built for its suite).
     ``evaluate_only`` runs only the evaluations whose training point has finished; the status lists
     the evaluations left waiting for their training under ``waiting_for_training``.
+    ``reevaluate`` evaluates every evaluation point again with today's code, from the trained
+    points' weights (or the file's checkpoint), and trains nothing (it implies ``evaluate_only``);
+    each previous result is put back if its new evaluation fails
+    (:mod:`maniskill_dda.sweeps.set_aside`).
     """
     if backend not in BACKENDS:
         raise ValueError(f"--backend must be one of {BACKENDS}, got '{backend}'")
     spec_path, out = Path(spec_path), Path(out)
     spec = load_sweep(spec_path)
     t0 = time.perf_counter()
+    evaluate_only = evaluate_only or reevaluate
+    if reevaluate and data is None:
+        data = _recorded_data(out)
     if dry_run:
         planned = tuple(data) if data is not None else _planned_data(spec, out)
-        train_jobs, ready, blocked = pending_jobs(spec, out, planned)
+        train_jobs, ready, blocked = pending_jobs(spec, out, planned, everything=reevaluate)
         if evaluate_only:
             train_jobs, blocked = [], []
         print(describe([*train_jobs, *ready, *blocked]) or "nothing to do")
         return {"train": len(train_jobs), "eval": len(ready) + len(blocked), "failed": []}
     with exclusive_folder_lock(out, "sweep folder"):
-        return _run_unlocked(spec, spec_path, out, jobs, backend, address, gpus_per_job, data, t0, evaluate_only)
+        if not reevaluate:
+            return _run_unlocked(spec, spec_path, out, jobs, backend, address, gpus_per_job, data, t0, evaluate_only)
+        from maniskill_dda.sweeps.set_aside import set_aside, settle
+
+        planned = tuple(data) if data is not None else _planned_data(spec, out)
+        _, ready, _ = pending_jobs(spec, out, planned, everything=True)
+        waiting = set_aside(Path(j["out"]) for j in ready)
+        entry = {"failed": [], "jobs_run": 0}
+        try:
+            entry = _run_unlocked(spec, spec_path, out, jobs, backend, address, gpus_per_job, data, t0, True)
+        finally:
+            failed = {f["name"] for f in entry["failed"]}
+            evaluated = {Path(j["out"]).stem for j in ready if j["name"] not in failed and _evaluated(j)}
+            settle(waiting, evaluated, {Path(j["out"]).stem for j in ready})
+        return entry
 
 
 def _run_unlocked(spec: SweepSpec, spec_path: Path, out: Path, jobs: int, backend: str, address: str | None,
@@ -158,8 +190,10 @@ def _run_unlocked(spec: SweepSpec, spec_path: Path, out: Path, jobs: int, backen
                   evaluate_only: bool = False) -> dict[str, Any]:
     _check_same_sweep(spec_path, out)
     planned = _planned_data(spec, out) if data is None else None
-    if planned is not None and (evaluate_only or not pending_jobs(spec, out, planned)[0]):
-        data = planned  # no training will run: evaluation needs no demos, so none are collected
+    if evaluate_only:  # no training will run: evaluation needs no demos, so none are collected or checked
+        data = planned if data is None else tuple(data)
+    elif planned is not None and not pending_jobs(spec, out, planned)[0]:
+        data = planned
     else:
         data = _prepare_data(spec, out, data, jobs)
     train_jobs, ready, blocked = pending_jobs(spec, out, data)

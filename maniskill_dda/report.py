@@ -266,13 +266,13 @@ def subtask_table(results: Sequence[dict]) -> str:
 
 
 def failure_rows(results: Sequence[dict]) -> list[dict]:
-    """One row per (policy, task) whose single-instruction episodes carry failure classes, runs pooled:
+    """One row per (policy, task) whose episodes carry failure classes (a chain's: its failed subtask's), runs pooled:
     the episodes, the failed ones, {class: count}, the main class, and the referent accuracy (None
     without predictions at which the referent matters) over `referent_predictions`."""
     groups: dict[tuple[str, str], list[dict]] = {}
     for res in results:
         for ep in res["episodes"]:
-            if "chain" not in ep and carries_taxonomy(ep):
+            if carries_taxonomy(ep):
                 groups.setdefault((policy_label(res), ep["task"]), []).append(ep)
     rows = []
     for (label, task), eps in sorted(groups.items()):

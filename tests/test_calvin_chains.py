@@ -220,6 +220,11 @@ def test_the_oracle_completes_its_chains_and_a_rerun_does_no_work(tmp_path):
         assert len(set(c["subtasks"])) >= 2 and all(r["success"] for r in c["results"])
         assert all(r["env_steps"] <= c["max_subtask_steps"] for r in c["results"])
     assert result["summary"]["tasks"][TASK]["chain"]["avg_len"] == 5.0
+    # the desk declares its named objects: each step records what the prediction went to
+    steps = [s for e in result["episodes"] for s in e["steps"]]
+    assert steps and all(s["nearest_object"] is not None for s in steps)
+    assert all(e["failure_class"] is None for e in result["episodes"])
+    assert result["summary"]["tasks"][TASK]["referent_accuracy"] == 1.0  # the oracle never goes to a distractor
     assert result["settings"]["env_kwargs"] == {"env_variant": "D"}
     platform = result["provenance"]["platform"]  # the same provenance as the single-instruction runner's
     assert platform["cpu"] and platform["renderer"]
@@ -240,11 +245,47 @@ class _GiveUp(Policy):
         return None
 
 
+class _ToADistractor(Policy):
+    """Goes 4 cm above a distractor of the current subtask (privileged, as a test may) three times, then
+    stops; stops at once where the subtask names no particular object."""
+
+    needs_cameras = False
+    needs_env = True
+
+    def attach_env(self, env, executor):
+        self.env, self.calls = env.unwrapped, 0
+
+    def act(self, obs):
+        from maniskill_dda.tasks.common.panda_env import REST_DOWN
+
+        from maniskill_dda.actions import Keypose
+
+        self.calls += 1
+        distractors = [o for o in self.env.declare_objects().values() if o.role == "distractor"]
+        if self.calls > 3 or not distractors:
+            return None
+        return Keypose(distractors[0].points[0] + [0.0, 0.0, 0.04], REST_DOWN, True)
+
+
+def test_a_chain_that_goes_to_a_distractor_fails_as_the_wrong_object_at_its_subtask(tmp_path):
+    result = validate_result(evaluate(_ToADistractor(make_policy("oracle").config), [TASK], 3, 0, tmp_path / "r.json"))
+    classes = []
+    for ep in result["episodes"]:
+        failed = ep["chain"]["results"][-1]
+        named = failed["subtask"] not in ("stack_block", "unstack_block", "push_into_drawer")
+        assert not ep["success"] and ep["failure_class"] == failed["failure_class"]
+        assert ep["failure_class"] == ("wrong_object" if named else "other"), (failed, ep["steps"])
+        classes.append(ep["failure_class"])
+    assert "wrong_object" in classes
+    assert result["summary"]["tasks"][TASK]["main_failure"] == max(set(classes), key=classes.count)
+
+
 def test_a_failed_subtask_ends_the_chain(tmp_path):
     policy = _GiveUp(make_policy("oracle").config)
     result = evaluate(policy, [TASK], 1, 3, tmp_path / "r.json")
     (ep,) = result["episodes"]
     assert not ep["success"] and ep["ended_by"] == "policy_done"
+    assert ep["failure_class"] == ep["chain"]["results"][0]["failure_class"] == "other"
     assert ep["chain"]["completed"] == 0 and len(ep["chain"]["results"]) == 1
     assert len(ep["chain"]["subtasks"]) == 5 and ep["instruction"] == ep["chain"]["instructions"][0]
     assert result["summary"]["tasks"][TASK]["chain"]["success_at"] == [0.0] * 5

@@ -391,3 +391,35 @@ def test_state_dict_round_trips_the_lights(envs):
     state["calvin_lights"][0, 0] = 0.0
     base.set_state_dict(state)
     assert not base.led_on and base.bulb_on
+
+
+# ----------------------------------------------------------------------------- named objects (the taxonomy's)
+@pytest.mark.parametrize("name, referent, distractors", [
+    ("lift_red_block_table", "red block", {"blue block", "pink block"}),
+    ("open_drawer", "drawer knob", {"door knob", "button", "switch"}),
+    ("turn_on_lightbulb", "switch", {"drawer knob", "door knob", "button"}),
+    ("place_in_drawer", "drawer tray", {"shelf"}),
+    ("stack_block", None, set()),
+])
+def test_the_desk_declares_what_each_subtask_names_and_the_expert_goes_there(name, referent, distractors, envs):
+    from maniskill_dda.evaluation.taxonomy import measure_prediction
+
+    env, executor = envs("B")
+    setup = prepare_subtask(env, executor, name, 7)
+    assert setup is not None
+    base = env.unwrapped
+    objects = base.declare_objects()
+    assert len(objects) == 9 and all(np.isfinite(o.points).all() for o in objects.values())
+    assert base.referent() == referent
+    assert {n for n, o in objects.items() if o.role == "distractor"} == distractors
+    if referent is None:
+        return
+    # the expert's keyposes end at the referent: the nearest named object of its closest one is the referent
+    tcp = np.concatenate(base.pose_of(base.agent.tcp))
+    held = base.grasped(objects)
+    measured = [measure_prediction(objects, kp.pose7(), tcp, held) for kp in base.expert_keyposes()]
+    closest = min(measured, key=lambda m: m["referent_distance"])
+    assert closest["nearest_object"] == referent and closest["referent_distance"] < 0.03, measured
+    if name.startswith("lift"):
+        assert run_expert(env, executor, mid_episode=bool(setup)).success
+        assert base.grasped()[0] == referent

@@ -14,8 +14,12 @@ CALVIN's long-horizon protocol, as run here for tasks whose ``episode_kind`` is
   the next instruction follows at once; the chain ends at the first failed subtask.
 
 The record is the single-instruction one (success = the whole chain done, the predictions
-and failures of all its subtasks) plus ``chain``: the subtasks, their instructions, how many
-were completed, and per subtask its predictions, env steps and how it ended. The summary's
+and failures of all its subtasks, each step with the named-object fields of the taxonomy: the
+desk declares its blocks, fixtures and places with the current subtask's referent) plus
+``chain``: the subtasks, their instructions, how many were completed, and per subtask its
+predictions, env steps, how it ended and its first step's index. A failed chain's
+``failure_class`` is that of its failed subtask, from that subtask's steps
+(:func:`chain_failure_class`). The summary's
 chain metrics (success after 1..5 subtasks, average length) are in `statistics.py`.
 """
 
@@ -28,6 +32,7 @@ import numpy as np
 
 from maniskill_dda.evaluation.episode import EPISODE_RUNNERS, TaskRunner
 from maniskill_dda.evaluation.statistics import zero_timings
+from maniskill_dda.evaluation.taxonomy import classify
 
 
 class ChainRunner(TaskRunner):
@@ -66,7 +71,7 @@ class ChainRunner(TaskRunner):
                 if self.needs_env:
                     self.policy.attach_env(self.env, self.keypose_executor)
                 result = {"subtask": name, "success": False, "predictions": 0, "env_steps": 0,
-                          "ended_by": "max_keyposes"}
+                          "ended_by": "max_keyposes", "first_step": len(rec["steps"])}
                 chain["results"].append(result)
                 while result["predictions"] < base.max_keyposes:
                     if result["env_steps"] >= budget:
@@ -97,7 +102,21 @@ class ChainRunner(TaskRunner):
                 chain["results"][-1]["ended_by"] = "exception"
         finally:
             self.env.recorder = None
+        rec["failure_class"] = None if rec["success"] else chain_failure_class(rec)
         return self.finish_episode(rec, recorder, timings, t_start)
+
+
+def chain_failure_class(rec: dict) -> str:
+    """The failure class of a failed chain: that of its failed subtask, classified from that subtask's
+    steps alone (`taxonomy.classify`; a subtask that ran out of env steps is ``other``); also set on the
+    failed subtask's result. A chain that failed before its first subtask began is classified whole."""
+    results = rec["chain"]["results"]
+    if not results or results[-1]["success"]:
+        return classify(rec)
+    failed = results[-1]
+    part = {"success": False, "ended_by": failed["ended_by"], "steps": rec["steps"][failed.get("first_step", 0):]}
+    failed["failure_class"] = classify(part)
+    return failed["failure_class"]
 
 
 EPISODE_RUNNERS["calvin_chain"] = ChainRunner

@@ -8,7 +8,8 @@ For a task that declares named objects (``declare_objects()``), every step also 
 its prediction went to: the nearest named object, the referent, the grasp (the fields of
 :mod:`maniskill_dda.evaluation.taxonomy`), from privileged state that the policy never sees; and
 every episode this runner plays records its ``failure_class`` (``taxonomy.classify``; None on a
-success). The chained runner records neither class nor, for tasks that declare nothing, fields.
+success). The chained runner (:mod:`maniskill_dda.evaluation.chain_episode`) records both, the class
+from the failed subtask's steps.
 """
 
 from __future__ import annotations

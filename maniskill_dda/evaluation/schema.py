@@ -56,7 +56,11 @@ _CHAIN = {
             "type": "object", "required": ["subtask", "success", "predictions", "env_steps", "ended_by"],
             "properties": {"subtask": {"type": "string"}, "success": {"type": "boolean"},
                            "predictions": {"type": "integer", "minimum": 0},
-                           "env_steps": {"type": "integer", "minimum": 0}, "ended_by": {"enum": _ENDED_BY}}}},
+                           "env_steps": {"type": "integer", "minimum": 0}, "ended_by": {"enum": _ENDED_BY},
+                           "first_step": {"type": "integer", "minimum": 0,
+                                          "description": "index in the episode's steps of the subtask's first"},
+                           "failure_class": {"enum": list(FAILURE_CLASSES),
+                                             "description": "the failed subtask's class, from its steps"}}}},
     },
 }
 _EPISODE = {
@@ -82,8 +86,9 @@ _EPISODE = {
         "video": {"type": ["string", "null"]},
         "chain": _CHAIN,
         "failure_class": {"enum": [*FAILURE_CLASSES, None],
-                          "description": "taxonomy.classify of a failed single-instruction episode; null on a "
-                                         "success; absent from results recorded before the taxonomy"},
+                          "description": "taxonomy.classify of a failed episode (of a chain: of its failed "
+                                         "subtask's steps); null on a success; absent from results recorded "
+                                         "before the taxonomy"},
     },
 }
 _TASK_SUMMARY = {

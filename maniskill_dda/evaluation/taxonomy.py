@@ -1,10 +1,10 @@
 """Why an episode failed: what each prediction went to, and a failure class measured from the record.
 
-At every prediction of an evaluated episode the single-instruction runner
-(:mod:`maniskill_dda.evaluation.episode`) reads the task's declaration of named objects
-(``declare_objects()``, :mod:`maniskill_dda.tasks.common.named_objects`: privileged simulator
-state, never given to a policy) and records on the step, with :func:`measure_prediction` and
-:func:`measure_action`:
+At every prediction of an evaluated episode the episode runners
+(:mod:`maniskill_dda.evaluation.episode`, and the CALVIN mirror's chained one) read the task's
+declaration of named objects (``declare_objects()``,
+:mod:`maniskill_dda.tasks.common.named_objects`: privileged simulator state, never given to a
+policy) and record on the step, with :func:`measure_prediction` and :func:`measure_action`:
 
 - ``target``: the predicted position (a keypose's; a trajectory's last waypoint), world metres;
 - ``nearest_object``, ``nearest_distance``, ``nearest_role``: the named object nearest to where
@@ -195,8 +195,8 @@ def classify(episode: Mapping, *, attend: float = ATTEND_RADIUS, near: float = N
 
 
 def carries_taxonomy(episode: Mapping) -> bool:
-    """Whether an episode record carries a failure class (single-instruction episodes recorded since the
-    taxonomy; None on a success)."""
+    """Whether an episode record carries a failure class (episodes recorded since the taxonomy, and chains
+    since it reached them; None on a success)."""
     return "failure_class" in episode
 
 

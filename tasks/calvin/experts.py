@@ -100,6 +100,23 @@ def _door_knob(env: PlayTableEnv) -> np.ndarray:
     return pos + np.array([-DOOR_THICKNESS / 2 - KNOB_HALF[0] - 0.003, 0.0, DOOR_KNOB_Z])
 
 
+def _button_top(env: PlayTableEnv) -> np.ndarray:
+    pos, _ = env.pose_of(env.cap_link)
+    return pos + np.array([0.0, 0.0, BUTTON_CAP_HALF_LENGTH])
+
+
+def _switch_knob(env: PlayTableEnv) -> np.ndarray:
+    pos, _ = env.pose_of(env.knob_link)
+    return pos + np.array([0.0, 0.0, SWITCH_KNOB_HALF[2] + 0.006])
+
+
+def fixture_handles(env: PlayTableEnv) -> dict[str, np.ndarray]:
+    """Where the experts take hold of each fixture now (world, m): the drawer knob, the sliding door's
+    knob, the button cap's top and the switch knob."""
+    return {"drawer": _drawer_knob(env), "door": _door_knob(env), "button": _button_top(env),
+            "switch": _switch_knob(env)}
+
+
 def open_drawer(env: PlayTableEnv) -> Iterator[Keypose]:
     """Grasp the drawer knob (fingers across it) and pull the drawer out to 0.01 m short of its stop."""
     target = DRAWER_TRAVEL - 0.01
@@ -123,8 +140,7 @@ def move_slider(direction: float) -> Expert:
 
 def press_button(env: PlayTableEnv) -> Iterator[Keypose]:
     """Press the button once with the closed gripper (toggles the LED), hand turned to keep clear of neighbours."""
-    pos, _ = env.pose_of(env.cap_link)
-    top = pos + np.array([0.0, 0.0, BUTTON_CAP_HALF_LENGTH])
+    top = _button_top(env)
     q = down_quat(np.pi / 2)
     above = np.array([top[0], top[1], max(top[2] + 0.05, SAFE_Z)])
     yield Keypose(above, q, False)
@@ -136,8 +152,7 @@ def flip_switch(on: bool) -> Expert:
     """Expert for the light switch: grasp the knob and slide it to the on (+y) or off end of its slot."""
 
     def expert(env: PlayTableEnv) -> Iterator[Keypose]:
-        pos, _ = env.pose_of(env.knob_link)
-        knob = pos + np.array([0.0, 0.0, SWITCH_KNOB_HALF[2] + 0.006])
+        knob = _switch_knob(env)
         target = SWITCH_TRAVEL if on else 0.0
         yield from _grasp_slide(knob, 0.0, np.array([0.0, target - env.switch_q + (0.004 if on else -0.004), 0.0]))
 

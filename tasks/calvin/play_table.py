@@ -48,6 +48,7 @@ from maniskill_dda.tasks.calvin.constants import (
     SWITCH_ON_FRACTION,
     SWITCH_TRAVEL,
     TRAVEL_Z,
+    TRAY_FLOOR_TOP,
     VARIANTS,
     VariantLayout,
 )
@@ -78,12 +79,19 @@ from maniskill_dda.tasks.common.builders import (
     sample_separated_xy_one_by_one,
     set_color,
 )
+from maniskill_dda.tasks.common.named_objects import DISTRACTOR, OTHER, REFERENT, NamedObject, world_points
 from maniskill_dda.tasks.common.poses import place_block
 from maniskill_dda.tasks.common.registry import register_task
 
 from maniskill_dda.actions import Keypose
 from maniskill_dda.geometry import quat_angle, quat_to_matrix
 
+#: the fixture (named object) each fixture subtask is about; the other fixtures are what it could be mistaken for
+FIXTURE_OF_SUBTASK = {"open_drawer": "drawer knob", "close_drawer": "drawer knob", "move_slider_left": "door knob",
+                      "move_slider_right": "door knob", "turn_on_led": "button", "turn_off_led": "button",
+                      "turn_on_lightbulb": "switch", "turn_off_lightbulb": "switch"}
+#: the place each placing subtask puts the held block in; the other place is its alternative
+PLACE_OF_SUBTASK = {"place_in_drawer": "drawer tray", "place_in_slider": "shelf"}
 # How often the reset redraws the block layout looking for one where a pinned subtask is valid.
 MAX_LAYOUT_TRIES = 300
 # Room (m) the pushing fingers need behind a block in the drawer's lane (experts.PUSH_GAP plus a finger).
@@ -574,6 +582,46 @@ class PlayTableEnv(CalvinMirrorEnv):
         if not self.chain:
             return subtask_success(self.subtask, self.start_snapshot, self.snapshot())
         return self.chain_index == len(self.chain)  # every subtask of the chain done, in order
+
+    # ------------------------------------------------------------- named objects (privileged, for the record)
+    def declare_objects(self) -> dict[str, NamedObject]:
+        """The desk's named objects now, with roles for the current subtask: the three blocks (picked up),
+        the fixtures where the experts take hold of them (drawer knob, door knob, button top, switch knob;
+        a grasp holds the knob's link) and the two places a held block goes (the drawer tray, the shelf).
+
+        The referent is what the subtask's instruction names: its block (the other blocks are the
+        distractors), its fixture (the other fixtures), or its place (the other place). Stacking,
+        unstacking and pushing into the drawer name no particular object: no referent.
+        """
+        from maniskill_dda.tasks.calvin.experts import drawer_drop_point, fixture_handles, shelf_drop_point
+
+        block = get_subtask(self.subtask).block
+        referent = (f"{block} block" if block else FIXTURE_OF_SUBTASK.get(self.subtask)
+                    or PLACE_OF_SUBTASK.get(self.subtask))
+        if block:
+            group = [f"{b} block" for b in BLOCK_NAMES]
+        elif self.subtask in FIXTURE_OF_SUBTASK:
+            group = list(FIXTURE_OF_SUBTASK.values())
+        else:
+            group = list(PLACE_OF_SUBTASK.values())
+
+        def role(name: str) -> str:
+            return REFERENT if name == referent else DISTRACTOR if referent and name in group else OTHER
+
+        objects = {f"{b} block": NamedObject(world_points(actor), role(f"{b} block"), actor)
+                   for b, actor in self.blocks.items()}
+        handles = fixture_handles(self)
+        for name, key, link in (("drawer knob", "drawer", self.tray_link), ("door knob", "door", self.door_link),
+                                ("button", "button", self.cap_link), ("switch", "switch", self.knob_link)):
+            objects[name] = NamedObject(handles[key], role(name), link)
+        # a place's point is where a block set down there has its centre
+        tray, _ = self.pose_of(self.tray_link)
+        shelf, _ = self.pose_of(self.slider)
+        rise = float(np.mean([BLOCK_HALF[b][2] for b in BLOCK_NAMES]))
+        objects["drawer tray"] = NamedObject([*drawer_drop_point(self), tray[2] + TRAY_FLOOR_TOP + rise],
+                                             role("drawer tray"))
+        objects["shelf"] = NamedObject([*shelf_drop_point(self), shelf[2] + rise], role("shelf"))
+        return objects
 
     # ------------------------------------------------------------- expert
     def expert_keyposes(self) -> Iterator[Keypose]:

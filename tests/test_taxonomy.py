@@ -144,6 +144,8 @@ HELD = {"gripper_closed": True, "grasp_distance": 0.01, "holding": "lid"}
     ([_step(0, **{**MISSED, "grasp_distance": GRASP_NEAR + 0.01})], "max_keyposes", "out_of_predictions"),
     ([_step(0, **{**AT_REFERENT, "position_error": NEAR})], "max_keyposes", "out_of_predictions"),  # never got there
     ([_step(0, **{**AT_REFERENT, **PLAN_FAILED}), _step(1), _step(2)], "max_keyposes", "out_of_predictions"),
+    ([_step(0)], "step_budget", "out_of_steps"),  # a chain's subtask used all its env steps
+    ([_step(0, **AT_DISTRACTOR)], "step_budget", "wrong_object"),
     ([_step(0)], "policy_done", "other"),
     ([], "policy_done", "other"),
 ])

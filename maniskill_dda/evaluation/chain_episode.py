@@ -108,8 +108,9 @@ class ChainRunner(TaskRunner):
 
 def chain_failure_class(rec: dict) -> str:
     """The failure class of a failed chain: that of its failed subtask, classified from that subtask's
-    steps alone (`taxonomy.classify`; a subtask that ran out of env steps is ``other``); also set on the
-    failed subtask's result. A chain that failed before its first subtask began is classified whole."""
+    steps alone (`taxonomy.classify`; a subtask that ran out of env steps is ``out_of_steps`` unless a
+    class before it holds); also set on the failed subtask's result. A chain that failed before its
+    first subtask began is classified whole."""
     results = rec["chain"]["results"]
     if not results or results[-1]["success"]:
         return classify(rec)

@@ -47,8 +47,11 @@ whose fields they lack cannot fire). The classes, tested in this order, the firs
     distance actually reached), yet the success condition never held.
 ``out_of_predictions``
     none of the above, and the episode used all its predictions (``ended_by == "max_keyposes"``).
+``out_of_steps``
+    none of the above, and a chain's subtask used all its env steps (``ended_by == "step_budget"``:
+    CALVIN gives each subtask 360) before its predictions ran out.
 ``other``
-    none of the above: the policy stopped early (``policy_done``), or a chain's step budget ran out.
+    none of the above: the policy stopped early (``policy_done``).
 
 Referent accuracy (:func:`referent_accuracy`) is the share of the predictions at which the
 referent matters whose nearest named object is the referent: as in the grounding probe
@@ -73,7 +76,7 @@ from maniskill_dda.geometry import quat_to_matrix
 PLANNER_FAILURES: tuple[str, ...] = ("ik_failed", "planning_failed", "collision")
 #: the failure classes, in the order :func:`classify` tests them
 FAILURE_CLASSES: tuple[str, ...] = ("exception", "planner_failure", "wrong_object", "missed_grasp",
-                                    "near_referent_no_state_change", "out_of_predictions", "other")
+                                    "near_referent_no_state_change", "out_of_predictions", "out_of_steps", "other")
 #: metres: a prediction goes to its nearest named object only within this distance of it (farther, it is on
 #: its way: a pre-grasp, a hop over the scene)
 ATTEND_RADIUS = 0.05
@@ -191,6 +194,8 @@ def classify(episode: Mapping, *, attend: float = ATTEND_RADIUS, near: float = N
         return "near_referent_no_state_change"
     if episode["ended_by"] == "max_keyposes":
         return "out_of_predictions"
+    if episode["ended_by"] == "step_budget":
+        return "out_of_steps"
     return "other"
 
 

@@ -416,7 +416,8 @@ def test_the_desk_declares_what_each_subtask_names_and_the_expert_goes_there(nam
         return
     # the expert's keyposes end at the referent: the nearest named object of its closest one is the referent
     tcp = np.concatenate(base.pose_of(base.agent.tcp))
-    held = base.grasped(objects)
+    # as the evaluator does: an open hand holds nothing (contacts read just after a reset are stale)
+    held = None if base.gripper_openness() > 0.9 else base.grasped(objects)
     measured = [measure_prediction(objects, kp.pose7(), tcp, held) for kp in base.expert_keyposes()]
     closest = min(measured, key=lambda m: m["referent_distance"])
     assert closest["nearest_object"] == referent and closest["referent_distance"] < 0.03, measured

@@ -160,8 +160,8 @@ def run_sweep(spec_path: str | os.PathLike, out: str | os.PathLike, jobs: int = 
     evaluate_only = evaluate_only or reevaluate
     if reevaluate and data is None:
         data = _recorded_data(out)
+    planned = tuple(data) if data is not None else _planned_data(spec, out)
     if dry_run:
-        planned = tuple(data) if data is not None else _planned_data(spec, out)
         train_jobs, ready, blocked = pending_jobs(spec, out, planned, everything=reevaluate)
         if evaluate_only:
             train_jobs, blocked = [], []
@@ -172,7 +172,6 @@ def run_sweep(spec_path: str | os.PathLike, out: str | os.PathLike, jobs: int = 
             return _run_unlocked(spec, spec_path, out, jobs, backend, address, gpus_per_job, data, t0, evaluate_only)
         from maniskill_dda.sweeps.set_aside import set_aside, settle
 
-        planned = tuple(data) if data is not None else _planned_data(spec, out)
         _, ready, _ = pending_jobs(spec, out, planned, everything=True)
         waiting = set_aside(Path(j["out"]) for j in ready)
         entry = {"failed": [], "jobs_run": 0}

@@ -22,7 +22,7 @@ GNFACTOR10_TASKS: tuple[str, ...] = (
     "RLB-SlideBlock-v1",
     "RLB-TurnTap-v1",
     "RLB-CloseJar-v1",
-    "RLB-PushButtons-v1",
+    "RLB-PushButtons-v2",
     "RLB-SweepToDustpan-v1",
     "RLB-MeatOffGrill-v1",
     "RLB-PutItemInDrawer-v1",
@@ -47,7 +47,7 @@ FOUNDATION_TASKS: tuple[str, ...] = (
     "RLB-SlideBlock-v1",
     "RLB-TurnTap-v1",
     "RLB-CloseJar-v1",
-    "RLB-PushButtons-v1",
+    "RLB-PushButtons-v2",
 )
 
 

@@ -210,17 +210,17 @@ def test_tasks_command_lists_every_task_as_json():
     assert all(t in table.stdout for t in EVERY_TASK_ID)
 
 
-def test_the_peract18_listing_totals_our_variations_and_rlbenchs_249():
-    """PerAct's 18 tasks have 249 RLBench variations; ours differ only where PushButtons enumerates every
-    colour sequence, and the listing says so."""
+def test_the_peract18_listing_totals_rlbenchs_249_variations():
+    """PerAct's 18 tasks have 249 RLBench variations, and so do ours (PushButtons is RLBench's 50, v2); the
+    extended PushButtons-v1 is listed with RLBench's count beside its own."""
     from maniskill_dda.tasks import get_task
     from maniskill_dda.tasks.suites import get_suite
 
     lines = _mdda("tasks", "--suite", "peract18").stdout.splitlines()
-    ours = sum(get_task(t).num_variations for t in get_suite("peract18").tasks)
-    assert lines[-2].split()[-1] == str(ours)
-    assert lines[-1].startswith("benchmark count") and lines[-1].split()[2:4] == ["rlbench", "249"]
-    assert "PushButtons 7240 (theirs 50)" in lines[-1]
+    assert sum(get_task(t).num_variations for t in get_suite("peract18").tasks) == 249
+    assert lines[-1].split()[-1] == "249" and lines[-1].startswith("total (18 tasks)")
+    every = _mdda("tasks").stdout.splitlines()
+    assert any(line.startswith("benchmark count") and "PushButtons 7240 (theirs 50)" in line for line in every)
 
 
 def test_cameras_render_only_where_observations_are_stored(tmp_path, monkeypatch):

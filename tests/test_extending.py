@@ -243,6 +243,9 @@ def test_eval_into_a_result_of_other_tasks_is_refused_unless_added(tmp_path):
     assert len(same["episodes"]) == 1
     added = evaluate(make_policy("oracle"), [OTHER_TASK], episodes=1, seed=0, out_json=out, add_tasks=True)
     assert added["settings"]["tasks"] == [CHEAP_TASK, OTHER_TASK] and len(added["episodes"]) == 2
+    (record,) = added["provenance"]["added_tasks"]  # the added task's episodes name the code that ran them
+    assert record["tasks"] == [OTHER_TASK] and record["git_commit"] == added["provenance"]["git_commit"]
+    assert "added_tasks" not in same["provenance"]
 
 
 def test_cli_eval_passes_add_tasks(tmp_path, monkeypatch, capsys):

@@ -110,6 +110,29 @@ def test_leaderboard_run_regenerates_its_own_readme_and_the_landing_one(tmp_path
     assert (board / "plots" / "success.png").is_file()
 
 
+def test_a_task_the_protocol_no_longer_lists_is_retired_and_the_new_one_evaluated(tmp_path, monkeypatch):
+    """A suite that moved to another task (another version of it): `leaderboard run` moves the old task's
+    episodes, unchanged, to retired/NAME.json and evaluates the new task into the result."""
+    from maniskill_dda.tasks import suites
+
+    from maniskill_dda.sweeps import leaderboard as lb
+
+    monkeypatch.setitem(suites.SUITES, "tiny1", suites.Suite("tiny1", ("RLB-SlideBlock-v1",), ("front",), 1, "one"))
+    board = tmp_path / "board"
+    (board / "lb.toml").parent.mkdir()
+    (board / "lb.toml").write_text(oracle_board(tmp_path / "runs"))
+    out = board / "results" / "o.json"
+    before = evaluate(make_policy("oracle"), ["RLB-TurnTap-v1"], episodes=1, seed=0, out_json=out)
+    status = lb.run_leaderboard(board / "lb.toml", readme=None)
+    assert (status["eval"], status["failed"]) == (1, [])
+    now, retired = validate_result(out), validate_result(board / "retired" / "o.json")
+    assert now["settings"]["tasks"] == ["RLB-SlideBlock-v1"] == [e["task"] for e in now["episodes"]]
+    assert list(now["summary"]["tasks"]) == ["RLB-SlideBlock-v1"]
+    assert retired["episodes"] == before["episodes"] and retired["settings"]["tasks"] == ["RLB-TurnTap-v1"]
+    assert "TurnTap" not in (board / "table.md").read_text()
+    assert lb.run_leaderboard(board / "lb.toml", readme=None)["eval"] == 0  # complete now
+
+
 def _result(label: str, outcomes: dict[str, list[bool]], suite: str | None = None, commit: str = "a" * 40,
             env_kwargs: dict | None = None) -> dict:
     """A result of policy `label` with these outcomes per task (named by its leaderboard entry's suite, if given)."""
@@ -381,3 +404,25 @@ def test_summary_names_the_worst_tasks_main_failure_class_where_it_is_recorded()
     plain = _result("p", {"RLB-CloseJar-v1": [False] * 2}, suite="s1")
     (row,) = summary_rows([plain])
     assert row["worst_failure"] is None and summary_table([plain]).splitlines()[2].endswith("| CloseJar 0.0 |")
+
+
+def test_retiring_some_tasks_keeps_the_others_and_loses_no_episode(tmp_path):
+    from maniskill_dda.evaluation.retire import retire_tasks
+    from maniskill_dda.io import write_json_atomic
+
+    ckpt = tmp_path / "checkpoints" / "c"
+    ckpt.mkdir(parents=True)
+    res = evaluate(make_policy("oracle"), ["RLB-TurnTap-v1", "RLB-SlideBlock-v1"], episodes=1, seed=0,
+                   out_json=tmp_path / "results" / "r.json")
+    res["policy"]["checkpoint"] = "../checkpoints/c"  # as a committed result names its checkpoint
+    write_json_atomic(tmp_path / "results" / "r.json", res)
+    assert retire_tasks(tmp_path / "results" / "r.json", ["RLB-SlideBlock-v1"], tmp_path / "retired" / "x" / "r.json") \
+        == ["RLB-TurnTap-v1"]
+    kept, retired = (validate_result(tmp_path / d / "r.json") for d in ("results", "retired/x"))
+    assert kept["provenance"]["retired_tasks"] == ["RLB-TurnTap-v1"]
+    assert list(kept["summary"]["tasks"]) == ["RLB-SlideBlock-v1"]
+    assert list(retired["summary"]["tasks"]) == ["RLB-TurnTap-v1"]
+    assert sorted(map(str, kept["episodes"] + retired["episodes"])) == sorted(map(str, res["episodes"]))
+    assert resolve_checkpoint(retired["policy"]["checkpoint"], tmp_path / "retired" / "x" / "r.json") == ckpt
+    assert retire_tasks(tmp_path / "results" / "r.json", ["RLB-SlideBlock-v1"], tmp_path / "retired" / "x" / "r.json") \
+        == []

@@ -35,9 +35,19 @@ def load_checkpoint_policy(run_dir: str | os.PathLike) -> Policy:
     return load_policy(path)
 
 
+def _variants(task: str) -> set[str]:
+    """`task` and the tasks that share its scene (a task's ``variant_of`` either way)."""
+    from maniskill_dda.tasks.common.registry import FAMILIES
+
+    own = getattr(get_task(task), "variant_of", None)
+    return {task, *([own] if own else []),
+            *(t for tasks in FAMILIES.values() for t, cls in tasks.items() if getattr(cls, "variant_of", None) == task)}
+
+
 def check_policy_fits(policy: Policy, tasks: Sequence[str], source: str) -> None:
-    """Raise ValueError when the policy was not trained on a task or asks for cameras the task or the data
-    lacks (a policy that reads no cameras, such as the oracle, is not checked for them)."""
+    """Raise ValueError when the policy was not trained on a task (or on a variant of its scene: a task's
+    ``variant_of``) or asks for cameras the task or the data lacks (a policy that reads no cameras, such as the
+    oracle, is not checked for them)."""
     config = policy.config
     for task in tasks if policy.needs_cameras else ():
         offered = tuple(get_task(task).available_cameras)
@@ -50,7 +60,7 @@ def check_policy_fits(policy: Policy, tasks: Sequence[str], source: str) -> None
         return
     trained = list(stats.tasks or [])
     if trained:
-        untrained = [t for t in tasks if t not in trained]
+        untrained = [t for t in tasks if not _variants(t) & set(trained)]
         if untrained:
             raise ValueError(f"{source} was not trained on {untrained}; it was trained on {trained}")
     data_cams = list(stats.cameras or [])

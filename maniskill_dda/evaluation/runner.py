@@ -137,6 +137,10 @@ def evaluate(
         result = validate_result(out_json)
         _check_resume(result, policy_rec, settings, out_json)
         _check_resumed_tasks(result["settings"]["tasks"], tasks, out_json, add_tasks)
+        added = [t for t in tasks if t not in result["settings"]["tasks"]]
+        if added:  # their episodes come from today's code, which the result's own provenance does not name
+            result["provenance"].setdefault("added_tasks", []).append(
+                {"tasks": added, "git_commit": provenance()["git_commit"], "at": _now()})
         result["settings"].update(
             tasks=list(dict.fromkeys([*result["settings"]["tasks"], *tasks])),
             episodes=max(result["settings"]["episodes"], episodes), video_dir=settings["video_dir"])

@@ -35,7 +35,9 @@ An entry whose result holds every episode is done. One without a committed check
 trained first (resumably, in ``runs``), and its ``best/`` weights, ``run.json`` and
 ``validation.json`` are copied to ``checkpoints/NAME``. Then the table, the plot and the
 generated blocks of the leaderboard's own ``README.md`` (the tables, the paper comparison) and of
-the landing README (the summary) are regenerated from every result. ``--reevaluate`` evaluates
+the landing README (the summary) are regenerated from every result. A result that holds a task its
+entry no longer lists (its suite moved to another version of the task) has that task's episodes moved
+to ``retired/NAME.json`` before the entry's new tasks are evaluated into it. ``--reevaluate`` evaluates
 finished entries again with today's code (see :func:`run_leaderboard`).
 """
 
@@ -245,6 +247,7 @@ def run_leaderboard(path: str | os.PathLike, policy: str | None = None, jobs: in
     interrupted re-evaluation resumes its new result when run again the same way
     (:mod:`maniskill_dda.sweeps.set_aside`).
     """
+    from maniskill_dda.evaluation.retire import retire_tasks
     from maniskill_dda.report import report
     from maniskill_dda.sweeps.executors import describe, run_local, run_ray
     from maniskill_dda.sweeps.set_aside import set_aside, settle
@@ -277,6 +280,11 @@ def run_leaderboard(path: str | os.PathLike, policy: str | None = None, jobs: in
                 failed.add(job["name"])
                 records.append({"name": job["name"], "kind": "train", "ok": False, "seconds": 0.0, "error": str(e)})
     runnable = [j for j in eval_jobs if j["checkpoint"] is None or Path(j["checkpoint"]).name not in failed]
+    for job in runnable:
+        if Path(job["out"]).is_file():
+            retired = retire_tasks(job["out"], job["tasks"], root / "retired" / f"{job['name']}.json")
+            if retired:
+                print(f"{job['name']}: {retired} no longer in its protocol, moved to retired/{job['name']}.json")
     records += execute(runnable)
     ok = {r["name"] for r in records if r["ok"]}
     queued = {j["name"] for j in eval_jobs}

@@ -56,6 +56,9 @@ class PandaTableEnv(BaseEnv):
     num_variations: int = 1
     #: the benchmark's own variation count where this mirror's differs (None: the same), for `mdda tasks`
     benchmark_variations: int | None = None
+    #: the task id whose scene, expert and success test this task shares, asking other variations of it (None:
+    #: none). A policy trained on one of the two can be evaluated on the other (`check_policy_fits`).
+    variant_of: str | None = None
     #: predictions allowed per evaluation episode (and the expert's keypose budget)
     max_keyposes: int = 25
     #: the share of seeds the scripted expert must solve (the generic tests, `mdda check-task`'s default): 0.9 for

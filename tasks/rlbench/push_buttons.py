@@ -1,4 +1,5 @@
-"""RLB-PushButtons-v1: push coloured buttons in the named order.
+"""RLB-PushButtons-v2 (RLBench's 50 variations) and RLB-PushButtons-v1 (every colour sequence): push
+coloured buttons in the named order.
 
 The success condition follows RLBench's own task (stepjam/RLBench, `rlbench/tasks/push_buttons.py`
 with `rlbench/backend/conditions.py`): a button counts as pressed when its prismatic joint is more
@@ -13,6 +14,7 @@ episode. RLBench asks for the success at every simulation step along a planned p
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterator
 
 import numpy as np
@@ -94,11 +96,13 @@ class PushButtonsEnv(RLBenchMirrorEnv):
     of the named colours one after the other, in the named order (one, two or three of them),
     and no other button.
 
+    This is the extended variant, a harder test of following colour words than the benchmark: every
+    ordered sequence of 1-3 colours can be asked for, so most episodes need three presses and any colour
+    can come first. The suites evaluate RLBench's own 50 variations, `RLB-PushButtons-v2`.
+
     **Randomizations:**
-    - the variation (an ordered sequence of 1-3 distinct colours of the 20-colour palette; 7240 in all)
-      and the instruction paraphrase, from the episode seed. RLBench counts 50 variations here (it keeps
-      the first 50 colour permutations); this mirror enumerates every sequence, so the PerAct suite's
-      total is 7439 instead of RLBench's 249 (the other 17 tasks match RLBench's counts)
+    - the variation (an ordered sequence of 1-3 distinct colours of the 20-colour palette; 7240 in all,
+      in `sequence_of` order) and the instruction paraphrase, from the episode seed
     - the colours of the buttons not in the sequence (distinct, from the rest of the palette)
     - which button carries which colour
     - the button positions, x in [-0.12, 0.12] m and y in [-0.25, 0.25] m, at least 0.12 m apart
@@ -111,11 +115,18 @@ class PushButtonsEnv(RLBenchMirrorEnv):
     """
 
     num_variations = sum(_count(k) for k in range(1, MAX_SEQUENCE + 1))
-    benchmark_variations = 50  # RLBench keeps the first 50 colour sequences
+    benchmark_variations = 50  # RLBench's own: RLB-PushButtons-v2
+    #: palette indices the buttons outside the sequence draw their colours from
+    spare_colors: tuple[int, ...] = tuple(range(NUM_COLORS))
+
+    @classmethod
+    def color_sequence(cls, variation: int) -> tuple[int, ...]:
+        """The ordered palette indices of the buttons that `variation` names."""
+        return sequence_of(variation)
 
     @classmethod
     def instructions(cls, variation: int) -> list[str]:
-        names = [COLOR_NAMES[c] for c in sequence_of(variation)]
+        names = [COLOR_NAMES[c] for c in cls.color_sequence(variation)]
         first, rest = names[0], names[1:]
         return [
             f"push the {first} button" + "".join(f", then the {c} button" for c in rest),
@@ -125,7 +136,7 @@ class PushButtonsEnv(RLBenchMirrorEnv):
 
     @classmethod
     def variation_name(cls, variation: int) -> str:
-        return "-".join(COLOR_NAMES[c] for c in sequence_of(variation))
+        return "-".join(COLOR_NAMES[c] for c in cls.color_sequence(variation))
 
     def _load_objects(self, options: dict) -> None:
         self.buttons = [build_button(self.scene, f"button{i}") for i in range(NUM_BUTTONS)]
@@ -136,8 +147,8 @@ class PushButtonsEnv(RLBenchMirrorEnv):
 
     def _initialize_task(self, rng: np.random.RandomState, options: dict) -> None:
         xy = sample_separated_xy(rng, NUM_BUTTONS, [-0.12, -0.25], [0.12, 0.25], 0.12)
-        seq = list(sequence_of(self.variation))
-        others = [c for c in range(NUM_COLORS) if c not in seq]
+        seq = list(self.color_sequence(self.variation))
+        others = [c for c in self.spare_colors if c not in seq]
         colors = seq + [int(c) for c in rng.choice(others, NUM_BUTTONS - len(seq), replace=False)]
         order = rng.permutation(NUM_BUTTONS)  # colour k goes on button order[k]
         self.button_colors = [0] * NUM_BUTTONS
@@ -197,6 +208,69 @@ class PushButtonsEnv(RLBenchMirrorEnv):
             yield Keypose(up, PRESS_QUAT, False)  # the first one also closes the gripper
             yield Keypose(top - np.array([0.0, 0.0, PRESS_DEPTH - FINGERTIP_BELOW_TCP]), PRESS_QUAT, False)
             yield Keypose(up, PRESS_QUAT, False)
+
+
+
+#: RLBench's push_buttons colour list: the palette without red and lime (its buttons turn red and green).
+RLBENCH_COLORS: tuple[int, ...] = tuple(i for i, name in enumerate(COLOR_NAMES) if name not in ("red", "lime"))
+RLBENCH_VARIATIONS = 50
+
+
+def rlbench_sequence(variation: int) -> tuple[int, ...]:
+    """The ordered palette indices that RLBench's push_buttons variation `variation` (0-49) names.
+
+    RLBench (stepjam/RLBench, `rlbench/tasks/push_buttons.py`) takes colour permutation
+    ``variation // 3`` of ``itertools.permutations(colors, 3)`` over its 18-colour list and asks for its
+    first ``1 + variation % 3`` colours. So the first button is always maroon, the second green
+    (blue in variation 49), and the third varies: 17 variations ask for one button, 17 for two, 16 for three.
+    """
+    if not 0 <= int(variation) < RLBENCH_VARIATIONS:
+        raise ValueError(f"variation {variation} out of range [0, {RLBENCH_VARIATIONS - 1}]")
+    perm = next(itertools.islice(itertools.permutations(RLBENCH_COLORS, 3), int(variation) // MAX_SEQUENCE, None))
+    return tuple(perm[:1 + int(variation) % MAX_SEQUENCE])
+
+
+@register_task("RLB-PushButtons-v2")
+class PushButtonsRLBenchEnv(PushButtonsEnv):
+    """
+    **Task Description:**
+    RLBench's push_buttons: three push buttons with coloured caps stand on the table, and the robot
+    must press the buttons of the named colours one after the other, in the named order (one, two or
+    three of them). The scene, the expert and the success test are those of `RLB-PushButtons-v1`; the
+    variations and the instructions are RLBench's.
+
+    **Randomizations:**
+    - the variation, one of RLBench's 50 (:func:`rlbench_sequence`): "maroon", "maroon, green" or
+      "maroon, green, X" for 16 third colours X (and "maroon, blue"), and the paraphrase (RLBench's
+      three), from the episode seed
+    - the colours of the buttons not in the sequence (distinct, from RLBench's 18 colours: the palette
+      without red and lime)
+    - which button carries which colour
+    - the button positions, x in [-0.12, 0.12] m and y in [-0.25, 0.25] m, at least 0.12 m apart
+
+    **Success Conditions:**
+    - every button of the colour sequence was pressed (cap down more than 3 mm), each after the one
+      before it had been counted; presses of other buttons are ignored (RLBench's ordered ConditionSet)
+    """
+
+    num_variations = RLBENCH_VARIATIONS
+    benchmark_variations = None
+    variant_of = "RLB-PushButtons-v1"
+    spare_colors = RLBENCH_COLORS
+
+    @classmethod
+    def color_sequence(cls, variation: int) -> tuple[int, ...]:
+        return rlbench_sequence(variation)
+
+    @classmethod
+    def instructions(cls, variation: int) -> list[str]:
+        names = [COLOR_NAMES[c] for c in cls.color_sequence(variation)]
+        first, rest = names[0], names[1:]
+        return [
+            f"push the {first} button" + "".join(f", then push the {c} button" for c in rest),
+            f"press the {first} button" + "".join(f", then press the {c} button" for c in rest),
+            f"push down the button with the {first} base" + "".join(f", then the {c} one" for c in rest),
+        ]
 
 
 def wrong_outcome(env) -> None:

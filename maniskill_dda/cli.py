@@ -217,7 +217,8 @@ def demo(episodes: int = 3, checkpoint: Path = DEMO_CHECKPOINT, reference: Path 
          out: Path = Path("runs/demo")) -> None:
     """The main job: evaluate the committed 3D Diffuser Actor checkpoint and the oracle; print the table.
 
-    Both run on every task the checkpoint was trained on, --episodes held-out episodes each.
+    Both run on the committed result's tasks (without one: every task the checkpoint was trained on),
+    --episodes held-out episodes each.
     The episodes are the first ones of the committed leaderboard run (same seeds), so the
     demo also reports whether it reproduced that run's outcome on each of them: against the
     committed record made on this platform where there is one (leaderboard/platforms/), else
@@ -240,7 +241,10 @@ def demo(episodes: int = 3, checkpoint: Path = DEMO_CHECKPOINT, reference: Path 
     if not (Path(checkpoint) / "best").is_dir() and not (Path(checkpoint) / "last").is_dir():
         raise ValueError(f"no committed checkpoint at {checkpoint}; run from the repository root or pass --checkpoint")
     policy = load_checkpoint_policy(checkpoint)
-    tasks = list(policy.stats.tasks)
+    reference = Path(reference)
+    # the committed result's tasks: a suite may have moved to another version of a trained task's scene
+    tasks = read_json(reference, "result")["settings"]["tasks"] if reference.is_file() else policy.stats.tasks
+    tasks = list(tasks)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = []
@@ -254,7 +258,6 @@ def demo(episodes: int = 3, checkpoint: Path = DEMO_CHECKPOINT, reference: Path 
     finally:
         torch.set_num_threads(threads)
     print(markdown_table(table_rows(results)), end="")
-    reference = Path(reference)
     if reference.is_file():
         paths = [reference, *sorted(PLATFORM_RESULTS.glob(f"{reference.stem}.*.json"))]
         print_reproduction(results[0], [(p, read_json(p, "result")) for p in paths])

@@ -117,6 +117,7 @@ def table_rows(results: Sequence[dict]) -> list[dict]:
             continue
         key = (policy_label(res), result_suite(res))
         commits.setdefault(key, set()).add(short_commit(res["provenance"].get("git_commit")))
+        commits[key].update(short_commit(a.get("git_commit")) for a in res["provenance"].get("added_tasks", []))
         tasks = groups.setdefault(key, {})
         for task, outcomes in per_task.items():
             tasks.setdefault(task, []).append(outcomes)

@@ -274,6 +274,12 @@ def test_comparison_table_shows_each_cell_the_mean_and_the_worst_task():
     assert comparison_table(rows).splitlines()[4].endswith("| a37f37f |")
 
 
+def test_a_task_added_to_a_result_brings_its_commit_into_the_code_column():
+    res = _result("a", {"RLB-OpenDrawer-v1": [True], "RLB-TurnTap-v1": [False]}, suite="two", commit="b" * 40)
+    res["provenance"]["added_tasks"] = [{"tasks": ["RLB-TurnTap-v1"], "git_commit": "c" * 40 + "+dirty"}]
+    assert {tuple(r["commits"]) for r in table_rows([res])} == {("bbbbbbb", "ccccccc+")}
+
+
 def test_comparison_tables_are_one_per_suite_even_for_one_policy_label():
     oracle_a = _result("oracle", {"RLB-OpenDrawer-v1": [True], "RLB-TurnTap-v1": [True]}, suite="two")
     oracle_b = _result("oracle", {"MS-PickCube-v1": [True, False]}, suite="other_family")
@@ -404,6 +410,26 @@ def test_summary_names_the_worst_tasks_main_failure_class_where_it_is_recorded()
     plain = _result("p", {"RLB-CloseJar-v1": [False] * 2}, suite="s1")
     (row,) = summary_rows([plain])
     assert row["worst_failure"] is None and summary_table([plain]).splitlines()[2].endswith("| CloseJar 0.0 |")
+
+
+def test_a_failed_evaluation_puts_the_retired_task_back(tmp_path, monkeypatch):
+    from maniskill_dda.tasks import suites
+
+    from maniskill_dda.sweeps import executors
+    from maniskill_dda.sweeps import leaderboard as lb
+
+    monkeypatch.setitem(suites.SUITES, "tiny1", suites.Suite("tiny1", ("RLB-SlideBlock-v1",), ("front",), 1, "one"))
+    board = tmp_path / "board"
+    (board / "lb.toml").parent.mkdir()
+    (board / "lb.toml").write_text(oracle_board(tmp_path / "runs"))
+    out = board / "results" / "o.json"
+    evaluate(make_policy("oracle"), ["RLB-TurnTap-v1", "RLB-OpenDrawer-v1"], episodes=1, seed=0, out_json=out)
+    before = out.read_text()
+    monkeypatch.setattr(executors, "run_local", lambda jobs, workers=1: [
+        {"name": j["name"], "kind": j["kind"], "ok": False, "seconds": 0.0, "error": "boom"} for j in jobs])
+    status = lb.run_leaderboard(board / "lb.toml", readme=None)
+    assert status["failed"] == [{"name": "o", "kind": "eval", "error": "boom"}]
+    assert out.read_text() == before and not (board / "retired" / "o.json").exists()
 
 
 def test_retiring_some_tasks_keeps_the_others_and_loses_no_episode(tmp_path):

@@ -37,7 +37,8 @@ trained first (resumably, in ``runs``), and its ``best/`` weights, ``run.json`` 
 generated blocks of the leaderboard's own ``README.md`` (the tables, the paper comparison) and of
 the landing README (the summary) are regenerated from every result. A result that holds a task its
 entry no longer lists (its suite moved to another version of the task) has that task's episodes moved
-to ``retired/NAME.json`` before the entry's new tasks are evaluated into it. ``--reevaluate`` evaluates
+to ``retired/NAME.json`` before the entry's new tasks are evaluated into it (and back, as it was, if
+that evaluation fails). ``--reevaluate`` evaluates
 finished entries again with today's code (see :func:`run_leaderboard`).
 """
 
@@ -234,6 +235,23 @@ def _install(job: dict[str, Any]) -> None:
     tmp.rename(dest)
 
 
+def _retire_for(job: dict[str, Any], root: Path) -> list[tuple[Path, str | None]]:
+    """Move the tasks that an eval job's entry no longer lists out of its result into ``retired/NAME.json``;
+    returns the two files as they were before (None: absent), to put back if the evaluation fails, or []
+    when nothing was retired."""
+    from maniskill_dda.evaluation.retire import retire_tasks
+
+    out, retired_path = Path(job["out"]), root / "retired" / f"{job['name']}.json"
+    if not out.is_file():
+        return []
+    before = [(p, p.read_text() if p.is_file() else None) for p in (out, retired_path)]
+    retired = retire_tasks(out, job["tasks"], retired_path)
+    if not retired:
+        return []
+    print(f"{job['name']}: {retired} no longer in its protocol, moved to retired/{job['name']}.json")
+    return before
+
+
 def run_leaderboard(path: str | os.PathLike, policy: str | None = None, jobs: int = 1, backend: str = "local",
                     address: str | None = None, readme: str | os.PathLike | None = "README.md",
                     dry_run: bool = False, entries: tuple[str, ...] = (), reevaluate: bool = False) -> dict[str, Any]:
@@ -247,7 +265,7 @@ def run_leaderboard(path: str | os.PathLike, policy: str | None = None, jobs: in
     interrupted re-evaluation resumes its new result when run again the same way
     (:mod:`maniskill_dda.sweeps.set_aside`).
     """
-    from maniskill_dda.evaluation.retire import retire_tasks
+    from maniskill_dda.io import write_text_atomic
     from maniskill_dda.report import report
     from maniskill_dda.sweeps.executors import describe, run_local, run_ray
     from maniskill_dda.sweeps.set_aside import set_aside, settle
@@ -280,12 +298,15 @@ def run_leaderboard(path: str | os.PathLike, policy: str | None = None, jobs: in
                 failed.add(job["name"])
                 records.append({"name": job["name"], "kind": "train", "ok": False, "seconds": 0.0, "error": str(e)})
     runnable = [j for j in eval_jobs if j["checkpoint"] is None or Path(j["checkpoint"]).name not in failed]
-    for job in runnable:
-        if Path(job["out"]).is_file():
-            retired = retire_tasks(job["out"], job["tasks"], root / "retired" / f"{job['name']}.json")
-            if retired:
-                print(f"{job['name']}: {retired} no longer in its protocol, moved to retired/{job['name']}.json")
+    undo = {job["name"]: _retire_for(job, root) for job in runnable}
     records += execute(runnable)
+    for r in records:  # an entry whose evaluation failed gets its retired tasks back, as it was
+        if r["kind"] == "eval" and not r["ok"] and undo.get(r["name"]):
+            for path, text in undo[r["name"]]:
+                if text is None:
+                    path.unlink(missing_ok=True)
+                else:
+                    write_text_atomic(path, text)
     ok = {r["name"] for r in records if r["ok"]}
     queued = {j["name"] for j in eval_jobs}
     settle(waiting, ok, queued)

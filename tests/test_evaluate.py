@@ -89,11 +89,21 @@ def test_validate_result_catches_inconsistency(oracle_result, tmp_path):
 
 
 def test_report_table_from_results(oracle_result, tmp_path):
-    out, _ = oracle_result
+    out, result = oracle_result
     table = report([out.parent], tmp_path / "table.md")
     assert (tmp_path / "table.md").read_text() == table
-    # the wide table is headed by the suite its tasks make up, then the policy rows with their mean and worst task
-    assert table.splitlines()[0] == f"Suite `peract18`, {len(TASK_IDS)} tasks:"
+    # the wide table is headed by the suite its tasks make up (every task: none), then the policy rows with their
+    # mean and worst task
+    assert table.splitlines()[0] == f"Evaluated on {len(TASK_IDS)} tasks:"
+    from maniskill_dda.tasks.suites import get_suite
+
+    from maniskill_dda.io import write_json_atomic
+
+    peract = get_suite("peract18").tasks
+    subset = {**result, "settings": {**result["settings"], "tasks": list(peract)},
+              "episodes": [e for e in result["episodes"] if e["task"] in peract]}
+    write_json_atomic(tmp_path / "peract" / "r.json", {**subset, "summary": summarize(subset["episodes"])})
+    assert report([tmp_path / "peract"]).splitlines()[0] == "Suite `peract18`, 18 tasks:"
     header = next(line for line in table.splitlines() if line.startswith("| policy | "))
     assert "**mean** | worst task |" in header
     lines = table[table.index("| policy | task | success %"):].splitlines()  # the per-task table follows

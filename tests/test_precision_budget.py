@@ -103,5 +103,5 @@ def test_bad_input_gives_one_clear_line(capsys):
         assert exit_info.value.code == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert needle in err[-1]
-    assert pb.resolve_tasks("peract18", None)[4] == "RLB-PushButtons-v1"
+    assert pb.resolve_tasks("peract18", None)[4] == "RLB-PushButtons-v2"
     assert len(pb.resolve_tasks("peract18", None)) == 18

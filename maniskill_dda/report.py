@@ -166,9 +166,10 @@ def markdown_table(rows: Sequence[dict]) -> str:
 
 
 def short_task(task: str) -> str:
-    """A task id without its family prefix and version (``RLB-OpenDrawer-v1`` -> ``OpenDrawer``)."""
+    """A task id without its family prefix, and without its version where that is v1 (``RLB-OpenDrawer-v1`` ->
+    ``OpenDrawer``, ``RLB-PushButtons-v2`` -> ``PushButtons-v2``: a later version differs from the first)."""
     name = task.split("-", 1)[1] if "-" in task else task
-    return name.rsplit("-v", 1)[0] if name.rsplit("-v", 1)[-1].isdigit() else name
+    return name.removesuffix("-v1")
 
 
 def comparison_table(rows: Sequence[dict]) -> str:

@@ -452,3 +452,10 @@ def test_retiring_some_tasks_keeps_the_others_and_loses_no_episode(tmp_path):
     assert resolve_checkpoint(retired["policy"]["checkpoint"], tmp_path / "retired" / "x" / "r.json") == ckpt
     assert retire_tasks(tmp_path / "results" / "r.json", ["RLB-SlideBlock-v1"], tmp_path / "retired" / "x" / "r.json") \
         == []
+
+
+def test_a_short_task_name_keeps_a_version_after_the_first():
+    from maniskill_dda.report import short_task
+
+    assert [short_task(t) for t in ("RLB-OpenDrawer-v1", "RLB-PushButtons-v2", "MS-PickCube-v1", "plain")] == \
+        ["OpenDrawer", "PushButtons-v2", "PickCube", "plain"]

@@ -118,6 +118,12 @@ class PushButtonsEnv(RLBenchMirrorEnv):
     benchmark_variations = 50  # RLBench's own: RLB-PushButtons-v2
     #: palette indices the buttons outside the sequence draw their colours from
     spare_colors: tuple[int, ...] = tuple(range(NUM_COLORS))
+    #: the paraphrases: (the first colour's phrase, each later colour's phrase)
+    templates: tuple[tuple[str, str], ...] = (
+        ("push the {} button", ", then the {} button"),
+        ("press the {} button", ", then press the {} button"),
+        ("push down the {} button", ", then push down the {} one"),
+    )
 
     @classmethod
     def color_sequence(cls, variation: int) -> tuple[int, ...]:
@@ -126,13 +132,8 @@ class PushButtonsEnv(RLBenchMirrorEnv):
 
     @classmethod
     def instructions(cls, variation: int) -> list[str]:
-        names = [COLOR_NAMES[c] for c in cls.color_sequence(variation)]
-        first, rest = names[0], names[1:]
-        return [
-            f"push the {first} button" + "".join(f", then the {c} button" for c in rest),
-            f"press the {first} button" + "".join(f", then press the {c} button" for c in rest),
-            f"push down the {first} button" + "".join(f", then push down the {c} one" for c in rest),
-        ]
+        first, *rest = [COLOR_NAMES[c] for c in cls.color_sequence(variation)]
+        return [head.format(first) + "".join(then.format(c) for c in rest) for head, then in cls.templates]
 
     @classmethod
     def variation_name(cls, variation: int) -> str:
@@ -262,15 +263,11 @@ class PushButtonsRLBenchEnv(PushButtonsEnv):
     def color_sequence(cls, variation: int) -> tuple[int, ...]:
         return rlbench_sequence(variation)
 
-    @classmethod
-    def instructions(cls, variation: int) -> list[str]:
-        names = [COLOR_NAMES[c] for c in cls.color_sequence(variation)]
-        first, rest = names[0], names[1:]
-        return [
-            f"push the {first} button" + "".join(f", then push the {c} button" for c in rest),
-            f"press the {first} button" + "".join(f", then press the {c} button" for c in rest),
-            f"push down the button with the {first} base" + "".join(f", then the {c} one" for c in rest),
-        ]
+    templates = (  # RLBench's three
+        ("push the {} button", ", then push the {} button"),
+        ("press the {} button", ", then press the {} button"),
+        ("push down the button with the {} base", ", then the {} one"),
+    )
 
 
 def wrong_outcome(env) -> None:

@@ -23,8 +23,7 @@ def retire_tasks(result_path: str | os.PathLike, keep: Sequence[str], retired_pa
 
     The retired result is written first and the shortened one after it, each atomically, so an interruption
     leaves every episode in at least one of the two files; a result left with no task is removed. The retired
-    file names the checkpoint relative to
-    itself, as every result does.
+    file names the checkpoint relative to itself, as every result does.
     """
     result_path, retired_path = Path(result_path), Path(retired_path)
     result = validate_result(result_path)

@@ -64,3 +64,27 @@ def test_a_policy_trained_on_one_variant_of_the_scene_may_be_evaluated_on_the_ot
     check_policy_fits(policy(["RLB-PushButtons-v2"]), ["RLB-PushButtons-v1"], "ckpt")
     with pytest.raises(ValueError, match=r"ckpt was not trained on \['RLB-OpenDrawer-v1'\]"):
         check_policy_fits(policy(["RLB-PushButtons-v1"]), ["RLB-PushButtons-v2", "RLB-OpenDrawer-v1"], "ckpt")
+
+
+def test_making_v1_gives_no_out_of_date_warning_since_it_is_a_variant_not_an_old_version():
+    """In a fresh process (pytest resets warning filters per test) with every DeprecationWarning shown: no "out of
+    date" for v1, which gymnasium does print once the task module's filter is taken away."""
+    import subprocess
+    import sys
+
+    code = """
+import sys, warnings, gymnasium as gym
+import maniskill_dda.tasks
+make = lambda: gym.make("RLB-PushButtons-v1", obs_mode="state_dict", render_every_step=False).close()
+make()
+print("--- without the filter", file=sys.stderr, flush=True)
+warnings.filters[:] = [f for f in warnings.filters if not (f[1] is not None and "RLB-PushButtons-v1" in f[1].pattern)]
+make()
+"""
+    proc = subprocess.run([sys.executable, "-W", "always::DeprecationWarning", "-c", code], capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    with_filter, marker, without = proc.stderr.partition("--- without the filter")
+    assert marker, proc.stderr[-2000:]
+    assert "RLB-PushButtons-v1 is out of date" not in with_filter
+    assert "RLB-PushButtons-v1 is out of date" in without

@@ -15,6 +15,7 @@ episode. RLBench asks for the success at every simulation step along a planned p
 from __future__ import annotations
 
 import itertools
+import warnings
 from collections.abc import Iterator
 
 import numpy as np
@@ -27,6 +28,11 @@ from maniskill_dda.tasks.common.registry import register_task
 from maniskill_dda.tasks.rlbench.base import RLBenchMirrorEnv
 
 from maniskill_dda.actions import Keypose
+
+# gymnasium calls v1 "out of date" whenever it is made, since a v2 is registered; v1 is a variant of the scene that
+# asks other variations, not an older version of v2.
+warnings.filterwarnings("ignore", message=r".*The environment RLB-PushButtons-v1 is out of date",
+                        category=DeprecationWarning)
 
 NUM_BUTTONS = 3
 NUM_COLORS = len(PALETTE)

@@ -243,8 +243,8 @@ def demo(episodes: int = 3, checkpoint: Path = DEMO_CHECKPOINT, reference: Path 
     policy = load_checkpoint_policy(checkpoint)
     reference = Path(reference)
     # the committed result's tasks: a suite may have moved to another version of a trained task's scene
-    tasks = read_json(reference, "result")["settings"]["tasks"] if reference.is_file() else policy.stats.tasks
-    tasks = list(tasks)
+    committed = read_json(reference, "result") if reference.is_file() else None
+    tasks = list(committed["settings"]["tasks"] if committed is not None else policy.stats.tasks)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = []
@@ -258,9 +258,9 @@ def demo(episodes: int = 3, checkpoint: Path = DEMO_CHECKPOINT, reference: Path 
     finally:
         torch.set_num_threads(threads)
     print(markdown_table(table_rows(results)), end="")
-    if reference.is_file():
-        paths = [reference, *sorted(PLATFORM_RESULTS.glob(f"{reference.stem}.*.json"))]
-        print_reproduction(results[0], [(p, read_json(p, "result")) for p in paths])
+    if committed is not None:
+        others = sorted(PLATFORM_RESULTS.glob(f"{reference.stem}.*.json"))
+        print_reproduction(results[0], [(reference, committed), *((p, read_json(p, "result")) for p in others)])
     print(f"results: {out}")
 
 

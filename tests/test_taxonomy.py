@@ -164,19 +164,25 @@ def test_classify_rules_are_ordered_and_successes_have_no_class():
 
 
 def test_results_from_before_the_taxonomy_are_classified_by_the_same_rules():
-    """Committed results lack the named-object fields: the classes that need them never fire, the others do."""
+    """Results recorded before the taxonomy lack the named-object fields and the class: the committed failed
+    episodes, stripped of those fields, are classified by the same rules, and only the classes that do not
+    need the fields fire."""
     from maniskill_dda.report import find_results
 
     results = [validate_result(f) for f in find_results([ROOT / "leaderboard" / "results"])]
-    results = [r for r in results if not any(carries_taxonomy(e) for e in r["episodes"])]  # made before it
-    failed = [e for r in results for e in r["episodes"] if not e["success"] and "chain" not in e]
-    if not failed:
-        pytest.skip("no committed failed episodes")
+    stripped = copy.deepcopy([e for r in results for e in r["episodes"] if "chain" not in e])
+    for e in stripped:
+        e.pop("failure_class", None)
+        for s in e.get("steps") or []:
+            for field in STEP_FIELDS:
+                s.pop(field, None)
+    failed = [e for e in stripped if not e["success"]]
+    assert failed, "the committed results have failed episodes to classify"
+    assert not any(carries_taxonomy(e) for e in stripped)
     classes = {classify(e) for e in failed}
     assert classes <= {"exception", "planner_failure", "out_of_predictions", "other"}
     assert "out_of_predictions" in classes
-    old = [e for r in results for e in r["episodes"]]
-    assert all("failure_classes" not in t for t in summarize(old)["tasks"].values())
+    assert all("failure_classes" not in t for t in summarize(stripped)["tasks"].values())
 
 
 # ---------------------------------------------------------------- episodes: the oracle and probe policies

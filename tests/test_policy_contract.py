@@ -46,7 +46,10 @@ def _batch(config, b: int = 2, seed: int = 0) -> dict:
             "action": torch.as_tensor(poses(config.traj_len), **f32),
             "instruction": ["open the top drawer", "push the red button"][:b],
             "task_id": torch.zeros(b, dtype=torch.long), "variation": torch.zeros(b, dtype=torch.long),
-            "keypose_index": torch.zeros(b, dtype=torch.long)}
+            "keypose_index": torch.zeros(b, dtype=torch.long),
+            # as KeyposeDataset yields it: the named object's world point, NaN where none was recorded
+            "referent_position": torch.as_tensor(np.where(np.arange(b)[:, None] == 0, poses(1)[:, 0, :3], np.nan),
+                                                 **f32)}
 
 
 def _observation(batch: dict, config) -> PosedObservation:

@@ -26,7 +26,8 @@ from typing import Any, ClassVar
 from maniskill_dda.nn.rotary import DEFAULT_POSITION_SCALE
 from maniskill_dda.policies.base import PolicyConfig
 
-__all__ = ["DiffuserActorConfig", "PRESETS", "PAPER_PRESET", "CPU_PRESET", "CALVIN_PRESET", "CALVIN_CPU_PRESET"]
+__all__ = ["DiffuserActorConfig", "PRESETS", "PAPER_PRESET", "CPU_PRESET", "CPU_GROUNDED_PRESET", "CALVIN_PRESET",
+           "CALVIN_CPU_PRESET"]
 
 _CHOICES: dict[str, tuple[str, ...]] = {
     "attention": ("relative", "absolute"),
@@ -391,6 +392,26 @@ CPU_PRESET: dict[str, Any] = {
     "augment": True,
 }
 
+#: The cpu preset with the grounding recipe that the foundation-task training chain uses: the `grounded`
+#: target head scores each scene token against the instruction and is supervised towards the named
+#: referent (`target_point = "referent"`), its pooled target token joins the trajectory's context, scene
+#: tokens are normalised, first keyposes weigh 5x in the batch draw, augmentation moves the whole scene in
+#: 3D (so the frozen trunk's features are cached per sample) and the forward pass runs under bf16 autocast
+#: where the CPU has it (fp32 elsewhere). Measured on foundation5 at DDIM-10 (25 held-out episodes per
+#: task, leaderboard/ablations): the cpu preset's grounded head alone 8.0%, the referent target with its
+#: token 16.0%, with first keyposes at 5x 21.6% at 12000 steps; the chain reaches 47.2% at 43000 steps.
+CPU_GROUNDED_PRESET: dict[str, Any] = {
+    **CPU_PRESET,
+    "scene_token_norm": True,
+    "target_head": "grounded",
+    "target_point": "referent",
+    "target_token": True,
+    "first_keypose_weight": 5.0,
+    "augment_space": "scene",
+    "cache_image_features": True,
+    "autocast": "bf16",
+}
+
 #: CALVIN (trajectory mode): the paper's CALVIN hyper-parameters where it gives them (C = 192, FPS keeping
 #: 1/3 of the scene tokens, 25 diffusion steps sampled with all of them, lr 3e-4, weight decay 5e-3) on the
 #: mirror's two cameras (static and gripper). Not from the paper: 8 heads (head dim 24, as the rotary
@@ -430,5 +451,5 @@ CALVIN_CPU_PRESET: dict[str, Any] = {
     "train_steps": 5_000,
 }
 
-PRESETS: dict[str, dict[str, Any]] = {"paper": PAPER_PRESET, "cpu": CPU_PRESET, "calvin": CALVIN_PRESET,
-                                      "calvin_cpu": CALVIN_CPU_PRESET}
+PRESETS: dict[str, dict[str, Any]] = {"paper": PAPER_PRESET, "cpu": CPU_PRESET, "cpu_grounded": CPU_GROUNDED_PRESET,
+                                      "calvin": CALVIN_PRESET, "calvin_cpu": CALVIN_CPU_PRESET}

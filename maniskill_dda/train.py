@@ -96,10 +96,11 @@ def merge_stats(stats: list[DatasetStats]) -> DatasetStats:
 
 
 def load_datasets(paths: list[Path], split: str, config: Any, augment: bool, augment_space: str = "image",
-                  max_yaw: float = 0.1, max_shift: float = 0.03
+                  max_yaw: float = 0.1, max_shift: float = 0.03, merge_actuation: bool = False
                   ) -> tuple[ConcatDataset, DatasetStats, Callable[[list[dict]], dict]]:
     """A concatenated KeyposeDataset over `paths` for `split`, the merged statistics and the batch collate
-    (`augment_space`, `max_yaw` and `max_shift`: see :class:`~maniskill_dda.data.keypose_dataset.KeyposeDataset`)."""
+    (`augment_space`, `max_yaw`, `max_shift` and `merge_actuation`: see
+    :class:`~maniskill_dda.data.keypose_dataset.KeyposeDataset`)."""
     from torch.utils.data import ConcatDataset
 
     from maniskill_dda.data.keypose_dataset import KeyposeDataset, collate
@@ -109,7 +110,7 @@ def load_datasets(paths: list[Path], split: str, config: Any, augment: bool, aug
     parts = [KeyposeDataset(p, split, cameras=tuple(config.cameras), augment=augment,
                             traj_mode=config.mode == "trajectory", nhist=config.nhist,
                             traj_len=config.traj_len, augment_space=augment_space, max_yaw=max_yaw,
-                            max_shift=max_shift) for p in paths]
+                            max_shift=max_shift, merge_actuation=merge_actuation) for p in paths]
     stats = merge_stats([p.stats for p in parts])
     missing = [c for c in config.cameras if c not in stats.cameras]
     if missing:
@@ -361,8 +362,8 @@ def train(
     total_steps, base_lr, lr_schedule = tcfg.train_steps, config.lr, config.lr_schedule
     train_set, stats, collate = load_datasets(list(data), "train", config, augment=tcfg.augment,
                                               augment_space=tcfg.augment_space, max_yaw=tcfg.augment_max_yaw,
-                                              max_shift=tcfg.augment_max_shift)
-    val_set, _, _ = load_datasets(list(data), "val", config, augment=False)
+                                              max_shift=tcfg.augment_max_shift, merge_actuation=tcfg.merge_actuation)
+    val_set, _, _ = load_datasets(list(data), "val", config, augment=False, merge_actuation=tcfg.merge_actuation)
 
     if resume:  # positions stay normalised as in the run's first part
         stats = inherit_workspace(stats, out / "last")

@@ -57,6 +57,9 @@ class TrainConfig:
             workspace centre, a shift of up to ``augment_max_shift`` metres per axis) applied to
             the xyz maps and every pose of the sample, with the images untouched.
         augment_max_yaw, augment_max_shift: the bounds of the ``"scene"`` motion.
+        merge_actuation: fold each gripper-only keypose (the experts' "move, then close" written as
+            two keyposes at one pose) into the move before it, as RLBench's keypoint heuristic keeps
+            one keypose per grasp (`maniskill_dda.data.keyposes.merge_actuation`); keypose mode only.
         cache_image_features: compute the frozen image trunk's features of every training
             sample once, before the first step, and reuse them (the trainable layers above the
             trunk still run every step). Needs a policy with a frozen trunk and no image-space
@@ -89,6 +92,7 @@ class TrainConfig:
     augment_space: str = "image"
     augment_max_yaw: float = 0.1
     augment_max_shift: float = 0.03
+    merge_actuation: bool = False
     cache_image_features: bool = False
     autocast: str = "none"
     device: str = "cpu"

@@ -22,7 +22,9 @@ from maniskill_dda.data.keyposes import (
     KeyposeParams,
     discover_keyposes,
     discover_keyposes_h5,
+    gripper_only_keyposes,
     match_keyposes,
+    merge_actuation,
 )
 from maniskill_dda.data.observation_store import read_observation
 from maniskill_dda.data.stats import DatasetStats
@@ -493,3 +495,69 @@ def test_training_on_cached_image_features_repeats_the_uncached_run(built, tmp_p
     with pytest.raises(ValueError, match="augment_space"):
         train_mod.train("3dda", [path], tmp_path / "bad", preset="cpu", steps=1, progress=False,
                         overrides={**common, "augment_space": "image", "cache_image_features": True})
+
+
+# ---------------------------------------------------------------- merging gripper-only keyposes
+def _commanded_states(targets, start_open: bool) -> list[tuple]:
+    """The (pose, gripper) states an executor passes through on `targets`: reach each pose with the gripper
+    as it was, then actuate; consecutive repeats collapsed."""
+    states, was = [], start_open
+    for t in np.asarray(targets, dtype=np.float64):
+        pose, now = tuple(np.round(t[:7], 4)), bool(t[7] > 0.5)
+        for state in ((pose, was), (pose, now)):
+            if not states or states[-1] != state:
+                states.append(state)
+        was = now
+    return states
+
+
+def test_gripper_only_keyposes_need_the_same_pose_and_a_gripper_change():
+    q = np.array([0.0, 1.0, 0.0, 0.0])
+    turned = np.array([np.cos(0.05), np.sin(0.05), 0.0, 0.0])  # another orientation
+    base = np.array([0.1, 0.2, 0.3])
+    rows = np.array([[*base, *q, 1], [*base, *-q, 0], [*base, *q, 0], [*(base + [0.002, 0, 0]), *q, 1],
+                     [*(base + [0.002, 0, 0]), *turned, 0], [*(base + [0.002, 0, 0]), *turned, 1]])
+    # q and -q are one rotation; a pure gripper repeat, a 2 mm move and a 0.1 rad turn are not gripper-only
+    assert gripper_only_keyposes(rows).tolist() == [False, True, False, False, False, True]
+    with pytest.raises(ValueError, match=r"\(K, 8\)"):
+        gripper_only_keyposes(rows[:, :7])
+
+
+def test_merged_keyposes_replay_the_same_commands_with_histories_of_the_kept_observations(built):
+    path, _ = built
+    plain = KeyposeDataset(path, "train", nhist=NHIST)
+    merged = KeyposeDataset(path, "train", nhist=NHIST, merge_actuation=True)
+    assert len(merged) < len(plain)
+    for e in np.unique(plain.episodes):
+        rows = np.flatnonzero(plain.episodes == e)
+        kept = np.flatnonzero(merged.episodes == e)
+        before, after = plain._action[rows, 0].numpy(), merged._action[kept, 0].numpy()
+        start_open = bool(plain._proprio[rows[0], -1, 7] > 0.5)
+        assert _commanded_states(after, start_open) == _commanded_states(before, start_open)
+        assert not gripper_only_keyposes(after).any()
+        assert merged.keypose_index[kept].tolist() == list(range(len(kept)))
+        # the kept samples are original observations, and each history holds only kept observations
+        current = plain._proprio[rows, -1].numpy()
+        kept_current = merged._proprio[kept, -1].numpy()
+        assert all(any(np.array_equal(c, o) for o in current) for c in kept_current)
+        for j in range(len(kept)):
+            expect = kept_current[[max(0, j - NHIST + 1 + t) for t in range(NHIST)]]
+            np.testing.assert_array_equal(merged._proprio[kept[j]].numpy(), expect)
+        if plain.task_names[rows[0]] == "RLB-CloseJar-v1":  # its expert grasps and releases in place
+            assert len(rows) - len(kept) == 2
+    sample = merged[0]
+    assert sample["action"].shape == (1, 8) and sample["keypose_index"] == 0
+
+
+def test_merge_actuation_refuses_what_it_cannot_merge(built):
+    path, _ = built
+    with pytest.raises(ValueError, match="keypose-mode"):
+        KeyposeDataset(path, "train", traj_mode=True, merge_actuation=True)
+    targets = np.tile(np.array([0.1, 0.2, 0.3, 1, 0, 0, 0, 1.0]), (3, 1))
+    with pytest.raises(ValueError, match="same split"):
+        merge_actuation(np.zeros(2), np.array([0, 2]), targets[:2], np.zeros((2, 3, 8)))
+    targets[1, 7], targets[2, 0], targets[2, 7] = 0.0, 0.15, 0.0  # close in place, then move closed
+    keep, new, hist, index = merge_actuation(np.zeros(3), np.arange(3), targets, np.arange(72.0).reshape(3, 3, 8))
+    assert keep.tolist() == [0, 2] and new[:, 7].tolist() == [0.0, 0.0] and index.tolist() == [0, 1]
+    assert targets[0, 7] == 1.0  # the input is left as it was
+    np.testing.assert_array_equal(hist[1], np.arange(72.0).reshape(3, 3, 8)[[0, 0, 2], -1])

@@ -23,6 +23,7 @@ import torch
 from torch.utils.data import Dataset
 
 from maniskill_dda.data.augmentation import AUGMENT_SPACES, random_scene_motion, rescale_crop
+from maniskill_dda.data.keyposes import merge_actuation as merge_actuation_samples
 from maniskill_dda.data.stats import DatasetStats
 from maniskill_dda.data.training_set import FORMAT, SPLITS, VERSION
 
@@ -73,14 +74,20 @@ class KeyposeDataset(Dataset):
     maps, the proprioception, the target poses and the referent alike. `nhist` keeps the most recent `nhist` of
     the stored proprio steps, and `traj_len` resamples the stored paths to that many points
     (`resample_trajectories`), so one training set serves policies that read fewer steps or
-    predict shorter trajectories than it was built with.
+    predict shorter trajectories than it was built with. `merge_actuation` folds each gripper-only
+    keypose into the move before it (:func:`~maniskill_dda.data.keyposes.merge_actuation`): the move
+    takes the new gripper state, the gripper-only sample is left out and the histories and keypose
+    indices are rebuilt from the samples kept (keypose mode only).
     """
 
     def __init__(self, path: str | os.PathLike, split: str = "train", cameras: Sequence[str] | None = None,
                  augment: bool = False, traj_mode: bool = False,
                  scale_range: tuple[float, float] = (0.75, 1.25), nhist: int | None = None,
                  traj_len: int | None = None, augment_space: str = "image", max_yaw: float = 0.1,
-                 max_shift: float = 0.03) -> None:
+                 max_shift: float = 0.03, merge_actuation: bool = False) -> None:
+        if merge_actuation and traj_mode:
+            raise ValueError("merge_actuation folds gripper-only keyposes into the move before them, a keypose-mode "
+                             "change; trajectory mode keeps its paths as recorded: set merge_actuation=false")
         if augment_space not in AUGMENT_SPACES:
             raise ValueError(f"unknown augment_space {augment_space!r}; choose from {list(AUGMENT_SPACES)}")
         if max_yaw < 0 or max_shift < 0:
@@ -122,11 +129,19 @@ class KeyposeDataset(Dataset):
                     raise ValueError(f"the policy reads {nhist} proprio steps but {self.path} stores "
                                      f"{proprio.shape[1]}; rebuild it with --nhist {nhist}")
                 proprio = proprio[:, proprio.shape[1] - nhist:]  # the most recent nhist, oldest first
+            merged = None
+            if merge_actuation:
+                keep, targets, proprio, index = merge_actuation_samples(
+                    s["episode"][:][self.indices], s["keypose_index"][:][self.indices],
+                    s["keypose"][:][self.indices], proprio)
+                self.indices, merged = self.indices[keep], (targets, index)
             self._proprio = torch.from_numpy(np.ascontiguousarray(proprio))
             key = "trajectory" if traj_mode else "keypose"
             action = s[key][:][self.indices]
             if traj_mode and traj_len is not None and traj_len != action.shape[1]:
                 action = resample_trajectories(action, traj_len)
+            if merged is not None:
+                action = merged[0]
             self._action = torch.from_numpy(action if traj_mode else action[:, None])
             # sets built before referents were recorded read as NaN: no referent known
             referent = s["referent_position"][:][self.indices] if "referent_position" in s else \
@@ -136,7 +151,7 @@ class KeyposeDataset(Dataset):
             #: each sample's task name (``task_id`` indexes the set's sorted task list)
             self.task_names = np.asarray(self._stats.tasks, dtype=object)[self._task_id.numpy()]
             self._variation = torch.from_numpy(s["variation"][:][self.indices])
-            self.keypose_index = s["keypose_index"][:][self.indices]
+            self.keypose_index = s["keypose_index"][:][self.indices] if merged is None else merged[1]
             self._instruction = [str(x) for x in s["instruction"].asstr()[:][self.indices]]
             self.episodes = s["episode"][:][self.indices]
             self._intrinsic = np.stack([s[f"cameras/{c}/intrinsic"][:][self.indices] for c in self.cameras], 1)

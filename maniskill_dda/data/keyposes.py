@@ -262,3 +262,79 @@ def discover_keyposes_motion(positions: np.ndarray, gripper_open: np.ndarray,
     changes = [int(t) for t in np.flatnonzero(grip[1:] != grip[:-1]) + 1]
     before = [t - 1 for t in changes]
     return sorted(set(motion) | set(changes) | set(before) | {len(pos) - 1})
+
+
+#: a keypose is "at the same pose" as the one before it within these (metres, radians)
+SAME_POSE_POSITION = 1e-3
+SAME_POSE_ROTATION = 1e-2
+
+
+def gripper_only_keyposes(targets: np.ndarray, position_tol: float = SAME_POSE_POSITION,
+                          rotation_tol: float = SAME_POSE_ROTATION) -> np.ndarray:
+    """(K,) bool: which keyposes of one episode only actuate the gripper, in its keypose order.
+
+    `targets` (K, 8) [x, y, z, qw, qx, qy, qz, open]. Keypose k is gripper-only when it commands the
+    pose of keypose k - 1 (within `position_tol` metres and `rotation_tol` radians) with the other
+    gripper state: the experts' "move, then actuate" written as two keyposes.
+    """
+    targets = np.asarray(targets, dtype=np.float64)
+    if targets.ndim != 2 or targets.shape[1] != 8:
+        raise ValueError(f"targets must be (K, 8) keyposes [xyz, wxyz, open], got shape {targets.shape}")
+    out = np.zeros(len(targets), dtype=bool)
+    if len(targets) < 2:
+        return out
+    moved = np.linalg.norm(np.diff(targets[:, :3], axis=0), axis=1)
+    q0, q1 = targets[:-1, 3:7], targets[1:, 3:7]
+    dot = np.abs(np.sum(q0 * q1, axis=1)) / (np.linalg.norm(q0, axis=1) * np.linalg.norm(q1, axis=1))
+    turned = 2 * np.arccos(np.clip(dot, -1.0, 1.0))
+    flipped = (targets[1:, 7] > 0.5) != (targets[:-1, 7] > 0.5)
+    out[1:] = (moved <= position_tol) & (turned <= rotation_tol) & flipped
+    return out
+
+
+def merge_actuation(episode: np.ndarray, keypose_index: np.ndarray, targets: np.ndarray,
+                    proprio: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Fold each gripper-only keypose into the move before it, as RLBench's keypoint heuristic does.
+
+    RLBench keeps one keypose per grasp: the pose where the gripper changes, reached and then actuated.
+    The experts here sometimes write it as a move and a gripper-only keypose at the same pose
+    (:func:`gripper_only_keyposes`); a policy trained on both must tell "arrived, still open" from "about
+    to arrive", and one that lifts early closes on nothing. Merging gives the move the new gripper state
+    and drops the gripper-only sample, whose observation (arrived, not yet actuated) the merged
+    execution never produces.
+
+    Inputs are per sample, every sample of each episode present: `episode` (S,), `keypose_index` (S,),
+    `targets` (S, 8), `proprio` (S, H, 8) (oldest first; the last row is the state observed).
+    Returns (kept sample indices, their targets, their proprio histories rebuilt from the kept
+    observations, their keypose indices renumbered from 0); the inputs are not modified.
+    """
+    episode, keypose_index = np.asarray(episode), np.asarray(keypose_index)
+    targets, proprio = np.asarray(targets), np.asarray(proprio)
+    keep: list[int] = []
+    new_targets, new_proprio, new_index = [], [], []
+    for e in dict.fromkeys(episode.tolist()):
+        rows = np.flatnonzero(episode == e)
+        rows = rows[np.argsort(keypose_index[rows], kind="stable")]
+        if not np.array_equal(keypose_index[rows], np.arange(len(rows))):
+            raise ValueError(f"episode {e} holds keyposes {keypose_index[rows].tolist()}, not all of 0..K-1: "
+                             "merging needs every sample of an episode in the same split")
+        only = gripper_only_keyposes(targets[rows])
+        kept, tgt = [], []
+        for k, row in enumerate(rows):
+            if only[k]:
+                tgt[-1][7] = targets[row, 7]
+            else:
+                kept.append(int(row))
+                tgt.append(targets[row].copy())
+        current = proprio[kept, -1]
+        h = proprio.shape[1]
+        hist = np.stack([current[[max(0, j - h + 1 + t) for t in range(h)]] for j in range(len(kept))])
+        keep += kept
+        new_targets += tgt
+        new_proprio.append(hist)
+        new_index.append(np.arange(len(kept)))
+    if not keep:
+        return (np.zeros(0, dtype=np.int64), targets[:0].copy(), proprio[:0].copy(),
+                np.zeros(0, dtype=keypose_index.dtype))
+    return (np.asarray(keep, dtype=np.int64), np.stack(new_targets).astype(targets.dtype),
+            np.concatenate(new_proprio).astype(proprio.dtype), np.concatenate(new_index).astype(keypose_index.dtype))

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -267,15 +267,17 @@ def subtask_table(results: Sequence[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def failure_rows(results: Sequence[dict]) -> list[dict]:
+def failure_rows(results: Sequence[dict], label: Callable[[dict], str] | None = None) -> list[dict]:
     """One row per (policy, task) whose episodes carry failure classes (a chain's: its failed subtask's), runs pooled:
     the episodes, the failed ones, {class: count}, the main class, and the referent accuracy (None
-    without predictions at which the referent matters) over `referent_predictions`."""
+    without predictions at which the referent matters) over `referent_predictions`. `label` names a
+    result's row group (default :func:`policy_label`; a sweep passes its point)."""
+    label = label or policy_label
     groups: dict[tuple[str, str], list[dict]] = {}
     for res in results:
         for ep in res["episodes"]:
             if carries_taxonomy(ep):
-                groups.setdefault((policy_label(res), ep["task"]), []).append(ep)
+                groups.setdefault((label(res), ep["task"]), []).append(ep)
     rows = []
     for (label, task), eps in sorted(groups.items()):
         counts = failure_counts(eps)
@@ -287,14 +289,14 @@ def failure_rows(results: Sequence[dict]) -> list[dict]:
     return rows
 
 
-def failure_table(rows: Sequence[dict]) -> str:
+def failure_table(rows: Sequence[dict], header: str = "policy") -> str:
     """The failure rows as a markdown table: failed/episodes, the main failure class, the count of every
-    class that occurs in some row, and the referent accuracy % (its predictions in brackets). Empty
-    without rows."""
+    class that occurs in some row, and the referent accuracy % (its predictions in brackets); `header`
+    names the first column. Empty without rows."""
     if not rows:
         return ""
     shown = [c for c in FAILURE_CLASSES if any(c in r["classes"] for r in rows)]
-    lines = ["| policy | task | failed | main failure | " + " | ".join(shown) + (" | " if shown else "")
+    lines = [f"| {header} | task | failed | main failure | " + " | ".join(shown) + (" | " if shown else "")
              + "referent accuracy % |",
              "| --- | --- | ---: | --- |" + " ---: |" * len(shown) + " ---: |"]
     for r in rows:

@@ -716,6 +716,35 @@ def test_a_verdict_is_provisional_while_training_seeds_are_missing(tmp_path):
     assert "Provisional: absolute has 1 of 3 training seeds; relative has 1 of 3 training seeds." in text
 
 
+def test_the_report_tabulates_failure_classes_per_point_with_seeds_pooled(tmp_path, monkeypatch):
+    import maniskill_dda.sweeps.aggregate as agg
+
+    def episode(task: str, success: bool, failure: str | None) -> dict:
+        return {"task": task, "success": success, "seed": 0, "failure_class": None if success else failure,
+                "steps": []}
+
+    def result(attention: str, seed: int, episodes: list[dict]) -> dict:
+        return {"sweep": {"sweep": "s", "point": {"attention": attention, "seed": seed},
+                          "eval": {"episodes": 2, "seed": 1_000_000}, "checkpoint": "ck"}, "provenance": {},
+                "settings": {"tasks": ["RLB-A-v1"], "episodes": 2}, "episodes": episodes}
+
+    results = [result("relative", 0, [episode("RLB-A-v1", False, "wrong_object"), episode("RLB-A-v1", True, None)]),
+               result("relative", 1, [episode("RLB-A-v1", False, "wrong_object"),
+                                      episode("RLB-A-v1", False, "missed_grasp")]),
+               result("absolute", 0, [episode("RLB-A-v1", False, "out_of_predictions"),
+                                      episode("RLB-A-v1", False, "out_of_predictions")])]
+    monkeypatch.setattr(agg, "load_sweep_results", lambda *a, **k: results)
+    text = sweep_report(tmp_path, tmp_path / "t.md", tmp_path / "p.png")
+    table = text[text.index("## Why episodes failed"):]
+    assert "| point | task | failed | main failure | wrong_object | missed_grasp | out_of_predictions |" in table
+    assert "| attention=relative | RLB-A-v1 | 3/4 | wrong_object | 2 | 1 |  |" in table  # both seeds in one row
+    assert "| attention=absolute | RLB-A-v1 | 2/2 | out_of_predictions |  |  | 2 |" in table
+    for r in results:  # results from before the taxonomy: no section
+        for e in r["episodes"]:
+            del e["failure_class"]
+    assert "## Why episodes failed" not in sweep_report(tmp_path, tmp_path / "t.md", tmp_path / "p.png")
+
+
 def test_the_readme_summary_repeats_the_reports_verdicts_against_the_best_value_and_splices_in_place(
         tmp_path, monkeypatch):
     import maniskill_dda.sweeps.aggregate as agg

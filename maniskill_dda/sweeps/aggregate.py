@@ -35,7 +35,7 @@ import numpy as np
 from maniskill_dda.evaluation import validate_result, wilson_interval
 from maniskill_dda.io import atomic_output, write_text_atomic
 from maniskill_dda.provenance import describe_platform
-from maniskill_dda.report import find_results, short_task, splice_readme
+from maniskill_dda.report import failure_rows, failure_table, find_results, short_task, splice_readme
 from maniskill_dda.sweeps.spec import EvalPoint, load_sweep
 
 __all__ = ["load_sweep_results", "configurations", "bootstrap_difference", "planned_points", "sweep_report",
@@ -120,6 +120,11 @@ def _episodes(c: dict) -> str:
 
 def _label(values: dict[str, Any]) -> str:
     return ", ".join(f"{k}={v}" for k, v in values.items()) or "base"
+
+
+def _point_label(result: dict) -> str:
+    """A result's sweep point without its training seed: the row label its seeds share."""
+    return _label({k: v for k, v in result["sweep"]["point"].items() if k != "seed"})
 
 
 def bootstrap_difference(a: dict, b: dict, samples: int = BOOTSTRAP_SAMPLES,
@@ -326,6 +331,11 @@ def sweep_report(folder: str | os.PathLike, out: str | os.PathLike | None = None
         lines += [f"## {axis}", "", _axis_table(configs, axis, tasks)]
         lines += _verdicts(configs, axis) or ["- one value only: nothing to compare."]
         lines.append("")
+    failures = failure_table(failure_rows(results, label=_point_label), header="point")
+    if failures:
+        lines += ["## Why episodes failed", "", "Failure classes of the failed episodes, training seeds pooled "
+                  "(`maniskill_dda/evaluation/taxonomy.py`; referent accuracy: the share of predictions at which "
+                  "the named object matters that go to it):", "", failures]
     done = {_key(r["sweep"]["point"]) for r in results}
     missing = [p.point() for p in planned if _key(p.point()) not in done]
     if missing:
